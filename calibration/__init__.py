@@ -1,0 +1,1 @@
+"""Camera registration and contact-threshold calibration, and the calibration files."""

@@ -1,0 +1,294 @@
+"""The weighted SE(2) belief over the object pose and its hit/miss updates (paper, Sec. III-B).
+
+Evidence is kept, not folded away: every free volume and every contact stays in the belief and
+is re-applied to each new hypothesis, so successors and refilled particles must agree with the
+whole history. Particles are kept roughly uniform over the consistent set; a particle's weight
+is its contact likelihood (how closely its remembered surface explains each contact).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.stats import qmc
+
+from .config import BeliefConfig
+from .probe_model import ProbeModel, closing_sweeps
+from .se2 import weighted_pose_stats, wrap_angle
+from .types import ContactObservation, Grasp, GraspOutcome, HorizontalProbe, Probe, ProbeOutcome, VerticalProbe
+
+
+@dataclass(frozen=True)
+class Contact:
+    """A contact and the probe that made it (a horizontal one matches boundary points only)."""
+
+    observation: ContactObservation
+    probe: Probe
+
+
+def truncated(probe: Probe, travel: float) -> Probe | None:
+    """The first ``travel`` metres of a probe (None when that is nothing)."""
+    if travel <= 1e-4:
+        return None
+    if isinstance(probe, HorizontalProbe):
+        return replace(probe, length=min(travel, probe.length))
+    return replace(probe, grasp=replace(probe.grasp, z=probe.z_start - min(travel, probe.length)))
+
+
+@dataclass(frozen=True)
+class BeliefSummary:
+    n: int
+    ess: float
+    mean: tuple[float, float, float]
+    std: tuple[float, float, float]
+
+    def to_dict(self) -> dict:
+        return {"n": self.n, "ess": round(self.ess, 2), "mean": [round(v, 5) for v in self.mean],
+                "std": [round(v, 5) for v in self.std]}
+
+
+class Belief:
+    """N weighted pose hypotheses of the object frame, with the evidence that shaped them."""
+
+    def __init__(self, model: ProbeModel, nominal_pose, cfg: BeliefConfig, rng: np.random.Generator,
+                 *, estimate_yaw: bool = True):
+        self.model = model
+        self.nominal = np.asarray(nominal_pose, float)
+        self.cfg = cfg
+        self.rng = rng
+        self.yaw_support = cfg.support_yaw if estimate_yaw else 0.0
+        self.free: list[Probe] = []
+        self.contacts: list[Contact] = []
+        self.occupied: list[tuple[Probe, ...]] = []
+        self.unexplained = 0  # contacts no hypothesis in the support could explain
+        self.poses = np.empty((0, 3))
+        self.weights = np.empty(0)
+
+    # ----- consistency with the stored evidence -------------------------------------------
+    def in_support(self, poses: np.ndarray) -> np.ndarray:
+        d = poses - self.nominal
+        return ((np.abs(d[:, 0]) <= self.cfg.support_xy) & (np.abs(d[:, 1]) <= self.cfg.support_xy)
+                & (np.abs(wrap_angle(d[:, 2])) <= self.yaw_support + 1e-9))
+
+    def _contact_radius(self, obs: ContactObservation) -> float:
+        return obs.radius_xy + self.cfg.eps_c
+
+    def _z_range(self, obs: ContactObservation):
+        if self.cfg.contact_model == "xy":
+            return None
+        return (obs.z_low - self.cfg.tol_z, obs.z_high + self.cfg.tol_z)
+
+    def check(self, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Which poses agree with all evidence, and their contact log-likelihood."""
+        ok = self.in_support(poses)
+        loglik = np.zeros(len(poses))
+        if self.free and ok.any():
+            idx = np.flatnonzero(ok)
+            hit, _ = self.model.hits(poses[idx], self.free, shrink=self.cfg.free_shrink)
+            ok[idx[hit.any(axis=1)]] = False
+        for c in self.contacts:
+            idx = np.flatnonzero(ok)
+            if idx.size == 0:
+                break
+            radius = self._contact_radius(c.observation)
+            r = self.model.match_contact(poses[idx], c.observation.points, radius, self._z_range(c.observation))
+            ok[idx[~np.isfinite(r)]] = False
+            if self.cfg.contact_sigma > 0:
+                loglik[idx] += np.where(np.isfinite(r), -0.5 * (r / self.cfg.contact_sigma) ** 2, 0.0)
+        for probes in self.occupied:
+            idx = np.flatnonzero(ok)
+            if idx.size == 0:
+                break
+            hit, _ = self.model.hits(poses[idx], list(probes), shrink=-self.cfg.free_shrink, dense=True)
+            ok[idx[~hit.any(axis=1)]] = False
+        return ok, loglik
+
+    # ----- proposals -----------------------------------------------------------------------
+    def _uniform(self, n: int) -> np.ndarray:
+        m = max(int(np.ceil(np.log2(max(n, 2)))), 1)
+        u = qmc.Sobol(3, scramble=True, seed=self.rng).random_base2(m)[:n] * 2.0 - 1.0
+        scale = np.array([self.cfg.support_xy, self.cfg.support_xy, self.yaw_support])
+        return self.nominal + u * scale
+
+    def _jittered(self, n: int, sxy: float, syaw: float) -> np.ndarray:
+        w = self.weights / self.weights.sum()
+        parents = self.poses[self.rng.choice(len(self.poses), size=n, p=w)]
+        noise = self.rng.normal(size=(n, 3)) * np.array([sxy, sxy, syaw if self.yaw_support > 0 else 0.0])
+        return parents + noise
+
+    def _successors(self, contact: Contact, n: int) -> np.ndarray:
+        """Eq. (2): poses that put a remembered surface point on the contact."""
+        obs = contact.observation
+        if isinstance(contact.probe, HorizontalProbe):
+            cand, _ = self.model.geometry.outline(contact.probe.z - self.model.table_z + self.model.z_clearance)
+        else:
+            pts = self.model.geometry.points
+            zr = self._z_range(obs)
+            if zr is not None:
+                zw = pts[:, 2] + self.model.table_z
+                pts = pts[(zw >= zr[0]) & (zw <= zr[1])]
+            cand = pts[:, :2]
+        if len(cand) == 0 or n <= 0:
+            return np.empty((0, 3))
+        n_uni = int(round(n * self.cfg.uniform_fraction)) if len(self.poses) else n
+        yaw = self.nominal[2] + self.rng.uniform(-1, 1, n_uni) * self.yaw_support
+        if n - n_uni > 0:
+            w = self.weights / self.weights.sum()
+            pick = self.rng.choice(len(self.poses), size=n - n_uni, p=w)
+            spread = np.radians(2.0) if self.yaw_support > 0 else 0.0
+            yaw = np.concatenate((yaw, self.poses[pick, 2] + self.rng.normal(0, spread, n - n_uni)))
+        p = cand[self.rng.integers(len(cand), size=n)]
+        c = obs.points[self.rng.integers(len(obs.points), size=n), :2]
+        ang = self.rng.uniform(0, 2 * np.pi, n)
+        rad = obs.radius_xy * np.sqrt(self.rng.uniform(0, 1, n))
+        c = c + np.stack((np.cos(ang), np.sin(ang)), 1) * rad[:, None]
+        cs, sn = np.cos(yaw), np.sin(yaw)
+        rp = np.stack((cs * p[:, 0] - sn * p[:, 1], sn * p[:, 0] + cs * p[:, 1]), 1)
+        t = c - rp + self.rng.normal(0, self.cfg.eps_c / 2.0, (n, 2))
+        return np.column_stack((t, yaw))
+
+    def _motion_variants(self, poses: np.ndarray, probe: Probe, obs: ContactObservation) -> np.ndarray:
+        """No-motion is the pose itself; add sliding, lateral translation and pivot interpretations."""
+        if len(poses) == 0:
+            return poses
+        if isinstance(probe, HorizontalProbe):
+            d, nrm = probe.direction, probe.normal
+        else:
+            d, nrm = np.array([1.0, 0.0]), np.array([0.0, 1.0])
+        out = [poses + np.r_[s * self.cfg.slide * d, 0.0] for s in (-1.0, 1.0, 2.0)]
+        out += [poses + np.r_[s * self.cfg.slide * nrm, 0.0] for s in (-1.0, 1.0)]
+        if self.yaw_support > 0:
+            c = obs.points[0, :2]
+            for a in (-self.cfg.pivot, self.cfg.pivot):
+                rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+                t = (poses[:, :2] - c) @ rot.T + c
+                out.append(np.column_stack((t, poses[:, 2] + a)))
+        return np.concatenate(out)
+
+    # ----- set maintenance -----------------------------------------------------------------
+    def _set(self, pool: np.ndarray, loglik: np.ndarray):
+        n = self.cfg.n_particles
+        if len(pool) > n:
+            keep = self.rng.choice(len(pool), size=n, replace=False)
+            pool, loglik = pool[keep], loglik[keep]
+        pool = pool.copy()
+        pool[:, 2] = wrap_angle(pool[:, 2])
+        self.poses = pool
+        self.weights = np.exp(loglik - loglik.max()) if len(pool) else np.empty(0)
+        if len(pool):
+            self.weights /= self.weights.sum()
+
+    def _refill(self):
+        """Top the set back up to N with proposals that agree with all evidence."""
+        n = self.cfg.n_particles
+        levels = [(0.004, np.radians(4.0)), (0.0015, np.radians(1.5))]
+        for r in range(self.cfg.refill_rounds):
+            short = n - len(self.poses)
+            if short <= 0:
+                return
+            m = max(4 * short, 64)
+            props = [self._uniform(int(m * self.cfg.uniform_fraction) + (m if len(self.poses) == 0 else 0))]
+            if len(self.poses):
+                props.append(self._jittered(m, *levels[r % 2]))
+            for c in self.contacts[-2:]:
+                props.append(self._successors(c, m // 2))
+            cand = np.concatenate(props)
+            ok, _ = self.check(cand)
+            cand = cand[ok][:short]
+            pool = np.concatenate((self.poses, cand))
+            _, loglik = self.check(pool)
+            self._set(pool, loglik)
+
+    def _rebuild(self, pool: np.ndarray):
+        ok, loglik = self.check(pool)
+        self._set(pool[ok], loglik[ok])
+        self._refill()
+
+    # ----- updates --------------------------------------------------------------------------
+    def initialise(self, *, free=(), contacts=(), occupied=()):
+        """B_0 from the nominal attempt's evidence: uniform over the support, then filtered."""
+        self.free.extend(free)
+        self.contacts.extend(contacts)
+        self.occupied.extend(occupied)
+        n = self.cfg.n_particles
+        props = [self._uniform(4 * n)]
+        for c in self.contacts:
+            props.append(self._successors(c, self.cfg.successors_per_particle * n))
+        self._rebuild(np.concatenate(props))
+
+    def _hit_evidence(self, probe: Probe, outcome: ProbeOutcome):
+        """A hit says: free space up to the contact, the surface reached right there (first
+        contact), and a remembered point explaining the contact position."""
+        margin = self.cfg.eps_c + self.cfg.free_shrink
+        part = truncated(probe, outcome.travel - self.cfg.eps_c)
+        free = [part] if part is not None else []
+        reach = truncated(probe, outcome.travel + margin)
+        occupied = [(reach,)] if reach is not None else []
+        return free, Contact(outcome.contact, probe), occupied
+
+    def update(self, probe: Probe, outcome: ProbeOutcome):
+        """Apply one probe's hit or miss. Evidence no hypothesis in the support can explain is
+        set aside (counted in ``unexplained``) rather than emptying the belief."""
+        if not outcome.hit:
+            previous = (self.poses, self.weights)
+            self.free.append(probe)
+            self._rebuild(self.poses)
+            if self.empty:
+                self.free.pop()
+                self.unexplained += 1
+                self.poses, self.weights = previous
+            return
+        free, contact, occupied = self._hit_evidence(probe, outcome)
+        n_free, n_occ = len(self.free), len(self.occupied)
+        self.free.extend(free)
+        self.occupied.extend(occupied)
+        self.contacts.append(contact)
+        n = self.cfg.n_particles
+        pool = np.concatenate((self.poses, self._motion_variants(self.poses, probe, outcome.contact),
+                               self._successors(contact, self.cfg.successors_per_particle * n)))
+        ok, loglik = self.check(pool)
+        if not ok.any():
+            # Nothing near the current belief explains the contact: search the whole support.
+            pool = np.concatenate((self._uniform(8 * n),
+                                   self._successors(contact, 4 * self.cfg.successors_per_particle * n)))
+            ok, loglik = self.check(pool)
+        if not ok.any():
+            # Still nothing: keep only the free space the probe swept, and say so.
+            self.contacts.pop()
+            del self.occupied[n_occ:]
+            self.unexplained += 1
+            previous = (self.poses, self.weights)
+            self._rebuild(self.poses)
+            if self.empty:
+                del self.free[n_free:]
+                self.poses, self.weights = previous
+            return
+        self._set(pool[ok], loglik[ok])
+        self._refill()
+
+    def apply_grasp_outcome(self, grasp: Grasp, outcome: GraspOutcome, finger, approach_z: float):
+        """Initialise from the nominal attempt (descent contact, closed on nothing, or dropped)."""
+        descent = VerticalProbe(grasp, approach_z, "nominal-descent")
+        if outcome.descent.hit:
+            free, contact, occupied = self._hit_evidence(descent, outcome.descent)
+            self.initialise(free=free, contacts=[contact], occupied=occupied)
+            return
+        sweeps = closing_sweeps(grasp, finger)
+        if outcome.caught:
+            self.initialise(free=[descent], occupied=[sweeps])
+        else:
+            self.initialise(free=[descent, *sweeps])
+
+    # ----- reading it -------------------------------------------------------------------------
+    @property
+    def empty(self) -> bool:
+        return len(self.poses) == 0
+
+    def summary(self) -> BeliefSummary:
+        if self.empty:
+            nan = float("nan")
+            return BeliefSummary(0, 0.0, (nan, nan, nan), (nan, nan, nan))
+        mean, std = weighted_pose_stats(self.poses, self.weights)
+        ess = float(1.0 / np.sum(self.weights ** 2))
+        return BeliefSummary(len(self.poses), ess, tuple(map(float, mean)), tuple(map(float, std)))

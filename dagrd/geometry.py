@@ -1,0 +1,175 @@
+"""Remembered partial geometry P_O in the object frame, and what the belief updates derive from it.
+
+The camera sees the object once, mostly from above: walls facing away are missing, top rims are
+there. The updates therefore treat the object as a solid column under its remembered surface
+(true for objects resting on a table without overhangs), and compute everything on one height
+map: the footprint outline that a horizontal sweep at a given height meets first, and the top
+height a descending finger meets.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+from scipy import ndimage
+from scipy.cluster.vq import kmeans2
+from scipy.spatial import cKDTree
+
+_EMPTY = -1.0  # below the table: no column
+
+
+def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
+    """Mean point per occupied voxel (keeps the cloud's shape, bounds its size)."""
+    keys = np.floor(points / voxel).astype(np.int64)
+    _, inv, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    out = np.zeros((counts.size, points.shape[1]))
+    np.add.at(out, inv.ravel(), points)
+    return out / counts[:, None]
+
+
+def estimate_normals(points: np.ndarray, k: int = 12) -> np.ndarray:
+    """PCA normals over the k nearest neighbours, oriented as seen from above.
+
+    Near-horizontal surfaces get normals pointing up; walls get normals pointing away from the
+    cloud's vertical axis through its centroid.
+    """
+    k = int(min(k, len(points)))
+    _, idx = cKDTree(points).query(points, k=k)
+    nb = points[idx] - points[idx].mean(axis=1, keepdims=True)
+    _, vecs = np.linalg.eigh(np.einsum("mki,mkj->mij", nb, nb))
+    n = vecs[:, :, 0]
+    up = np.abs(n[:, 2]) > 0.7
+    flip_up = up & (n[:, 2] < 0)
+    out = points[:, :2] - points[:, :2].mean(axis=0)
+    flip_out = ~up & (np.einsum("mi,mi->m", n[:, :2], out) < 0)
+    n[flip_up | flip_out] *= -1.0
+    return n
+
+
+@dataclass
+class HeightMap:
+    """Max remembered height per grid cell in the object frame (-inf where empty)."""
+
+    origin: np.ndarray  # xy of cell (0, 0)'s lower corner
+    cell: float
+    height: np.ndarray  # (nx, ny)
+    patch: np.ndarray  # (nx, ny) patch label of the highest point, -1 where empty
+
+    def lookup(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Heights and patch labels at object-frame points ``(..., 2)``.
+
+        The grid has an empty border, so clipping an index outside it lands on empty cells.
+        """
+        nx, ny = self.height.shape
+        i = np.clip(((xy[..., 0] - self.origin[0]) / self.cell).astype(np.int64), 0, nx - 1)
+        j = np.clip(((xy[..., 1] - self.origin[1]) / self.cell).astype(np.int64), 0, ny - 1)
+        return self.height[i, j], self.patch[i, j]
+
+    def cell_centres(self, mask: np.ndarray) -> np.ndarray:
+        ij = np.argwhere(mask)
+        return self.origin + (ij + 0.5) * self.cell
+
+
+@dataclass
+class RememberedGeometry:
+    """P_O: object-frame points (z = height above the table top), normals and surface patches."""
+
+    points: np.ndarray
+    normals: np.ndarray
+    patch: np.ndarray
+    cell: float = 0.002
+    outline_spacing: float = 0.005
+    _outline_cache: dict = field(default_factory=dict, repr=False)
+
+    @classmethod
+    def from_points(cls, points: np.ndarray, *, voxel: float = 0.004, n_patches: int = 16,
+                    seed: int = 0, cell: float = 0.002) -> "RememberedGeometry":
+        points = np.asarray(points, float)
+        if points.ndim != 2 or points.shape[1] != 3 or len(points) < 8:
+            raise ValueError(f"points: need an (M, 3) cloud with M >= 8, got shape {points.shape}")
+        if not np.isfinite(points).all():
+            raise ValueError("points: the cloud holds NaN or inf values")
+        pts = voxel_downsample(points, voxel)
+        normals = estimate_normals(pts)
+        k = int(max(1, min(n_patches, len(pts) // 8)))
+        feats = np.hstack((pts, 0.02 * normals))
+        _, labels = kmeans2(feats, k, minit="++", seed=seed)
+        return cls(pts, normals, labels.astype(np.int64), cell)
+
+    @property
+    def n_patches(self) -> int:
+        return int(self.patch.max()) + 1
+
+    @cached_property
+    def tree_xy(self) -> cKDTree:
+        return cKDTree(self.points[:, :2])
+
+    @cached_property
+    def radius(self) -> float:
+        """Largest xy distance of a remembered point from the object origin."""
+        return float(np.hypot(self.points[:, 0], self.points[:, 1]).max())
+
+    @cached_property
+    def heightmap(self) -> HeightMap:
+        """Column heights on a grid. A 3x3 grey closing fills the gaps between sparse samples
+        without growing the footprint (free space must not reject a hypothesis for a bulge
+        the object does not have)."""
+        lo = self.points[:, :2].min(axis=0) - 3 * self.cell
+        hi = self.points[:, :2].max(axis=0) + 3 * self.cell
+        shape = tuple(np.ceil((hi - lo) / self.cell).astype(int) + 1)
+        ij = np.floor((self.points[:, :2] - lo) / self.cell).astype(np.int64)
+        flat = np.ravel_multi_index((ij[:, 0], ij[:, 1]), shape)
+        h = np.full(int(np.prod(shape)), _EMPTY)
+        np.maximum.at(h, flat, self.points[:, 2])
+        order = np.lexsort((self.points[:, 2], flat))  # highest point per cell last
+        lab = np.full(h.size, -1, dtype=np.int64)
+        lab[flat[order]] = self.patch[order]
+        h, lab = h.reshape(shape), lab.reshape(shape)
+        closed = ndimage.grey_closing(h, size=3, mode="constant", cval=_EMPTY)
+        closed = np.where(closed > _EMPTY / 2, np.maximum(closed, h), _EMPTY)
+        fill = (lab < 0) & (closed > _EMPTY / 2)
+        if fill.any():  # a filled gap takes the patch of its highest neighbour
+            ii, jj = np.nonzero(fill)
+            best = np.full(ii.size, _EMPTY)
+            blab = np.full(ii.size, -1, dtype=np.int64)
+            for di in (-1, 0, 1):
+                for dj in (-1, 0, 1):
+                    a = np.clip(ii + di, 0, shape[0] - 1)
+                    b = np.clip(jj + dj, 0, shape[1] - 1)
+                    better = h[a, b] > best
+                    best = np.where(better, h[a, b], best)
+                    blab = np.where(better, lab[a, b], blab)
+            lab[ii, jj] = blab
+        return HeightMap(lo, self.cell, np.where(closed > _EMPTY / 2, closed, -np.inf), lab)
+
+    def outline(self, z: float) -> tuple[np.ndarray, np.ndarray]:
+        """Footprint boundary of the columns taller than ``z`` (object frame): points and patches.
+
+        These are the only places a finger sweeping at fingertip height ``z`` from outside can
+        touch first. Edge cells are thinned to about ``outline_spacing`` apart, far closer than
+        a finger is wide, so no sweep can pass between them.
+        """
+        key = round(float(z), 4)
+        if key not in self._outline_cache:
+            hm = self.heightmap
+            occ = hm.height > z
+            edge = occ & ~ndimage.binary_erosion(occ, border_value=0)
+            pts = hm.cell_centres(edge)
+            if len(pts):
+                keys = np.floor(pts / self.outline_spacing).astype(np.int64)
+                _, first = np.unique(keys, axis=0, return_index=True)
+                pts = pts[np.sort(first)]
+            _, lab = hm.lookup(pts)
+            self._outline_cache[key] = (pts, lab)
+        return self._outline_cache[key]
+
+    def patch_summary(self) -> tuple[np.ndarray, np.ndarray]:
+        """Centroid and mean unit normal of each surface patch."""
+        k = self.n_patches
+        cnt = np.bincount(self.patch, minlength=k).astype(float)[:, None]
+        cen = np.stack([np.bincount(self.patch, self.points[:, i], minlength=k) for i in range(3)], 1)
+        nrm = np.stack([np.bincount(self.patch, self.normals[:, i], minlength=k) for i in range(3)], 1)
+        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+        return cen / np.maximum(cnt, 1.0), nrm

@@ -1,0 +1,269 @@
+"""Recovery policies behind one interface: DA-GRD (PI, PS) and the baselines AG, LGWS, LGWS-A.
+
+A policy starts from the nominal attempt's outcome, then alternates ``decide()`` (probe or
+commit) and ``observe()`` (the probe's outcome). It never sees the object's true pose.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.stats import qmc
+
+from .belief import Belief
+from .candidates import horizontal_candidates, scan_height, vertical_candidates
+from .config import PlannerConfig
+from .coverage import GraspChoice, best_grasp
+from .memory import VisualMemory
+from .probe_model import closing_sweeps
+from .scoring import explored_update, score_candidates
+from .se2 import weighted_pose_stats
+from .types import Grasp, GraspOutcome, HorizontalProbe, Probe, ProbeOutcome, VerticalProbe
+
+
+@dataclass
+class Decision:
+    """Either a probe to execute or a grasp to commit to (``probe is None``)."""
+
+    probe: Probe | None = None
+    grasp: Grasp | None = None
+    coverage: float | None = None
+    reason: str = ""
+    info: dict = field(default_factory=dict)
+
+    @property
+    def commits(self) -> bool:
+        return self.probe is None
+
+
+class Policy(ABC):
+    name: str = ""
+    recovers: bool = True  # False: the episode ends with the nominal attempt
+
+    def __init__(self, cfg: PlannerConfig | None = None, rng: np.random.Generator | None = None):
+        self.cfg = cfg or PlannerConfig()
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+        self.memory: VisualMemory | None = None
+        self.probes_done = 0
+
+    def begin(self, memory: VisualMemory, nominal: GraspOutcome) -> None:
+        self.memory = memory
+        self.probes_done = 0
+
+    @abstractmethod
+    def decide(self, force_commit: bool = False) -> Decision:
+        """The next probe, or the grasp to execute (always a grasp when ``force_commit``)."""
+
+    def observe(self, probe: Probe, outcome: ProbeOutcome) -> None:
+        self.probes_done += 1
+
+    def belief_summary(self) -> dict | None:
+        return None
+
+    @property
+    def budget(self) -> int:
+        return self.cfg.probe_budget
+
+
+class StaleGrasp(Policy):
+    """AG: execute the stale visual grasp; no tactile recovery."""
+
+    name = "ag"
+    recovers = False
+
+    def decide(self, force_commit: bool = False) -> Decision:
+        return Decision(grasp=self.memory.stale_grasp, reason="stale grasp")
+
+
+class _SE2Policy(Policy):
+    """Shared by DA-GRD and LGWS-A: the SE(2) belief with DA-GRD's hit model."""
+
+    def begin(self, memory: VisualMemory, nominal: GraspOutcome) -> None:
+        super().begin(memory, nominal)
+        self.belief = Belief(memory.model, memory.nominal_pose, self.cfg.belief, self.rng)
+        self.belief.apply_grasp_outcome(memory.stale_grasp, nominal, memory.finger, memory.approach_z)
+
+    def observe(self, probe: Probe, outcome: ProbeOutcome) -> None:
+        super().observe(probe, outcome)
+        self.belief.update(probe, outcome)
+
+    def belief_summary(self) -> dict | None:
+        return {**self.belief.summary().to_dict(), "unexplained_contacts": self.belief.unexplained}
+
+    def _choice(self) -> GraspChoice:
+        return best_grasp(self.belief.poses, self.belief.weights, self.memory.task_grasp,
+                          self.memory.table_z, self.cfg.coverage)
+
+
+class DAGRD(_SE2Policy):
+    """DA-GRD pose-insensitive (PI): stop once one grasp covers tau_g of the belief."""
+
+    name = "da-grd-pi"
+
+    def begin(self, memory: VisualMemory, nominal: GraspOutcome) -> None:
+        super().begin(memory, nominal)
+        self.explored = np.zeros(memory.geometry.n_patches)
+        self.history: list[Probe] = []
+        self.at_xy = np.array([memory.stale_grasp.x, memory.stale_grasp.y])
+
+    def should_stop(self, choice: GraspChoice) -> bool:
+        return choice.coverage >= self.cfg.coverage.tau_g
+
+    def decide(self, force_commit: bool = False) -> Decision:
+        if self.belief.empty:
+            return Decision(grasp=self.memory.stale_grasp, reason="belief empty: stale grasp")
+        choice = self._choice()
+        info = {"choice": choice.to_dict()}
+        if self.should_stop(choice):
+            return Decision(grasp=choice.grasp, coverage=choice.coverage, reason="stopping rule", info=info)
+        if force_commit or self.probes_done >= self.budget:
+            return Decision(grasp=choice.grasp, coverage=choice.coverage, reason="probe budget", info=info)
+        poses, w = self.belief.poses, self.belief.weights
+        cand = self.cfg.candidates
+        probes: list[Probe] = horizontal_candidates(poses, w, self.memory, self.explored, cand)
+        probes += vertical_candidates(poses, w, self.memory, cand, self.cfg.coverage)
+        if not probes:
+            return Decision(grasp=choice.grasp, coverage=choice.coverage, reason="no feasible probe", info=info)
+        terms = score_candidates(poses, w, self.memory, probes, self.explored, self.history, self.at_xy,
+                                 self.cfg.score, self.cfg.coverage, cand)
+        k = int(np.argmax(terms.total))
+        info.update(score=terms.row(k), candidates=len(probes))
+        return Decision(probe=probes[k], coverage=choice.coverage, reason="best score", info=info)
+
+    def observe(self, probe: Probe, outcome: ProbeOutcome) -> None:
+        super().observe(probe, outcome)
+        self.history.append(probe)
+        if outcome.hit and not self.belief.empty:
+            self.explored = explored_update(self.belief.poses, self.belief.weights, self.memory, probe,
+                                            self.explored)
+        if isinstance(probe, HorizontalProbe):
+            self.at_xy = np.asarray(probe.start) + outcome.travel * probe.direction
+        else:
+            self.at_xy = np.array([probe.grasp.x, probe.grasp.y])
+
+
+class DAGRDPoseSensitive(DAGRD):
+    """DA-GRD pose-sensitive (PS): stop once the pose itself has converged."""
+
+    name = "da-grd-ps"
+
+    def should_stop(self, choice: GraspChoice) -> bool:
+        s = self.belief.summary().std
+        return max(s[0], s[1]) < self.cfg.ps_std_xy and s[2] < self.cfg.ps_std_yaw
+
+
+def lgws_scans(memory: VisualMemory, count: int, support_xy: float) -> list[HorizontalProbe]:
+    """15 parallel scans over the visual workspace, each moving from high to low Y."""
+    r = memory.geometry.radius + support_xy
+    ox, oy = memory.origin_xy
+    half_pad = memory.finger.pad_width / 2.0
+    xs = np.linspace(ox - r + half_pad, ox + r - half_pad, count)
+    y0 = oy + r + memory.finger.thickness + 0.02
+    length = 2 * (r + memory.finger.thickness + 0.02)
+    z = scan_height(memory)
+    return [HorizontalProbe((float(x), float(y0)), -math.pi / 2, float(length), z, f"lgws scan {i + 1}")
+            for i, x in enumerate(xs)]
+
+
+class _FixedScans(Policy):
+    @property
+    def budget(self) -> int:
+        return self.cfg.lgws_scans
+
+    def begin(self, memory: VisualMemory, nominal: GraspOutcome) -> None:
+        super().begin(memory, nominal)
+        self.scans = lgws_scans(memory, self.cfg.lgws_scans, self.cfg.belief.support_xy)
+
+    def decide(self, force_commit: bool = False) -> Decision:
+        if not force_commit and self.probes_done < len(self.scans):
+            return Decision(probe=self.scans[self.probes_done], reason="fixed scan order")
+        return Decision(grasp=self.final_grasp(), reason="all scans done")
+
+    @abstractmethod
+    def final_grasp(self) -> Grasp: ...
+
+
+class LGWS(_FixedScans):
+    """Fixed scans with an XY particle filter; the particle mean shifts the stale grasp."""
+
+    name = "lgws"
+    miss_floor = 0.02  # soft likelihood of a particle a miss contradicts
+    hit_sigma = 0.005
+
+    def begin(self, memory: VisualMemory, nominal: GraspOutcome) -> None:
+        super().begin(memory, nominal)
+        n = self.cfg.belief.n_particles
+        m = int(np.ceil(np.log2(n)))
+        u = qmc.Sobol(2, scramble=True, seed=self.rng).random_base2(m)[:n] * 2 - 1
+        self.xy = memory.origin_xy + u * self.cfg.belief.support_xy
+        self.w = np.full(n, 1.0 / n)
+        g = memory.stale_grasp
+        descent = VerticalProbe(g, memory.approach_z, "nominal-descent")
+        if nominal.descent.hit:
+            hit, top, _ = memory.model.descents(self._poses(), [descent])
+            err = np.where(hit[:, 0], top[:, 0] - (descent.z_start - nominal.descent.travel), np.inf)
+            self._weigh(np.exp(-0.5 * (err / self.hit_sigma) ** 2))
+        else:
+            probes = [descent, *closing_sweeps(g, memory.finger)]
+            hit, _ = memory.model.hits(self._poses(), probes)
+            if nominal.caught:
+                self._weigh(np.where(~hit[:, 0] & hit[:, 1:].any(axis=1), 1.0, self.miss_floor))
+            else:
+                self._weigh(np.where(hit.any(axis=1), self.miss_floor, 1.0))
+
+    def _poses(self) -> np.ndarray:
+        return np.column_stack((self.xy, np.zeros(len(self.xy))))
+
+    def _weigh(self, lik: np.ndarray):
+        w = self.w * np.maximum(lik, 1e-12)
+        self.w = w / w.sum()
+        if 1.0 / np.sum(self.w ** 2) < len(self.w) / 2:
+            idx = self.rng.choice(len(self.w), size=len(self.w), p=self.w)
+            self.xy = self.xy[idx] + self.rng.normal(0, 0.002, (len(idx), 2))
+            self.w = np.full(len(idx), 1.0 / len(idx))
+
+    def observe(self, probe: Probe, outcome: ProbeOutcome) -> None:
+        super().observe(probe, outcome)
+        hit, travel, _ = self.memory.model.sweeps(self._poses(), [probe])
+        if outcome.hit:
+            err = np.where(hit[:, 0], travel[:, 0] - outcome.travel, np.inf)
+            self._weigh(np.exp(-0.5 * (err / self.hit_sigma) ** 2) + 1e-3)
+        else:
+            self._weigh(np.where(hit[:, 0], self.miss_floor, 1.0))
+
+    def final_grasp(self) -> Grasp:
+        dx, dy = self.w @ self.xy - np.asarray(self.memory.origin_xy)
+        g = self.memory.stale_grasp
+        return Grasp(g.x + float(dx), g.y + float(dy), g.z, g.yaw, g.width)
+
+    def belief_summary(self) -> dict | None:
+        m = self.w @ self.xy
+        s = np.sqrt(self.w @ (self.xy - m) ** 2)
+        return {"n": len(self.w), "ess": round(float(1 / np.sum(self.w ** 2)), 2),
+                "mean": [round(float(v), 5) for v in (*m, 0.0)],
+                "std": [round(float(v), 5) for v in (*s, 0.0)]}
+
+
+class LGWSAdapted(_FixedScans, _SE2Policy):
+    """LGWS-A: the same fixed scans, DA-GRD's SE(2) belief, grasp from the estimated pose."""
+
+    name = "lgws-a"
+
+    def final_grasp(self) -> Grasp:
+        if self.belief.empty:
+            return self.memory.stale_grasp
+        mean, _ = weighted_pose_stats(self.belief.poses, self.belief.weights)
+        return self.memory.task_grasp.in_world(mean, self.memory.table_z)
+
+
+POLICIES: dict[str, type[Policy]] = {p.name: p for p in (StaleGrasp, LGWS, LGWSAdapted, DAGRD, DAGRDPoseSensitive)}
+
+
+def make_policy(name: str, cfg: PlannerConfig | None = None, rng: np.random.Generator | None = None) -> Policy:
+    try:
+        return POLICIES[name](cfg, rng)
+    except KeyError:
+        raise ValueError(f"method: unknown method {name!r}; choose one of {', '.join(POLICIES)}") from None

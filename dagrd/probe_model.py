@@ -1,0 +1,172 @@
+"""What each pose hypothesis predicts a probe would sense, for many hypotheses and probes at once.
+
+The same predictions serve the miss update (reject what a miss contradicts), the stored free
+space, and the miss-exclusion mass of the probe score, so the score measures exactly what an
+update would remove.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+
+import numpy as np
+
+from .geometry import RememberedGeometry
+from .se2 import to_object_frame
+from .types import FingerGeometry, Grasp, HorizontalProbe, VerticalProbe
+
+_CHUNK = 2048  # hypothesis x probe pairs per block; bounds memory at large N
+
+
+def finger_centres(grasp: Grasp, opening: float, finger: FingerGeometry) -> np.ndarray:
+    """World xy of the two finger centres of an open grasp, ``(2, 2)``."""
+    u = np.array([np.cos(grasp.yaw), np.sin(grasp.yaw)])
+    off = (opening / 2.0 + finger.thickness / 2.0) * u
+    c = np.array([grasp.x, grasp.y])
+    return np.stack((c + off, c - off))
+
+
+def closing_sweeps(grasp: Grasp, finger: FingerGeometry) -> tuple[HorizontalProbe, HorizontalProbe]:
+    """The two fingers closing from the grasp's opening to the centre, as horizontal sweeps."""
+    a, b = finger_centres(grasp, grasp.width, finger)
+    half = grasp.width / 2.0
+    return (
+        HorizontalProbe((float(a[0]), float(a[1])), grasp.yaw + np.pi, half, grasp.z, "close-a"),
+        HorizontalProbe((float(b[0]), float(b[1])), grasp.yaw, half, grasp.z, "close-b"),
+    )
+
+
+def footprint_samples(grasp: Grasp, finger: FingerGeometry, shrink: float = 0.0,
+                      n_u: int = 2, n_v: int = 4) -> np.ndarray:
+    """World xy sample points covering both fingertip footprints (less ``shrink``).
+
+    The default 2 x 4 grid per finger leaves at most 9 mm between samples across the pad: no
+    object feature the planner cares about is that narrow. An exact oracle asks for more.
+    """
+    u = np.array([np.cos(grasp.yaw), np.sin(grasp.yaw)])
+    v = np.array([-u[1], u[0]])
+    au = np.linspace(-0.5, 0.5, n_u) * max(finger.thickness - 2 * shrink, 0.0)
+    av = np.linspace(-0.5, 0.5, n_v) * max(finger.pad_width - 2 * shrink, 0.0)
+    grid = (au[:, None, None] * u + av[None, :, None] * v).reshape(-1, 2)
+    return (finger_centres(grasp, grasp.width, finger)[:, None, :] + grid[None]).reshape(-1, 2)
+
+
+@dataclass
+class ProbeModel:
+    geometry: RememberedGeometry
+    table_z: float
+    finger: FingerGeometry = FingerGeometry()
+    z_clearance: float = 0.002  # a column must rise this far above the fingertip to be touched
+
+    def sweeps(self, poses: np.ndarray, probes: list[HorizontalProbe], shrink: float = 0.0):
+        """Predicted first contact of each horizontal probe under each pose.
+
+        Returns ``hit (N, Q)``, ``travel (N, Q)`` (inf where no contact) and the touched
+        ``patch (N, Q)`` (-1 where none). ``shrink`` narrows the finger and shortens the
+        sweep, so free-space tests tolerate small geometric error.
+        """
+        n, q = len(poses), len(probes)
+        hit = np.zeros((n, q), bool)
+        travel = np.full((n, q), np.inf)
+        patch = np.full((n, q), -1, np.int64)
+        by_z: dict[float, list[int]] = {}
+        for k, p in enumerate(probes):
+            by_z.setdefault(round(p.z, 5), []).append(k)
+        hw = self.finger.pad_width / 2.0 - shrink
+        ht = self.finger.thickness / 2.0
+        for z, ks in by_z.items():
+            pts, lab = self.geometry.outline(z - self.table_z + self.z_clearance)
+            if len(pts) == 0:
+                continue
+            pts_t = np.ascontiguousarray(pts.T, dtype=np.float32)
+            d = np.array([probes[k].direction for k in ks])  # (q, 2)
+            nrm = np.array([probes[k].normal for k in ks])
+            s = np.array([probes[k].start for k in ks])
+            length = np.array([probes[k].length for k in ks]) - shrink
+            axes = np.stack((d, nrm), 1)  # (q, 2 axes, 2)
+            step = max(1, _CHUNK // len(ks))
+            for i0 in range(0, n, step):
+                pz = poses[i0:i0 + step]
+                m = len(pz)
+                c, si = np.cos(pz[:, 2]), np.sin(pz[:, 2])
+                # Probe axes in each hypothesis's object frame, (m, q, 2 axes, 2).
+                ax_o = np.stack((c[:, None, None] * axes[None, ..., 0] + si[:, None, None] * axes[None, ..., 1],
+                                 -si[:, None, None] * axes[None, ..., 0] + c[:, None, None] * axes[None, ..., 1]), -1)
+                # Pose origin in probe coordinates (along, lateral), (m, q, 2).
+                off = np.einsum("mqk,qak->mqa", pz[:, None, :2] - s[None], axes).astype(np.float32)
+                proj = (ax_o.reshape(-1, 2).astype(np.float32) @ pts_t).reshape(m, len(ks), 2, -1)
+                proj += off[..., None]
+                a, lat = proj[:, :, 0], proj[:, :, 1]
+                away = np.abs(lat) > hw
+                away |= a < -ht
+                np.copyto(a, np.float32(np.inf), where=away)
+                j = np.argmin(a, axis=-1)
+                first = np.take_along_axis(a, j[..., None], -1)[..., 0].astype(float)
+                tr = np.maximum(first - ht, 0.0)
+                h = tr <= length[None, :]
+                hit[i0:i0 + m, ks] = h
+                travel[i0:i0 + m, ks] = np.where(h, tr, np.inf)
+                patch[i0:i0 + m, ks] = np.where(h, lab[j], -1)
+        return hit, travel, patch
+
+    def descents(self, poses: np.ndarray, probes: list[VerticalProbe], shrink: float = 0.0,
+                 dense: bool = False):
+        """Predicted first contact of each vertical probe: ``hit``, world ``top`` height, ``patch``.
+
+        ``dense`` samples the footprints every ~5 mm instead of ~9 mm, for tests that must not
+        miss a sliver of the object under a fingertip edge.
+        """
+        n, q = len(poses), len(probes)
+        grid = (4, 8) if dense else (2, 4)
+        samples = np.concatenate([footprint_samples(p.grasp, self.finger, shrink, *grid) for p in probes])
+        ns = len(samples) // max(q, 1)
+        zg = np.array([p.grasp.z for p in probes]) - self.table_z
+        hm = self.geometry.heightmap
+        top = np.empty((n, q))
+        patch = np.empty((n, q), np.int64)
+        step = max(1, _CHUNK // max(q, 1))
+        for i0 in range(0, n, step):
+            obj = to_object_frame(poses[i0:i0 + step], samples)
+            h, lab = hm.lookup(obj)
+            h = h.reshape(len(obj), q, ns)
+            j = np.argmax(h, axis=-1)
+            top[i0:i0 + step] = np.take_along_axis(h, j[..., None], -1)[..., 0]
+            patch[i0:i0 + step] = np.take_along_axis(lab.reshape(len(obj), q, ns), j[..., None], -1)[..., 0]
+        hit = top > zg[None, :] + self.z_clearance + shrink
+        return hit, np.where(hit, top + self.table_z, -np.inf), np.where(hit, patch, -1)
+
+    def hits(self, poses: np.ndarray, probes: list, shrink: float = 0.0,
+             dense: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Predicted hit and touched patch for a mixed list of probes, ``(N, Q)`` each.
+
+        A positive ``shrink`` makes the fingers smaller (free-space tests that may only reject
+        what surely intersects); a negative one larger (tests that something is surely there).
+        """
+        hit = np.zeros((len(poses), len(probes)), bool)
+        patch = np.full((len(poses), len(probes)), -1, np.int64)
+        for cls, fn in ((HorizontalProbe, self.sweeps), (VerticalProbe, partial(self.descents, dense=dense))):
+            ks = [k for k, p in enumerate(probes) if isinstance(p, cls)]
+            if ks:
+                h, _, lab = fn(poses, [probes[k] for k in ks], shrink)
+                hit[:, ks] = h
+                patch[:, ks] = lab
+        return hit, patch
+
+    def match_contact(self, poses: np.ndarray, points: np.ndarray, radius: float,
+                      z_range: tuple[float, float] | None) -> np.ndarray:
+        """xy residual from each pose's nearest explaining remembered point to a contact.
+
+        ``points`` are the candidate contact points (world, ``(K, 3)``); the residual is the
+        smallest over candidates. Points outside ``z_range`` (world heights) cannot explain
+        it. Returns ``(N,)`` with inf where nothing lies within ``radius``.
+        """
+        obj = to_object_frame(poses, points[:, :2]).reshape(-1, 2)
+        k = int(min(16, len(self.geometry.points)))
+        dist, idx = self.geometry.tree_xy.query(obj, k=k, distance_upper_bound=radius)
+        dist = dist.reshape(len(obj), k)
+        idx = idx.reshape(len(obj), k)
+        if z_range is not None:
+            z = np.append(self.geometry.points[:, 2] + self.table_z, np.nan)[idx]
+            dist = np.where((z >= z_range[0]) & (z <= z_range[1]), dist, np.inf)
+        return dist.min(axis=1).reshape(len(poses), len(points)).min(axis=1)

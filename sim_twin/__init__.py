@@ -1,0 +1,1 @@
+"""The MuJoCo digital twin, implementing the same device interfaces as ``drivers``."""

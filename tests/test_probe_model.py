@@ -1,0 +1,97 @@
+import math
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from dagrd.probe_model import closing_sweeps
+from dagrd.shapes import SHAPES
+from dagrd.types import Grasp, HorizontalProbe, VerticalProbe
+
+from conftest import memory_for, oracle_for
+
+names = st.sampled_from(sorted(SHAPES))
+
+
+def sweep_through(memory, heading, offset, z=None):
+    """A sweep across the nominal object along ``heading`` at lateral ``offset``."""
+    d = np.array([math.cos(heading), math.sin(heading)])
+    n = np.array([-d[1], d[0]])
+    c = memory.nominal_pose[:2]
+    start = c - 0.25 * d + offset * n
+    z = memory.table_z + 0.01 if z is None else z
+    return HorizontalProbe((float(start[0]), float(start[1])), heading, 0.5, z)
+
+
+@settings(max_examples=60, deadline=None)
+@given(names, st.floats(0, 2 * math.pi), st.floats(-0.05, 0.05), st.floats(-0.05, 0.05),
+       st.floats(-0.8, 0.8))
+def test_predicted_first_contact_matches_the_true_shape(name, heading, offset, dx, dyaw):
+    """The remembered (partial, noisy) geometry predicts the same first contact as the truth."""
+    m = memory_for(name)
+    pose = m.nominal_pose + np.array([dx, 0.0, dyaw])
+    probe = sweep_through(m, heading, offset)
+    truth = oracle_for(name, pose).execute_probe(probe)
+    hit, travel, _ = m.model.sweeps(pose[None], [probe])
+    if truth.hit:
+        # Grazing the edge the two may differ; a finger 4 mm wider must then still touch.
+        assert hit[0, 0] or m.model.sweeps(pose[None], [probe], shrink=-0.004)[0][0, 0]
+        if hit[0, 0]:
+            assert abs(travel[0, 0] - truth.travel) < 0.006
+    else:
+        assert not m.model.sweeps(pose[None], [probe], shrink=0.003)[0][0, 0]
+
+
+@settings(max_examples=40, deadline=None)
+@given(names, st.floats(0, 2 * math.pi), st.floats(-0.8, 0.8))
+def test_sweep_far_from_the_object_misses(name, heading, dyaw):
+    m = memory_for(name)
+    pose = m.nominal_pose + np.array([0, 0, dyaw])
+    probe = sweep_through(m, heading, m.geometry.radius + 0.03)
+    hit, travel, patch = m.model.sweeps(pose[None], [probe])
+    assert not hit[0, 0] and np.isinf(travel[0, 0]) and patch[0, 0] == -1
+
+
+def test_batched_predictions_equal_one_pose_at_a_time():
+    m = memory_for("hammer-t")
+    rng = np.random.default_rng(3)
+    poses = m.nominal_pose + rng.uniform(-1, 1, (5000, 3)) * [0.05, 0.05, 0.8]
+    probes = [sweep_through(m, h, o) for h in (0.0, 1.0, 2.5) for o in (-0.02, 0.0, 0.03)]
+    hit, travel, patch = m.model.sweeps(poses, probes)
+    for i in rng.choice(len(poses), 25, replace=False):
+        h1, t1, p1 = m.model.sweeps(poses[i:i + 1], probes)
+        assert np.array_equal(h1[0], hit[i]) and np.array_equal(p1[0], patch[i])
+        assert np.allclose(t1[0], travel[i])
+
+
+def test_descent_above_the_object_hits_its_top():
+    m = memory_for("box")
+    g = Grasp(m.origin_xy[0], m.origin_xy[1], m.table_z + 0.015, 0.0, 0.02)  # fingers on the top face
+    hit, top, _ = m.model.descents(m.nominal_pose[None], [VerticalProbe(g, g.z + 0.1)])
+    assert hit[0, 0] and abs(top[0, 0] - (m.table_z + 0.04)) < 0.003
+    wide = Grasp(g.x, g.y, g.z, math.pi / 2, 0.09)  # the task grasp straddles the box
+    hit, _, _ = m.model.descents(m.nominal_pose[None], [VerticalProbe(wide, g.z + 0.1)])
+    assert not hit[0, 0]
+
+
+def test_closing_sweeps_meet_in_the_middle():
+    m = memory_for("box")
+    g = m.stale_grasp
+    a, b = closing_sweeps(g, m.finger)
+    assert math.isclose(a.length, g.width / 2) and math.isclose(b.length, g.width / 2)
+    assert np.allclose(a.end + m.finger.thickness / 2 * a.direction, [g.x, g.y])
+    hit, _ = m.model.hits(m.nominal_pose[None], [a, b])
+    assert hit.all()  # the box is between the fingers at the nominal pose
+
+
+def test_contact_residual_is_small_on_the_surface_and_inf_far_away():
+    m = memory_for("torus")
+    pose = m.nominal_pose[None]
+    on_rim = np.array([[m.origin_xy[0] + 0.06, m.origin_xy[1], 0.015]])
+    far = np.array([[m.origin_xy[0] + 0.2, m.origin_xy[1], 0.015]])
+    assert m.model.match_contact(pose, on_rim, 0.006, None)[0] < 0.004
+    assert np.isinf(m.model.match_contact(pose, far, 0.006, None)[0])
+    # In xyz, a contact above the ring's top (30 mm) cannot be explained.
+    high = on_rim.copy()
+    high[0, 2] = 0.08
+    assert np.isinf(m.model.match_contact(pose, high, 0.006, (0.074, 0.086))[0])

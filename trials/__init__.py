@@ -1,0 +1,1 @@
+"""Trial protocols on the device interfaces, episode logs, reports and the ``dagrd`` CLI."""

@@ -1,0 +1,77 @@
+"""The ``dagrd`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+from dagrd.config import CONTACT_MODELS, PlannerConfig
+from dagrd.oracle import CONTACT_REPORTS
+from dagrd.policies import POLICIES
+from dagrd.shapes import SHAPES
+
+
+def _demo(args) -> int:
+    from .demo import run_demo
+
+    cfg = PlannerConfig().with_overrides(belief={"contact_model": args.contact_model})
+    print(f"geometric demo: shape={args.shape} method={args.method} episodes={args.episodes} "
+          f"seed={args.seed} contacts={args.contact_report} contact_model={args.contact_model}")
+    lifts = tasks = 0
+    probes_on_lift = []
+    for ep in run_demo(args.shape, args.method, args.episodes, args.seed,
+                       contact_report=args.contact_report, cfg=cfg):
+        r, ev, p = ep.result, ep.evaluation, ep.perturbation
+        lifts += r.lifted
+        tasks += ev["task_success"]
+        if r.lifted:
+            probes_on_lift.append(r.probes)
+        if args.json:
+            print(json.dumps({"episode": ep.episode, "perturbation": p.tolist(), **r.to_dict(), **ev}))
+            continue
+        seq = " ".join(("H" if s.outcome.get("hit") else "m") for s in r.steps if s.kind == "probe")
+        cov = r.steps[-1].coverage
+        print(f"  ep {ep.episode:2d}  dx {p[0] * 1000:+6.1f} mm  dy {p[1] * 1000:+6.1f} mm  "
+              f"dyaw {math.degrees(p[2]):+6.1f} deg | probes {r.probes:2d} [{seq:<s}] "
+              f"coverage {'-' if cov is None else f'{cov:.2f}'} | "
+              f"{'LIFT' if r.lifted else 'fail'} {'TASK' if ev['task_success'] else ''}"
+              f" (grasp error {ev['pos_err'] * 1000:.1f} mm, {math.degrees(ev['yaw_err']):.1f} deg)")
+    n = args.episodes
+    mean_p = sum(probes_on_lift) / len(probes_on_lift) if probes_on_lift else float("nan")
+    print(f"summary: lift {lifts}/{n} ({100 * lifts / n:.0f}%), task {tasks}/{n} ({100 * tasks / n:.0f}%), "
+          f"mean probes over lifts {mean_p:.2f}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="dagrd", description="DA-GRD lab stack: tactile grasp recovery.")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+    demo = sub.add_parser("demo", help="run the recovery loop on a synthetic shape (geometric oracle, no physics)")
+    demo.add_argument("--shape", default="hammer-t", choices=sorted(SHAPES))
+    demo.add_argument("--method", default="da-grd-pi", choices=list(POLICIES))
+    demo.add_argument("--episodes", type=int, default=5)
+    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--contact-report", default="exact", choices=CONTACT_REPORTS,
+                      help="what the oracle's sensor reports: the exact contact point or only the pad centre")
+    demo.add_argument("--contact-model", default=PlannerConfig().belief.contact_model, choices=CONTACT_MODELS,
+                      help="how the belief matches contacts: projected to xy (paper) or with heights")
+    demo.add_argument("--json", action="store_true", help="one JSON object per episode instead of a table")
+    demo.set_defaults(func=_demo)
+    return ap
+
+
+def main(argv=None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    if not getattr(args, "func", None):
+        ap.print_help()
+        return 2
+    if getattr(args, "episodes", 1) < 1:
+        ap.error("--episodes: must be at least 1")
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
