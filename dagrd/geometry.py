@@ -158,6 +158,9 @@ class RememberedGeometry:
             edge = occ & ~ndimage.binary_erosion(occ, border_value=0)
             pts = hm.cell_centres(edge)
             if len(pts):
+                # One cell per thinning voxel: the one farthest out, so convex corners (the
+                # places sweeps touch first) survive.
+                pts = pts[np.argsort(-np.hypot(pts[:, 0], pts[:, 1]), kind="stable")]
                 keys = np.floor(pts / self.outline_spacing).astype(np.int64)
                 _, first = np.unique(keys, axis=0, return_index=True)
                 pts = pts[np.sort(first)]

@@ -54,7 +54,8 @@ class GeometricOracle:
         c, s = math.cos(self.pose[0, 2]), math.sin(self.pose[0, 2])
         p = pts[idx[0, 0]]
         pw = np.array([c * p[0] - s * p[1], s * p[0] + c * p[1]]) + self.pose[0, :2]
-        col = float(self._column_height(pw[None])[0])
+        # The outline point sits on the boundary: read its column just inside.
+        col = float(self._column_height((pw + 5e-4 * probe.direction)[None])[0])
         if self.report == "exact":
             zc = min(probe.z + self.finger.pad_height / 2, col)
             obs = ContactObservation(np.array([[pw[0], pw[1], zc]]), 0.0, zc, math.inf)

@@ -4,6 +4,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from dagrd.config import BeliefConfig
 from dagrd.probe_model import closing_sweeps
 from dagrd.shapes import SHAPES
 from dagrd.types import Grasp, HorizontalProbe, VerticalProbe
@@ -11,6 +12,7 @@ from dagrd.types import Grasp, HorizontalProbe, VerticalProbe
 from conftest import memory_for, oracle_for
 
 names = st.sampled_from(sorted(SHAPES))
+CFG = BeliefConfig()
 
 
 def sweep_through(memory, heading, offset, z=None):
@@ -36,8 +38,8 @@ def test_predicted_first_contact_matches_the_true_shape(name, heading, offset, d
     if truth.hit:
         # Grazing the edge the two may differ; a finger 4 mm wider must then still touch.
         assert hit[0, 0] or m.model.sweeps(pose[None], [probe], shrink=-0.004)[0][0, 0]
-        if hit[0, 0]:
-            assert abs(travel[0, 0] - truth.travel) < 0.006
+        if hit[0, 0]:  # within the tolerance the belief's hit update allows
+            assert abs(travel[0, 0] - truth.travel) < CFG.eps_c + CFG.free_shrink
     else:
         assert not m.model.sweeps(pose[None], [probe], shrink=0.003)[0][0, 0]
 

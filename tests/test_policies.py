@@ -1,0 +1,93 @@
+import math
+
+import numpy as np
+import pytest
+
+from dagrd.config import PlannerConfig
+from dagrd.policies import POLICIES, make_policy
+from dagrd.recovery import run_recovery
+from trials.demo import sample_perturbation
+
+from conftest import memory_for, oracle_for
+
+CFG = PlannerConfig()
+
+
+def episodes(shape, method, n, cfg=CFG, report="exact"):
+    m = memory_for(shape)
+    for ep in range(n):
+        truth = m.nominal_pose + sample_perturbation(0, ep)
+        oracle = oracle_for(shape, truth, report)
+        res = run_recovery(make_policy(method, cfg, np.random.default_rng(ep)), oracle, m)
+        yield res, oracle.evaluate(res.final_grasp, res.lifted)
+
+
+@pytest.mark.parametrize("shape", ["box", "l-shape", "hammer-t"])
+def test_pi_reaches_coverage_and_lifts_within_the_budget(shape):
+    recovered = reached = lifted = task = 0
+    for res, ev in episodes(shape, "da-grd-pi", 12):
+        lifted += res.lifted
+        if res.probes == 0 and res.steps[-1].kind == "nominal":
+            continue  # the stale grasp held: nothing to recover
+        recovered += 1
+        task += ev["task_success"]
+        assert res.probes <= CFG.probe_budget
+        reached += res.steps[-1].coverage >= CFG.coverage.tau_g
+    assert recovered >= 6
+    assert reached >= 0.8 * recovered
+    assert lifted >= 11 and task >= 0.5 * recovered
+
+
+def test_ps_commits_only_on_a_converged_belief_or_the_budget():
+    for res, _ in episodes("hammer-t", "da-grd-ps", 6):
+        last = res.steps[-1]
+        if last.kind != "grasp":
+            continue
+        if last.reason == "stopping rule":
+            sx, sy, syaw = last.belief["std"]
+            assert max(sx, sy) < CFG.ps_std_xy and syaw < CFG.ps_std_yaw
+        else:
+            assert res.probes == CFG.probe_budget or last.reason != "best score"
+
+
+def test_baselines_probe_as_specified():
+    for res, _ in episodes("box", "ag", 5):
+        assert res.probes == 0 and len(res.steps) == 1
+    for method in ("lgws", "lgws-a"):
+        for res, _ in episodes("box", method, 4):
+            if res.steps[-1].kind == "nominal":
+                continue
+            probes = [s for s in res.steps if s.kind == "probe"]
+            assert len(probes) == CFG.lgws_scans == res.probes
+            headings = {s.action["heading"] for s in probes}
+            assert headings == {-math.pi / 2}  # high to low Y
+            xs = [s.action["start"][0] for s in probes]
+            assert xs == sorted(xs) and len(set(np.round(np.diff(xs), 9))) == 1
+
+
+def test_lgws_a_beats_lgws_and_pi_beats_ag_on_the_hammer():
+    rate = {m: np.mean([r.lifted for r, _ in episodes("hammer-t", m, 10)]) for m in ("ag", "lgws", "lgws-a")}
+    assert rate["ag"] < rate["lgws-a"] and rate["lgws"] < rate["lgws-a"]
+
+
+def test_every_step_records_what_a_log_needs():
+    res, _ = next(episodes("l-shape", "da-grd-pi", 1))
+    d = res.to_dict()
+    assert d["method"] == "da-grd-pi" and "executed_grasp" in d
+    for s in d["steps"][1:]:
+        assert {"index", "kind", "action", "outcome", "belief", "coverage"} <= set(s)
+        assert s["belief"]["n"] == CFG.belief.n_particles
+    probe_steps = [s for s in d["steps"] if s["kind"] == "probe"]
+    for s in probe_steps:
+        assert "score" in s["info"] and "choice" in s["info"]
+
+
+def test_unknown_method_is_a_clear_error():
+    with pytest.raises(ValueError, match="unknown method 'pi'.*da-grd-pi"):
+        make_policy("pi")
+    assert set(POLICIES) == {"ag", "lgws", "lgws-a", "da-grd-pi", "da-grd-ps"}
+
+
+def test_pad_centre_contacts_still_recover_the_task_grasp():
+    lifted = [r.lifted for r, _ in episodes("box", "da-grd-pi", 8, report="pad")]
+    assert sum(lifted) >= 7
