@@ -95,7 +95,10 @@ class Belief:
             r = self.model.match_contact(poses[idx], c.observation.points, radius, self._z_range(c.observation))
             ok[idx[~np.isfinite(r)]] = False
             if self.cfg.contact_sigma > 0:
-                loglik[idx] += np.where(np.isfinite(r), -0.5 * (r / self.cfg.contact_sigma) ** 2, 0.0)
+                # Flat across the sensor's own uncertainty (a pad-centre report could be anywhere
+                # on the pad), Gaussian beyond it.
+                excess = np.maximum(r - c.observation.radius_xy, 0.0)
+                loglik[idx] += np.where(np.isfinite(r), -0.5 * (excess / self.cfg.contact_sigma) ** 2, 0.0)
         for probes in self.occupied:
             idx = np.flatnonzero(ok)
             if idx.size == 0:

@@ -21,12 +21,16 @@ _EMPTY = -1.0  # below the table: no column
 
 
 def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
-    """Mean point per occupied voxel (keeps the cloud's shape, bounds its size)."""
-    keys = np.floor(points / voxel).astype(np.int64)
-    _, inv, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
-    out = np.zeros((counts.size, points.shape[1]))
-    np.add.at(out, inv.ravel(), points)
-    return out / counts[:, None]
+    """One point per occupied voxel: the one farthest from the cloud's vertical axis.
+
+    A voxel mean would pull every rim up to half a voxel inwards, and a sweep meeting that
+    rim at a shallow angle would see the error amplified several times along its path.
+    """
+    radial = np.hypot(*(points[:, :2] - points[:, :2].mean(axis=0)).T)
+    order = np.argsort(-radial, kind="stable")
+    keys = np.floor(points[order] / voxel).astype(np.int64)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    return points[order[np.sort(first)]]
 
 
 def estimate_normals(points: np.ndarray, k: int = 12) -> np.ndarray:
@@ -113,8 +117,8 @@ class RememberedGeometry:
 
     @cached_property
     def heightmap(self) -> HeightMap:
-        """Column heights on a grid. A 3x3 grey closing fills the gaps between sparse samples
-        without growing the footprint (free space must not reject a hypothesis for a bulge
+        """Column heights on a grid. A 5x5 grey closing fills gaps between sparse samples (up
+        to 8 mm) without growing the footprint (free space must not reject a hypothesis for a bulge
         the object does not have)."""
         lo = self.points[:, :2].min(axis=0) - 3 * self.cell
         hi = self.points[:, :2].max(axis=0) + 3 * self.cell
@@ -127,15 +131,15 @@ class RememberedGeometry:
         lab = np.full(h.size, -1, dtype=np.int64)
         lab[flat[order]] = self.patch[order]
         h, lab = h.reshape(shape), lab.reshape(shape)
-        closed = ndimage.grey_closing(h, size=3, mode="constant", cval=_EMPTY)
+        closed = ndimage.grey_closing(h, size=5, mode="constant", cval=_EMPTY)
         closed = np.where(closed > _EMPTY / 2, np.maximum(closed, h), _EMPTY)
         fill = (lab < 0) & (closed > _EMPTY / 2)
         if fill.any():  # a filled gap takes the patch of its highest neighbour
             ii, jj = np.nonzero(fill)
             best = np.full(ii.size, _EMPTY)
             blab = np.full(ii.size, -1, dtype=np.int64)
-            for di in (-1, 0, 1):
-                for dj in (-1, 0, 1):
+            for di in range(-2, 3):
+                for dj in range(-2, 3):
                     a = np.clip(ii + di, 0, shape[0] - 1)
                     b = np.clip(jj + dj, 0, shape[1] - 1)
                     better = h[a, b] > best

@@ -124,6 +124,9 @@ class Shape:
         h = self.height_at(grid)
         tops = np.column_stack((grid[np.isfinite(h)], h[np.isfinite(h)]))
         walls = []
+        for p in self.prims:  # the top rims are seen from above, hidden walls or not
+            rim, _ = self._union_edges(p.h - 1e-6, step)
+            walls.append(np.column_stack((rim, np.full(len(rim), p.h))))
         for z in np.arange(step, max(p.h for p in self.prims), step):
             pp, nn = self._union_edges(z, step)
             seen = np.zeros(len(pp), bool)
