@@ -170,10 +170,28 @@ class Belief:
         return np.concatenate(out)
 
     # ----- set maintenance -----------------------------------------------------------------
+    def _thin(self, pool: np.ndarray, n: int) -> np.ndarray:
+        """Pick n of the pool spread evenly over the space it covers (one per 2 mm / 2 deg
+        cell first), so the set stays close to uniform over the consistent poses however
+        unevenly the proposals fell: a mode that drew few proposals keeps its share."""
+        keys = np.floor(pool / np.array([0.002, 0.002, np.radians(2.0)])).astype(np.int64)
+        _, inv = np.unique(keys, axis=0, return_inverse=True)
+        inv = inv.ravel()
+        order = self.rng.permutation(len(pool))
+        # Rank of each proposal inside its cell, in random order: rank 0 first, then 1, ...
+        sorted_cells = inv[order]
+        by_cell = np.argsort(sorted_cells, kind="stable")
+        first_of_cell = np.r_[0, np.flatnonzero(np.diff(sorted_cells[by_cell])) + 1]
+        counts = np.diff(np.r_[first_of_cell, len(pool)])
+        rank = np.empty(len(pool), np.int64)
+        rank[by_cell] = np.arange(len(pool)) - np.repeat(first_of_cell, counts)
+        pick = order[np.lexsort((self.rng.random(len(pool)), rank))[:n]]
+        return pick
+
     def _set(self, pool: np.ndarray, loglik: np.ndarray):
         n = self.cfg.n_particles
         if len(pool) > n:
-            keep = self.rng.choice(len(pool), size=n, replace=False)
+            keep = self._thin(pool, n)
             pool, loglik = pool[keep], loglik[keep]
         pool = pool.copy()
         pool[:, 2] = wrap_angle(pool[:, 2])

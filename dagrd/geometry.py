@@ -21,16 +21,12 @@ _EMPTY = -1.0  # below the table: no column
 
 
 def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
-    """One point per occupied voxel: the one farthest from the cloud's vertical axis.
-
-    A voxel mean would pull every rim up to half a voxel inwards, and a sweep meeting that
-    rim at a shallow angle would see the error amplified several times along its path.
-    """
-    radial = np.hypot(*(points[:, :2] - points[:, :2].mean(axis=0)).T)
-    order = np.argsort(-radial, kind="stable")
-    keys = np.floor(points[order] / voxel).astype(np.int64)
-    _, first = np.unique(keys, axis=0, return_index=True)
-    return points[order[np.sort(first)]]
+    """Mean point per occupied voxel (keeps the cloud's shape, bounds its size)."""
+    keys = np.floor(points / voxel).astype(np.int64)
+    _, inv, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    out = np.zeros((counts.size, points.shape[1]))
+    np.add.at(out, inv.ravel(), points)
+    return out / counts[:, None]
 
 
 def estimate_normals(points: np.ndarray, k: int = 12) -> np.ndarray:
@@ -76,14 +72,52 @@ class HeightMap:
         return self.origin + (ij + 0.5) * self.cell
 
 
+def build_heightmap(points: np.ndarray, labels: np.ndarray, cell: float) -> HeightMap:
+    """Column heights on a grid from a full-resolution cloud.
+
+    A 5x5 grey closing fills gaps between samples (up to 8 mm) without growing the footprint:
+    free space must not reject a hypothesis for a bulge the object does not have, and a
+    footprint that is too small is as bad, since a sweep meeting a rim at a shallow angle
+    amplifies any error along its path.
+    """
+    lo = points[:, :2].min(axis=0) - 3 * cell
+    hi = points[:, :2].max(axis=0) + 3 * cell
+    shape = tuple(np.ceil((hi - lo) / cell).astype(int) + 1)
+    ij = np.floor((points[:, :2] - lo) / cell).astype(np.int64)
+    flat = np.ravel_multi_index((ij[:, 0], ij[:, 1]), shape)
+    h = np.full(int(np.prod(shape)), _EMPTY)
+    np.maximum.at(h, flat, points[:, 2])
+    order = np.lexsort((points[:, 2], flat))  # highest point per cell last
+    lab = np.full(h.size, -1, dtype=np.int64)
+    lab[flat[order]] = labels[order]
+    h, lab = h.reshape(shape), lab.reshape(shape)
+    closed = ndimage.grey_closing(h, size=5, mode="constant", cval=_EMPTY)
+    closed = np.where(closed > _EMPTY / 2, np.maximum(closed, h), _EMPTY)
+    fill = (lab < 0) & (closed > _EMPTY / 2)
+    if fill.any():  # a filled gap takes the patch of its highest neighbour
+        ii, jj = np.nonzero(fill)
+        best = np.full(ii.size, _EMPTY)
+        blab = np.full(ii.size, -1, dtype=np.int64)
+        for di in range(-2, 3):
+            for dj in range(-2, 3):
+                a = np.clip(ii + di, 0, shape[0] - 1)
+                b = np.clip(jj + dj, 0, shape[1] - 1)
+                better = h[a, b] > best
+                best = np.where(better, h[a, b], best)
+                blab = np.where(better, lab[a, b], blab)
+        lab[ii, jj] = blab
+    return HeightMap(lo, cell, np.where(closed > _EMPTY / 2, closed, -np.inf), lab)
+
+
 @dataclass
 class RememberedGeometry:
-    """P_O: object-frame points (z = height above the table top), normals and surface patches."""
+    """P_O: object-frame points (z = height above the table top), normals, surface patches,
+    and the column height map built from the full-resolution capture."""
 
     points: np.ndarray
     normals: np.ndarray
     patch: np.ndarray
-    cell: float = 0.002
+    heightmap: HeightMap
     outline_spacing: float = 0.005
     _outline_cache: dict = field(default_factory=dict, repr=False)
 
@@ -100,7 +134,9 @@ class RememberedGeometry:
         k = int(max(1, min(n_patches, len(pts) // 8)))
         feats = np.hstack((pts, 0.02 * normals))
         _, labels = kmeans2(feats, k, minit="++", seed=seed)
-        return cls(pts, normals, labels.astype(np.int64), cell)
+        labels = labels.astype(np.int64)
+        _, nearest = cKDTree(pts).query(points)
+        return cls(pts, normals, labels, build_heightmap(points, labels[nearest], cell))
 
     @property
     def n_patches(self) -> int:
@@ -114,39 +150,6 @@ class RememberedGeometry:
     def radius(self) -> float:
         """Largest xy distance of a remembered point from the object origin."""
         return float(np.hypot(self.points[:, 0], self.points[:, 1]).max())
-
-    @cached_property
-    def heightmap(self) -> HeightMap:
-        """Column heights on a grid. A 5x5 grey closing fills gaps between sparse samples (up
-        to 8 mm) without growing the footprint (free space must not reject a hypothesis for a bulge
-        the object does not have)."""
-        lo = self.points[:, :2].min(axis=0) - 3 * self.cell
-        hi = self.points[:, :2].max(axis=0) + 3 * self.cell
-        shape = tuple(np.ceil((hi - lo) / self.cell).astype(int) + 1)
-        ij = np.floor((self.points[:, :2] - lo) / self.cell).astype(np.int64)
-        flat = np.ravel_multi_index((ij[:, 0], ij[:, 1]), shape)
-        h = np.full(int(np.prod(shape)), _EMPTY)
-        np.maximum.at(h, flat, self.points[:, 2])
-        order = np.lexsort((self.points[:, 2], flat))  # highest point per cell last
-        lab = np.full(h.size, -1, dtype=np.int64)
-        lab[flat[order]] = self.patch[order]
-        h, lab = h.reshape(shape), lab.reshape(shape)
-        closed = ndimage.grey_closing(h, size=5, mode="constant", cval=_EMPTY)
-        closed = np.where(closed > _EMPTY / 2, np.maximum(closed, h), _EMPTY)
-        fill = (lab < 0) & (closed > _EMPTY / 2)
-        if fill.any():  # a filled gap takes the patch of its highest neighbour
-            ii, jj = np.nonzero(fill)
-            best = np.full(ii.size, _EMPTY)
-            blab = np.full(ii.size, -1, dtype=np.int64)
-            for di in range(-2, 3):
-                for dj in range(-2, 3):
-                    a = np.clip(ii + di, 0, shape[0] - 1)
-                    b = np.clip(jj + dj, 0, shape[1] - 1)
-                    better = h[a, b] > best
-                    best = np.where(better, h[a, b], best)
-                    blab = np.where(better, lab[a, b], blab)
-            lab[ii, jj] = blab
-        return HeightMap(lo, self.cell, np.where(closed > _EMPTY / 2, closed, -np.inf), lab)
 
     def outline(self, z: float) -> tuple[np.ndarray, np.ndarray]:
         """Footprint boundary of the columns taller than ``z`` (object frame): points and patches.

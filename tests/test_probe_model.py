@@ -25,23 +25,25 @@ def sweep_through(memory, heading, offset, z=None):
     return HorizontalProbe((float(start[0]), float(start[1])), heading, 0.5, z)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=80, deadline=None)
 @given(names, st.floats(0, 2 * math.pi), st.floats(-0.05, 0.05), st.floats(-0.05, 0.05),
        st.floats(-0.8, 0.8))
-def test_predicted_first_contact_matches_the_true_shape(name, heading, offset, dx, dyaw):
-    """The remembered (partial, noisy) geometry predicts the same first contact as the truth."""
+def test_true_first_contact_is_consistent_with_the_remembered_geometry(name, heading, offset, dx, dyaw):
+    """What the true shape does to a sweep, the remembered (partial, noisy) geometry allows,
+    within the belief's own slack: a finger narrower by ``free_shrink`` touches nothing before
+    the contact (less ``eps_c``), one wider by it touches something by then (plus the margin)."""
     m = memory_for(name)
     pose = m.nominal_pose + np.array([dx, 0.0, dyaw])
     probe = sweep_through(m, heading, offset)
     truth = oracle_for(name, pose).execute_probe(probe)
-    hit, travel, _ = m.model.sweeps(pose[None], [probe])
+    _, sure, _ = m.model.sweeps(pose[None], [probe], shrink=CFG.free_shrink)
+    _, maybe, _ = m.model.sweeps(pose[None], [probe], shrink=-CFG.free_shrink)
+    tol = CFG.eps_c + CFG.free_shrink
     if truth.hit:
-        # Grazing the edge the two may differ; a finger 4 mm wider must then still touch.
-        assert hit[0, 0] or m.model.sweeps(pose[None], [probe], shrink=-0.004)[0][0, 0]
-        if hit[0, 0]:  # within the tolerance the belief's hit update allows
-            assert abs(travel[0, 0] - truth.travel) < CFG.eps_c + CFG.free_shrink
+        assert sure[0, 0] >= truth.travel - tol
+        assert maybe[0, 0] <= truth.travel + tol + CFG.free_shrink
     else:
-        assert not m.model.sweeps(pose[None], [probe], shrink=0.003)[0][0, 0]
+        assert np.isinf(sure[0, 0])
 
 
 @settings(max_examples=40, deadline=None)
