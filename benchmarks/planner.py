@@ -7,6 +7,12 @@ Run:  python benchmarks/planner.py [--repeats 15] [--shape hammer-t]
 
 from __future__ import annotations
 
+import os
+
+# One BLAS thread: the planner's products are small, and thread hand-offs only add jitter.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
 import argparse
 import math
 import statistics
@@ -32,15 +38,6 @@ def prepared_policy(shape, memory, n: int, seed: int):
     return policy, oracle
 
 
-def median_ms(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - t0) * 1000)
-    return statistics.median(times)
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=15)
@@ -50,30 +47,44 @@ def main(argv=None):
     shape = get_shape(args.shape)
     memory = memory_from_shape(shape)
     sizes = [int(s) for s in args.sizes.split(",")]
-    rows = []
+    cases = []
     for n in sizes:
         policy, oracle = prepared_policy(shape, memory, n, 0)
-        probe = policy.decide().probe or policy.history[-1]
+        probe = policy.decide().probe
         outcome = oracle.execute_probe(probe)
-        poses, weights = policy.belief.poses.copy(), policy.belief.weights.copy()
-        free, contacts = list(policy.belief.free), list(policy.belief.contacts)
+        b = policy.belief
+        state = (b.poses.copy(), b.weights.copy(), list(b.free), list(b.contacts), list(b.occupied))
 
-        def update():
-            b = policy.belief
-            b.poses, b.weights, b.free, b.contacts = poses.copy(), weights.copy(), list(free), list(contacts)
+        def restore(b=b, state=state):
+            b.poses, b.weights = state[0].copy(), state[1].copy()
+            b.free, b.contacts, b.occupied = list(state[2]), list(state[3]), list(state[4])
+
+        def update(b=b, restore=restore, probe=probe, outcome=outcome):
+            restore()
             b.update(probe, outcome)
 
-        upd = median_ms(update, args.repeats)
-        policy.belief.poses, policy.belief.weights = poses, weights
-        policy.belief.free, policy.belief.contacts = free, contacts
-        dec = median_ms(policy.decide, args.repeats)
-        rows.append((n, upd, dec))
+        cases.append((n, policy, restore, update))
+    times = {n: ([], []) for n in sizes}
+    for _ in range(args.repeats):  # round-robin, so machine drift hits every size alike
+        for n, policy, restore, update in cases:
+            t0 = time.perf_counter()
+            update()
+            t1 = time.perf_counter()
+            restore()
+            t2 = time.perf_counter()
+            policy.decide()
+            t3 = time.perf_counter()
+            times[n][0].append((t1 - t0) * 1000)
+            times[n][1].append((t3 - t2) * 1000)
+    rows = [(n, statistics.median(times[n][0]), statistics.median(times[n][1])) for n in sizes]
     base_n, base_u, base_d = rows[0]
-    print(f"planner benchmark: shape={args.shape}, median of {args.repeats} runs")
-    print(f"{'N':>6} {'update ms':>10} {'decision ms':>12} {'decision / N-scaled base':>26}")
+    print(f"planner benchmark: shape={args.shape}, median of {args.repeats} runs, 1 BLAS thread")
+    print(f"{'N':>6} {'update ms':>10} {'decision ms':>12} {'update/linear':>14} {'decision/linear':>16}")
     for n, u, d in rows:
-        print(f"{n:>6} {u:>10.2f} {d:>12.2f} {d / (base_d * n / base_n):>26.2f}")
-    print("targets: decision at N=256 < 20 ms; last column <= 1.0 means no worse than linear in N")
+        k = n / base_n
+        print(f"{n:>6} {u:>10.2f} {d:>12.2f} {u / (base_u * k):>14.2f} {d / (base_d * k):>16.2f}")
+    print("targets: decision at N=256 < 20 ms; the /linear columns (time over N-scaled N=256 time)"
+          " <= 1.0 mean growth no worse than linear in N")
 
 
 if __name__ == "__main__":

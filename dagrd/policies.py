@@ -18,7 +18,7 @@ from .candidates import horizontal_candidates, scan_height, vertical_candidates
 from .config import PlannerConfig
 from .coverage import GraspChoice, best_grasp
 from .memory import VisualMemory
-from .probe_model import closing_sweeps
+from .probe_model import closing_sweeps, swept_volume
 from .scoring import explored_update, score_candidates
 from .se2 import weighted_pose_stats
 from .types import Grasp, GraspOutcome, HorizontalProbe, Probe, ProbeOutcome, VerticalProbe
@@ -130,7 +130,8 @@ class DAGRD(_SE2Policy):
         terms = score_candidates(poses, w, self.memory, probes, self.explored, self.history, self.at_xy,
                                  self.cfg.score, self.cfg.coverage, cand)
         k = int(np.argmax(terms.total))
-        info.update(score=terms.row(k), candidates=len(probes))
+        info.update(score=terms.row(k), candidates=len(probes),
+                    swept_volume=swept_volume(probes[k], self.memory.finger))
         return Decision(probe=probes[k], coverage=choice.coverage, reason="best score", info=info)
 
     def observe(self, probe: Probe, outcome: ProbeOutcome) -> None:

@@ -52,6 +52,20 @@ def footprint_samples(grasp: Grasp, finger: FingerGeometry, shrink: float = 0.0,
     return (finger_centres(grasp, grasp.width, finger)[:, None, :] + grid[None]).reshape(-1, 2)
 
 
+def swept_volume(probe, finger: FingerGeometry) -> list[dict]:
+    """The volume a probe's sensing fingers sweep, as oriented boxes (world frame, for logs
+    and plots): centre xy, heading of the box's long axis, half extents, and z range."""
+    if isinstance(probe, HorizontalProbe):
+        c = np.asarray(probe.start) + probe.length / 2 * probe.direction
+        return [{"centre": c.round(5).tolist(), "heading": probe.heading,
+                 "half_extents": [probe.length / 2 + finger.thickness / 2, finger.pad_width / 2],
+                 "z": [probe.z, probe.z + finger.pad_height]}]
+    g = probe.grasp
+    return [{"centre": c.round(5).tolist(), "heading": g.yaw,
+             "half_extents": [finger.thickness / 2, finger.pad_width / 2], "z": [g.z, probe.z_start]}
+            for c in finger_centres(g, g.width, finger)]
+
+
 @dataclass
 class ProbeModel:
     geometry: RememberedGeometry

@@ -1,3 +1,4 @@
+import json
 import math
 
 import numpy as np
@@ -80,6 +81,12 @@ def test_every_step_records_what_a_log_needs():
     probe_steps = [s for s in d["steps"] if s["kind"] == "probe"]
     for s in probe_steps:
         assert "score" in s["info"] and "choice" in s["info"]
+        assert s["info"]["score"]["time_s"] > 0
+        boxes = s["info"]["swept_volume"]
+        assert len(boxes) == (1 if s["action"]["kind"] == "horizontal" else 2)
+        if s["action"]["kind"] == "horizontal":  # the box spans the whole sweep
+            assert abs(2 * boxes[0]["half_extents"][0] - s["action"]["length"] - 0.012) < 1e-9
+    assert json.loads(json.dumps(d)) == d  # a log line as is
 
 
 def test_unknown_method_is_a_clear_error():
