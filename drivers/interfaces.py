@@ -1,0 +1,140 @@
+"""Device interfaces shared by the real drivers and the MuJoCo twin (SI units, world frame).
+
+Trial code talks only to these, so the same probe and grasp code runs on the robot and in the
+twin. Poses at this boundary are ur_rtde's ``[x, y, z, rx, ry, rz]`` (m, rotation vector).
+"""
+
+from __future__ import annotations
+
+import enum
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+
+
+class DeviceError(RuntimeError):
+    """A device failed; the message names the device."""
+
+
+class NotConnectedError(DeviceError):
+    """A command was sent to a device that is not connected."""
+
+
+class ProtectiveStop(DeviceError):
+    """The arm is in a protective stop: motion is blocked until it is cleared."""
+
+
+class EmergencyStop(DeviceError):
+    """The arm is emergency-stopped: a person must release it."""
+
+
+class SafetyState(enum.Enum):
+    NORMAL = "normal"
+    PROTECTIVE_STOP = "protective_stop"
+    EMERGENCY_STOP = "emergency_stop"
+
+
+class Device(ABC):
+    """connect / close and the context manager every device shares."""
+
+    name: str = "device"
+
+    @abstractmethod
+    def connect(self) -> None: ...
+
+    @abstractmethod
+    def close(self) -> None: ...
+
+    @property
+    @abstractmethod
+    def connected(self) -> bool: ...
+
+    def _require_connected(self) -> None:
+        if not self.connected:
+            raise NotConnectedError(f"{self.name}: not connected (call connect() first)")
+
+    def __enter__(self):
+        self.connect()
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+
+class Arm(Device):
+    name = "arm"
+
+    @abstractmethod
+    def tcp_pose(self) -> list[float]:
+        """Current TCP pose ``[x, y, z, rx, ry, rz]``."""
+
+    @abstractmethod
+    def move_linear(self, pose, speed: float, accel: float, *, wait: bool = True) -> None:
+        """A straight-line Cartesian move; with ``wait=False`` it returns at once and
+        ``stop()`` can interrupt it (the only kind of move a CB3 can stop)."""
+
+    @abstractmethod
+    def stop(self, decel: float = 2.0) -> None: ...
+
+    @abstractmethod
+    def is_moving(self) -> bool: ...
+
+    @abstractmethod
+    def safety_state(self) -> SafetyState: ...
+
+    @abstractmethod
+    def clear_protective_stop(self) -> None: ...
+
+
+@dataclass(frozen=True)
+class GripperState:
+    width_m: float
+    object_detected: bool
+    fault: str | None = None
+
+
+class Gripper(Device):
+    name = "gripper"
+
+    @abstractmethod
+    def activate(self) -> None: ...
+
+    @abstractmethod
+    def move(self, width_m: float, speed: float = 0.1, force: float = 50.0) -> GripperState:
+        """Go to an opening (m) at a speed (m/s) with a force limit (N); returns when it stops."""
+
+    @abstractmethod
+    def state(self) -> GripperState: ...
+
+
+@dataclass(frozen=True)
+class FSRSample:
+    seq: int
+    t_device_s: float
+    t_host_s: float
+    counts: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class Wrench:
+    t: float
+    force: tuple[float, float, float]  # N
+    torque: tuple[float, float, float]  # N m
+
+
+@dataclass
+class RGBDFrame:
+    color: np.ndarray  # (H, W, 3) uint8
+    depth_m: np.ndarray  # (H, W) float32 metres, 0 where unknown
+    K: np.ndarray  # (3, 3) intrinsics
+    T_world_camera: np.ndarray  # (4, 4), camera frame: x right, y down, z forward
+    t: float
+
+
+class Camera(Device):
+    name = "camera"
+
+    @abstractmethod
+    def capture(self) -> RGBDFrame: ...
