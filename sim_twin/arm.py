@@ -1,0 +1,189 @@
+"""The twin's UR5: Cartesian linear moves through IK onto joint position servos at 125 Hz,
+asynchronous moves that ``stop()`` interrupts, and a protective stop when the gripper presses
+on anything harder than the configured force, which blocks motion until cleared.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from drivers.interfaces import Arm, DeviceError, ProtectiveStop, SafetyState
+
+from .sim import TwinSim
+
+CONTROL_DT = 0.008  # CB3 RTDE rate
+
+
+@dataclass
+class _Segment:
+    """A straight line with a trapezoidal speed profile (distance along the path vs time)."""
+
+    p0: np.ndarray
+    p1: np.ndarray
+    slerp: Slerp
+    length: float
+    speed: float
+    accel: float
+    t0: float
+    stop_from: tuple[float, float, float] | None = None  # (t, s, v) where a stop began
+    decel: float = 0.0
+
+    def _s_nominal(self, tau: float) -> tuple[float, float]:
+        v, a, L = self.speed, self.accel, self.length
+        ta = v / a
+        if L < v * ta:  # triangular
+            ta = math.sqrt(L / a)
+            v = a * ta
+        tc = max(L - v * ta, 0.0) / v if v > 0 else 0.0
+        if tau <= ta:
+            return 0.5 * a * tau * tau, a * tau
+        if tau <= ta + tc:
+            return 0.5 * a * ta * ta + v * (tau - ta), v
+        td = min(tau - ta - tc, ta)
+        s = 0.5 * a * ta * ta + v * tc + v * td - 0.5 * a * td * td
+        return min(s, L), max(v - a * td, 0.0)
+
+    def at(self, t: float) -> tuple[float, float, bool]:
+        """Distance, speed and whether the segment is finished, at time t."""
+        if self.stop_from is not None:
+            ts, ss, vs = self.stop_from
+            dt = t - ts
+            if dt >= vs / self.decel:
+                return min(ss + vs * vs / (2 * self.decel), self.length), 0.0, True
+            return min(ss + vs * dt - 0.5 * self.decel * dt * dt, self.length), vs - self.decel * dt, False
+        s, v = self._s_nominal(t - self.t0)
+        return s, v, s >= self.length - 1e-12 and v <= 1e-9
+
+    def pose(self, s: float) -> tuple[np.ndarray, Rotation]:
+        u = 0.0 if self.length <= 0 else min(max(s / self.length, 0.0), 1.0)
+        return self.p0 + u * (self.p1 - self.p0), self.slerp(u)
+
+
+class TwinArm(Arm):
+    """Implements :class:`drivers.interfaces.Arm` on the twin."""
+
+    name = "twin arm"
+    rot_length = 0.2  # metres of path per radian of pure rotation, for the speed profile
+
+    def __init__(self, sim: TwinSim, *, force_limit_n: float = 80.0, max_speed: float = 1.0,
+                 max_accel: float = 3.0):
+        self.sim = sim
+        self.force_limit_n = force_limit_n
+        self.max_speed = max_speed
+        self.max_accel = max_accel
+        self._connected = False
+        self._seg: _Segment | None = None
+        self._safety = SafetyState.NORMAL
+        self._ik = mujoco.MjData(sim.model)
+        self._tcp = sim.model.site("tcp").id
+        self._q_cmd = sim.data.qpos[:6].copy()
+        self._jac = np.zeros((6, sim.model.nv))
+        sim.every(CONTROL_DT, self._tick)
+
+    # ----- Device -------------------------------------------------------------------------
+    def connect(self) -> None:
+        self._connected = True
+        self._q_cmd = self.sim.data.qpos[:6].copy()
+
+    def close(self) -> None:
+        if self._connected and self.is_moving():
+            self.stop()
+        self._connected = False
+
+    @property
+    def connected(self) -> bool:
+        return self._connected
+
+    # ----- Arm ----------------------------------------------------------------------------
+    def tcp_pose(self) -> list[float]:
+        self._require_connected()
+        p, r = self.sim.site_pose("tcp")
+        return [*map(float, p), *map(float, Rotation.from_matrix(r).as_rotvec())]
+
+    def move_linear(self, pose, speed: float, accel: float, *, wait: bool = True) -> None:
+        self._require_connected()
+        self._check_safety()
+        if not (0 < speed <= self.max_speed and 0 < accel <= self.max_accel):
+            raise DeviceError(f"{self.name}: speed {speed} m/s / accel {accel} m/s^2 outside "
+                              f"(0, {self.max_speed}] / (0, {self.max_accel}]")
+        pose = np.asarray(pose, float)
+        if pose.shape != (6,) or not np.isfinite(pose).all():
+            raise DeviceError(f"{self.name}: pose must be 6 finite numbers [x, y, z, rx, ry, rz]")
+        p0, r0 = self._commanded_pose()
+        r1 = Rotation.from_rotvec(pose[3:])
+        angle = (r1 * r0.inv()).magnitude()
+        length = max(float(np.linalg.norm(pose[:3] - p0)), angle * self.rot_length)
+        slerp = Slerp([0.0, 1.0], Rotation.concatenate([r0, r1]))
+        self._seg = _Segment(p0, pose[:3].copy(), slerp, length, speed, accel, self.sim.t)
+        if wait:
+            while self.is_moving():
+                self.sim.advance(CONTROL_DT)
+                self._check_safety()
+
+    def stop(self, decel: float = 2.0) -> None:
+        seg = self._seg
+        if seg is None or seg.stop_from is not None:
+            return
+        s, v, done = seg.at(self.sim.t)
+        if done:
+            return
+        seg.stop_from, seg.decel = (self.sim.t, s, v), max(decel, 1e-3)
+
+    def is_moving(self) -> bool:
+        return self._seg is not None
+
+    def safety_state(self) -> SafetyState:
+        return self._safety
+
+    def clear_protective_stop(self) -> None:
+        if self._safety is SafetyState.PROTECTIVE_STOP:
+            self._safety = SafetyState.NORMAL
+            self._q_cmd = self.sim.data.qpos[:6].copy()
+
+    # ----- the servo loop -----------------------------------------------------------------
+    def _check_safety(self) -> None:
+        if self._safety is SafetyState.PROTECTIVE_STOP:
+            raise ProtectiveStop(f"{self.name}: protective stop (gripper contact over "
+                                 f"{self.force_limit_n:.0f} N); clear it before moving")
+
+    def _commanded_pose(self) -> tuple[np.ndarray, Rotation]:
+        d = self._ik
+        d.qpos[:] = self.sim.data.qpos
+        d.qpos[:6] = self._q_cmd
+        mujoco.mj_kinematics(self.sim.model, d)
+        return d.site_xpos[self._tcp].copy(), Rotation.from_matrix(d.site_xmat[self._tcp].reshape(3, 3))
+
+    def _ik_step(self, p: np.ndarray, r: Rotation, iters: int = 3) -> None:
+        """Damped least squares from the last command towards the waypoint."""
+        m, d = self.sim.model, self._ik
+        for _ in range(iters):
+            d.qpos[:6] = self._q_cmd
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_comPos(m, d)
+            cur_p = d.site_xpos[self._tcp]
+            cur_r = Rotation.from_matrix(d.site_xmat[self._tcp].reshape(3, 3))
+            err = np.concatenate((p - cur_p, (r * cur_r.inv()).as_rotvec()))
+            if np.linalg.norm(err) < 1e-7:
+                break
+            mujoco.mj_jacSite(m, d, self._jac[:3], self._jac[3:], self._tcp)
+            j = self._jac[:, :6]
+            dq = j.T @ np.linalg.solve(j @ j.T + 1e-6 * np.eye(6), err)
+            self._q_cmd = self._q_cmd + dq
+
+    def _tick(self) -> None:
+        if self._safety is SafetyState.NORMAL and self.sim.gripper_contact_force() > self.force_limit_n:
+            self._safety = SafetyState.PROTECTIVE_STOP
+            self._seg = None
+            self._q_cmd = self.sim.data.qpos[:6].copy()
+        seg = self._seg
+        if seg is not None:
+            s, _, done = seg.at(self.sim.t)
+            self._ik_step(*seg.pose(s))
+            if done:
+                self._seg = None
+        self.sim.data.ctrl[:6] = self._q_cmd

@@ -1,0 +1,89 @@
+"""The twin's 2F-140: position control of both fingers with a force limit, and the hardware's
+object detection (the fingers stalled short of the commanded opening)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from drivers.interfaces import DeviceError, Gripper, GripperState
+
+from .sim import TwinSim
+
+CONTROL_DT = 0.008
+STALL_SPEED = 0.002  # m/s: slower than this counts as stopped
+DETECT_GAP = 0.002  # stopped this far short of the target means an object is held
+
+
+class TwinGripper(Gripper):
+    name = "twin gripper"
+
+    def __init__(self, sim: TwinSim, *, max_speed: float = 0.15, max_force: float = 125.0,
+                 timeout_s: float = 4.0):
+        self.sim = sim
+        self.max_opening = sim.cfg.max_opening
+        self.max_speed, self.max_force, self.timeout_s = max_speed, max_force, timeout_s
+        m = sim.model
+        self._act = [m.actuator(f"finger_{s}").id for s in "ab"]
+        self._qadr = [m.joint(f"finger_{s}").qposadr[0] for s in "ab"]
+        self._vadr = [m.joint(f"finger_{s}").dofadr[0] for s in "ab"]
+        self._connected = self._active = False
+        self._target = 0.0  # per-finger closing travel
+        self._speed = max_speed
+        sim.every(CONTROL_DT, self._tick)
+
+    def connect(self) -> None:
+        self._connected = True
+
+    def close(self) -> None:
+        self._connected = False
+
+    @property
+    def connected(self) -> bool:
+        return self._connected
+
+    def activate(self) -> None:
+        self._require_connected()
+        self._active = True
+        self.move(self.max_opening)
+
+    def _travel(self) -> np.ndarray:
+        return self.sim.data.qpos[self._qadr]
+
+    def _tick(self) -> None:
+        ctrl = self.sim.data.ctrl
+        step = self._speed / 2 * CONTROL_DT
+        for a in self._act:
+            ctrl[a] = ctrl[a] + np.clip(self._target - ctrl[a], -step, step)
+
+    def move(self, width_m: float, speed: float = 0.1, force: float = 50.0) -> GripperState:
+        self._require_connected()
+        if not self._active:
+            raise DeviceError(f"{self.name}: not activated (call activate() first)")
+        if not 0.0 <= width_m <= self.max_opening:
+            raise DeviceError(f"{self.name}: width {width_m} m outside [0, {self.max_opening}]")
+        if not (0 < speed <= self.max_speed and 0 < force <= self.max_force):
+            raise DeviceError(f"{self.name}: speed {speed} m/s or force {force} N outside "
+                              f"(0, {self.max_speed}] / (0, {self.max_force}]")
+        self._target = (self.max_opening - width_m) / 2
+        self._speed = speed
+        self.sim.model.actuator_forcerange[self._act] = [-force, force]
+        t_end = self.sim.t + self.timeout_s
+        still = 0
+        while self.sim.t < t_end:
+            self.sim.advance(CONTROL_DT)
+            ramped = all(abs(self.sim.data.ctrl[a] - self._target) < 1e-9 for a in self._act)
+            slow = np.all(np.abs(self.sim.data.qvel[self._vadr]) < STALL_SPEED)
+            still = still + 1 if slow else 0
+            if still >= 5 and (ramped or self._stalled()):
+                break
+        return self.state()
+
+    def _stalled(self) -> bool:
+        return bool(np.any(self.sim.data.ctrl[self._act] - self._travel() > DETECT_GAP))
+
+    def state(self) -> GripperState:
+        self._require_connected()
+        width = self.max_opening - float(self._travel().sum())
+        short = float(np.max(self._target - self._travel()))
+        slow = bool(np.all(np.abs(self.sim.data.qvel[self._vadr]) < STALL_SPEED))
+        return GripperState(width, bool(slow and short > DETECT_GAP), None)

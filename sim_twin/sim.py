@@ -1,0 +1,95 @@
+"""The twin's simulation core: one MuJoCo model and data, advanced in simulated time.
+
+Nothing here runs on its own thread. Every blocking call of a twin device (a move with
+``wait=True``, a sensor read with a timeout) advances the simulation instead of sleeping, so
+trial code written against the device interfaces runs unchanged and faster than real time.
+Controllers (the arm's 125 Hz servo loop, the gripper's) run at their own periods.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import mujoco
+import numpy as np
+
+from .scene import SceneConfig, scene_xml
+
+
+@dataclass
+class _Periodic:
+    period: float
+    fn: Callable[[], None]
+    next_t: float = 0.0
+
+
+class TwinSim:
+    def __init__(self, cfg: SceneConfig | None = None, objects_xml: str = "", objects_qpos: str = ""):
+        self.cfg = cfg or SceneConfig()
+        self.model = mujoco.MjModel.from_xml_string(scene_xml(self.cfg, objects_xml, objects_qpos))
+        self.data = mujoco.MjData(self.model)
+        self._periodic: list[_Periodic] = []
+        self.reset()
+        gripper = self.model.body("gripper").id
+        ids = [b for b in range(self.model.nbody) if self._is_descendant(b, gripper)]
+        self.gripper_geoms = np.flatnonzero(np.isin(self.model.geom_bodyid, ids))
+        self.table_geom = self.model.geom("table").id
+        self._force = np.zeros(6)
+
+    def _is_descendant(self, body: int, ancestor: int) -> bool:
+        while body != 0:
+            if body == ancestor:
+                return True
+            body = int(self.model.body_parentid[body])
+        return False
+
+    def reset(self) -> None:
+        mujoco.mj_resetDataKeyframe(self.model, self.data, self.model.key("home").id)
+        mujoco.mj_forward(self.model, self.data)
+        for p in self._periodic:
+            p.next_t = self.t
+
+    @property
+    def t(self) -> float:
+        return float(self.data.time)
+
+    def every(self, period: float, fn: Callable[[], None]) -> None:
+        """Call ``fn`` every ``period`` seconds of simulated time."""
+        self._periodic.append(_Periodic(period, fn, self.t))
+
+    def step(self) -> None:
+        for p in self._periodic:
+            if self.t + 1e-12 >= p.next_t:
+                p.fn()
+                p.next_t += p.period
+        mujoco.mj_step(self.model, self.data)
+
+    def advance(self, dt: float) -> None:
+        end = self.t + dt
+        while self.t < end - 1e-12:
+            self.step()
+
+    def gripper_contact_force(self, other_geoms: np.ndarray | None = None) -> float:
+        """Largest contact normal force between the gripper and anything else (or ``other_geoms``)."""
+        d, m = self.data, self.model
+        best = 0.0
+        for i in range(d.ncon):
+            c = d.contact[i]
+            g1, g2 = int(c.geom1), int(c.geom2)
+            in1, in2 = g1 in self.gripper_geoms, g2 in self.gripper_geoms
+            if in1 == in2:
+                continue
+            other = g2 if in1 else g1
+            if other_geoms is not None and other not in other_geoms:
+                continue
+            mujoco.mj_contactForce(m, d, i, self._force)
+            best = max(best, abs(float(self._force[0])))
+        return best
+
+    def site_pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        s = self.model.site(name).id
+        return self.data.site_xpos[s].copy(), self.data.site_xmat[s].reshape(3, 3).copy()
+
+
+
