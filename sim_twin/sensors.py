@@ -1,0 +1,139 @@
+"""The twin's signal sources: FSR counts on the fingers' outer pads and the FT300 wrist wrench,
+derived from MuJoCo contact forces through a response curve, bias and noise, sampled at the
+hardware's rates. Reading one advances simulated time to its next sample.
+
+A pad reports *where* it was touched only through the selected contact-position model: the pad
+centre (all the hardware can know) or, twin only, the exact MuJoCo contact point. Neither the
+object's pose nor the contact normal is ever exposed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from drivers.interfaces import FSRSample, Wrench
+
+from .sim import TwinSim
+
+CONTACT_POSITION_MODELS = ("pad", "exact")
+
+
+@dataclass(frozen=True)
+class FSRResponse:
+    """counts = rest + (1023 - rest) (1 - exp(-F / f_scale)) + noise, clipped to 0..1023."""
+
+    rest_counts: float = 40.0
+    f_scale_n: float = 8.0
+    noise_counts: float = 3.0
+
+
+@dataclass(frozen=True)
+class WrenchNoise:
+    bias_force: tuple[float, float, float] = (0.8, -0.5, 2.0)
+    bias_torque: tuple[float, float, float] = (0.02, -0.01, 0.005)
+    force_std: float = 0.15
+    torque_std: float = 0.004
+
+
+class _Stream:
+    def __init__(self, sim: TwinSim, rate_hz: float, seed: int):
+        self.sim = sim
+        self.period = 1.0 / rate_hz
+        self.rng = np.random.default_rng(seed)
+        self._next = sim.t
+
+    def _wait_sample(self, timeout_s: float) -> bool:
+        """Advance to the next sample time, unless that lies beyond the timeout."""
+        if self._next < self.sim.t:  # we were not read for a while: the next sample is now
+            self._next = self.sim.t + self.period * 1e-6
+        if self._next - self.sim.t > timeout_s + 1e-12:
+            self.sim.advance(timeout_s)
+            return False
+        self.sim.advance(max(self._next - self.sim.t, 0.0))
+        self._next += self.period
+        return True
+
+
+class TwinFSR(_Stream):
+    """Two FSR channels (finger a, finger b) at 500 samples/s, like the Arduino stream."""
+
+    name = "twin FSR"
+
+    def __init__(self, sim: TwinSim, *, rate_hz: float = 500.0, response: FSRResponse | None = None,
+                 contact_position: str = "pad", seed: int = 0):
+        if contact_position not in CONTACT_POSITION_MODELS:
+            raise ValueError(f"contact_position: {contact_position!r} is not one of {CONTACT_POSITION_MODELS}")
+        super().__init__(sim, rate_hz, seed)
+        self.response = response or FSRResponse()
+        self.contact_position = contact_position
+        m = sim.model
+        self._finger_geoms = [m.geom(f"finger_{s}").id for s in "ab"]
+        self._finger_bodies = [m.body(f"finger_{s}").id for s in "ab"]
+        self._pad_sites = [m.site(f"fsr_{s}").id for s in "ab"]
+        self._sign = (1.0, -1.0)
+        self._seq = 0
+        self._f6 = np.zeros(6)
+
+    def pad_contacts(self) -> list[tuple[float, np.ndarray | None]]:
+        """Per pad: total normal force on its outer face and the force-weighted contact point."""
+        m, d, cfg = self.sim.model, self.sim.data, self.sim.cfg
+        out = []
+        for k, (g, b) in enumerate(zip(self._finger_geoms, self._finger_bodies)):
+            total, point = 0.0, np.zeros(3)
+            rot = d.xmat[b].reshape(3, 3)
+            for i in range(d.ncon):
+                c = d.contact[i]
+                if g not in (c.geom1, c.geom2):
+                    continue
+                local = rot.T @ (c.pos - d.xpos[b])
+                on_outer = self._sign[k] * local[1] > cfg.finger_thickness * 0.6
+                in_band = -cfg.pad_height - 1e-3 <= local[2] <= 1e-3
+                if not (on_outer and in_band):
+                    continue
+                mujoco.mj_contactForce(m, d, i, self._f6)
+                f = abs(float(self._f6[0]))
+                total += f
+                point += f * c.pos
+            out.append((total, point / total if total > 0 else None))
+        return out
+
+    def read(self, timeout_s: float = 0.1) -> FSRSample | None:
+        if not self._wait_sample(timeout_s):
+            return None
+        r = self.response
+        forces = np.array([f for f, _ in self.pad_contacts()])
+        counts = r.rest_counts + (1023 - r.rest_counts) * (1 - np.exp(-forces / r.f_scale_n))
+        counts = np.clip(np.rint(counts + self.rng.normal(0, r.noise_counts, 2)), 0, 1023).astype(int)
+        self._seq += 1
+        return FSRSample(self._seq, self.sim.t, self.sim.t, tuple(int(c) for c in counts))
+
+    def contact_point(self, channel: int) -> np.ndarray:
+        """Where pad ``channel`` reports its contact (world): its centre, or the exact point."""
+        centre = self.sim.data.site_xpos[self._pad_sites[channel]].copy()
+        if self.contact_position == "pad":
+            return centre
+        _, point = self.pad_contacts()[channel]
+        return centre if point is None else point
+
+
+class TwinWrench(_Stream):
+    """The FT300 at the wrist: force/torque in the sensor frame at 100 Hz, with bias and noise."""
+
+    name = "twin FT300"
+
+    def __init__(self, sim: TwinSim, *, rate_hz: float = 100.0, noise: WrenchNoise | None = None, seed: int = 1):
+        super().__init__(sim, rate_hz, seed)
+        self.noise = noise or WrenchNoise()
+        self._f = sim.model.sensor("wrist_force").adr[0]
+        self._t = sim.model.sensor("wrist_torque").adr[0]
+
+    def read(self, timeout_s: float = 0.1) -> Wrench | None:
+        if not self._wait_sample(timeout_s):
+            return None
+        d, n = self.sim.data, self.noise
+        f = d.sensordata[self._f:self._f + 3] + n.bias_force + self.rng.normal(0, n.force_std, 3)
+        t = d.sensordata[self._t:self._t + 3] + n.bias_torque + self.rng.normal(0, n.torque_std, 3)
+        return Wrench(self.sim.t, tuple(map(float, f)), tuple(map(float, t)))
