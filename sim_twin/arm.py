@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
 from drivers.interfaces import Arm, DeviceError, ProtectiveStop, SafetyState
 
@@ -19,13 +19,30 @@ from .sim import TwinSim
 CONTROL_DT = 0.008  # CB3 RTDE rate
 
 
+def _quat(r: Rotation) -> np.ndarray:
+    x, y, z, w = r.as_quat()
+    return np.array([w, x, y, z])
+
+
+def _slerp(q0: np.ndarray, q1: np.ndarray, u: float) -> np.ndarray:
+    dot = float(q0 @ q1)
+    if dot < 0:
+        q1, dot = -q1, -dot
+    if dot > 0.9995:
+        q = q0 + u * (q1 - q0)
+        return q / np.linalg.norm(q)
+    th = math.acos(dot)
+    return (math.sin((1 - u) * th) * q0 + math.sin(u * th) * q1) / math.sin(th)
+
+
 @dataclass
 class _Segment:
     """A straight line with a trapezoidal speed profile (distance along the path vs time)."""
 
     p0: np.ndarray
     p1: np.ndarray
-    slerp: Slerp
+    q0: np.ndarray  # orientations as (w, x, y, z) quaternions
+    q1: np.ndarray
     length: float
     speed: float
     accel: float
@@ -59,9 +76,17 @@ class _Segment:
         s, v = self._s_nominal(t - self.t0)
         return s, v, s >= self.length - 1e-12 and v <= 1e-9
 
-    def pose(self, s: float) -> tuple[np.ndarray, Rotation]:
+    def pose(self, s: float) -> tuple[np.ndarray, np.ndarray]:
         u = 0.0 if self.length <= 0 else min(max(s / self.length, 0.0), 1.0)
-        return self.p0 + u * (self.p1 - self.p0), self.slerp(u)
+        return self.p0 + u * (self.p1 - self.p0), _slerp(self.q0, self.q1, u)
+
+
+def _world_rot_err(cur_q: np.ndarray, local_err: np.ndarray) -> np.ndarray:
+    """``mju_subQuat`` gives the rotation from cur to target in cur's frame; the Jacobian wants it
+    in the world frame."""
+    out = np.zeros(3)
+    mujoco.mju_rotVecQuat(out, local_err, cur_q)
+    return out
 
 
 class TwinArm(Arm):
@@ -114,12 +139,11 @@ class TwinArm(Arm):
         pose = np.asarray(pose, float)
         if pose.shape != (6,) or not np.isfinite(pose).all():
             raise DeviceError(f"{self.name}: pose must be 6 finite numbers [x, y, z, rx, ry, rz]")
-        p0, r0 = self._commanded_pose()
-        r1 = Rotation.from_rotvec(pose[3:])
-        angle = (r1 * r0.inv()).magnitude()
+        p0, q0 = self._commanded_pose()
+        q1 = _quat(Rotation.from_rotvec(pose[3:]))
+        angle = 2 * math.acos(min(abs(float(q0 @ q1)), 1.0))
         length = max(float(np.linalg.norm(pose[:3] - p0)), angle * self.rot_length)
-        slerp = Slerp([0.0, 1.0], Rotation.concatenate([r0, r1]))
-        self._seg = _Segment(p0, pose[:3].copy(), slerp, length, speed, accel, self.sim.t)
+        self._seg = _Segment(p0, pose[:3].copy(), q0, q1, length, speed, accel, self.sim.t)
         if wait:
             while self.is_moving():
                 self.sim.advance(CONTROL_DT)
@@ -151,23 +175,27 @@ class TwinArm(Arm):
             raise ProtectiveStop(f"{self.name}: protective stop (gripper contact over "
                                  f"{self.force_limit_n:.0f} N); clear it before moving")
 
-    def _commanded_pose(self) -> tuple[np.ndarray, Rotation]:
+    def _commanded_pose(self) -> tuple[np.ndarray, np.ndarray]:
         d = self._ik
         d.qpos[:] = self.sim.data.qpos
         d.qpos[:6] = self._q_cmd
         mujoco.mj_kinematics(self.sim.model, d)
-        return d.site_xpos[self._tcp].copy(), Rotation.from_matrix(d.site_xmat[self._tcp].reshape(3, 3))
+        q = np.zeros(4)
+        mujoco.mju_mat2Quat(q, d.site_xmat[self._tcp])
+        return d.site_xpos[self._tcp].copy(), q
 
-    def _ik_step(self, p: np.ndarray, r: Rotation, iters: int = 3) -> None:
-        """Damped least squares from the last command towards the waypoint."""
+    def _ik_step(self, p: np.ndarray, q: np.ndarray, iters: int = 2) -> None:
+        """Damped least squares from the last command towards the waypoint (warm-started at
+        125 Hz, so two iterations converge)."""
         m, d = self.sim.model, self._ik
+        cur_q, rot_err = np.zeros(4), np.zeros(3)
         for _ in range(iters):
             d.qpos[:6] = self._q_cmd
             mujoco.mj_kinematics(m, d)
             mujoco.mj_comPos(m, d)
-            cur_p = d.site_xpos[self._tcp]
-            cur_r = Rotation.from_matrix(d.site_xmat[self._tcp].reshape(3, 3))
-            err = np.concatenate((p - cur_p, (r * cur_r.inv()).as_rotvec()))
+            mujoco.mju_mat2Quat(cur_q, d.site_xmat[self._tcp])
+            mujoco.mju_subQuat(rot_err, q, cur_q)
+            err = np.concatenate((p - d.site_xpos[self._tcp], _world_rot_err(cur_q, rot_err)))
             if np.linalg.norm(err) < 1e-7:
                 break
             mujoco.mj_jacSite(m, d, self._jac[:3], self._jac[3:], self._tcp)

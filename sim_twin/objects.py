@@ -1,35 +1,78 @@
-"""Objects for the twin, built from named primitive parts (one free body each).
+"""Objects for the twin: the paper's ten, modelled from named primitive parts at realistic sizes
+and masses, and lab objects loaded from STL/OBJ/PLY meshes (convex-decomposed for collision).
 
-A part is a box or a cylinder in the object frame O (origin at the footprint centroid on the
-table, z up); the part names are what grounding will match instructions against.
+Every object is one free body; its frame has the origin on the table under the object, z up. Part names are what grounding matches instructions against; each object also carries a
+default instruction naming a part and a known good top-down grasp (fingertip height, closing
+axis yaw, opening) in O, used to check the twin lifts what it should.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import functools
+import math
+import pathlib
+from dataclasses import dataclass, field, replace
 
 import numpy as np
+import trimesh
+
+PART_KINDS = ("box", "cylinder", "mesh")
+MESH_SUFFIXES = (".stl", ".obj", ".ply")
 
 
 @dataclass(frozen=True)
 class Part:
+    """A named piece of an object. Box: half sizes; cylinder: radius and half length along
+    ``axis``; mesh: convex pieces (each an ``(vertices, faces)`` pair) in O."""
+
     name: str
-    kind: str  # "box" (half sizes) or "cylinder" (radius, half height)
-    size: tuple[float, ...]
-    pos: tuple[float, float, float]  # part centre in O
+    kind: str
+    size: tuple[float, ...] = ()
+    pos: tuple[float, float, float] = (0.0, 0.0, 0.0)
     yaw: float = 0.0
+    axis: str = "z"
+    pieces: tuple = ()
+    rgba: tuple[float, float, float, float] = (0.2, 0.45, 0.8, 1.0)
 
     def __post_init__(self):
-        want = {"box": 3, "cylinder": 2}
-        if self.kind not in want:
-            raise ValueError(f"part {self.name!r}: kind {self.kind!r} is not box or cylinder")
-        if len(self.size) != want[self.kind] or min(self.size) <= 0:
-            raise ValueError(f"part {self.name!r}: a {self.kind} needs {want[self.kind]} positive sizes")
+        if self.kind not in PART_KINDS:
+            raise ValueError(f"part {self.name!r}: kind {self.kind!r} is not one of {PART_KINDS}")
+        want = {"box": 3, "cylinder": 2, "mesh": 0}[self.kind]
+        if len(self.size) != want or (want and min(self.size) <= 0):
+            raise ValueError(f"part {self.name!r}: a {self.kind} needs {want} positive sizes, got {self.size}")
+        if self.kind == "mesh" and not self.pieces:
+            raise ValueError(f"part {self.name!r}: a mesh part needs at least one convex piece")
+        if self.axis not in ("x", "y", "z"):
+            raise ValueError(f"part {self.name!r}: axis {self.axis!r} is not x, y or z")
 
     def volume(self) -> float:
         if self.kind == "box":
-            return 8 * float(np.prod(self.size))
-        return float(np.pi * self.size[0] ** 2 * 2 * self.size[1])
+            return 8.0 * float(np.prod(self.size))
+        if self.kind == "cylinder":
+            return math.pi * self.size[0] ** 2 * 2.0 * self.size[1]
+        return float(sum(trimesh.Trimesh(v, f).convex_hull.volume for v, f in self.pieces))
+
+    def quat(self) -> np.ndarray:
+        """Orientation in O: the yaw, then the cylinder axis."""
+        yaw = np.array([math.cos(self.yaw / 2), 0, 0, math.sin(self.yaw / 2)])
+        tilt = {"z": np.array([1.0, 0, 0, 0]),
+                "x": np.array([math.cos(math.pi / 4), 0, math.sin(math.pi / 4), 0]),
+                "y": np.array([math.cos(math.pi / 4), math.sin(math.pi / 4), 0, 0])}[self.axis]
+        w1, x1, y1, z1 = yaw
+        w2, x2, y2, z2 = tilt
+        return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                         w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+
+
+@dataclass(frozen=True)
+class KnownGrasp:
+    """A top-down grasp in O that lifts the object: centre, fingertip height, closing yaw, opening."""
+
+    x: float
+    y: float
+    z: float
+    yaw: float
+    width: float
 
 
 @dataclass(frozen=True)
@@ -37,22 +80,169 @@ class TwinObject:
     name: str
     parts: tuple[Part, ...]
     mass: float
+    instruction: str
+    grasp: KnownGrasp
     friction: float = 0.9
+    extra: dict = field(default_factory=dict)
 
-    def xml(self, x: float, y: float, yaw: float, table_z: float) -> tuple[str, str]:
-        """The free body and its home-key qpos, placed with O at ``(x, y, yaw)``."""
+    @property
+    def part_names(self) -> tuple[str, ...]:
+        return tuple(p.name for p in self.parts)
+
+    def xml(self, x: float, y: float, yaw: float, table_z: float) -> tuple[str, str, str]:
+        """``(assets, body, qpos)`` for the scene, with O placed at ``(x, y, yaw)`` on the table."""
         vol = sum(p.volume() for p in self.parts)
-        geoms = []
+        assets, geoms = [], []
         for p in self.parts:
+            surface = f'friction="{self.friction} 0.01 0.001" condim="4" rgba="{" ".join(map(str, p.rgba))}"'
+            common = f'mass="{self.mass * p.volume() / vol:.6f}" {surface}'
+            q = " ".join(f"{v:.9f}" for v in p.quat())
+            pos = " ".join(f"{v:.5f}" for v in p.pos)
+            if p.kind == "mesh":
+                for k, (v, f) in enumerate(p.pieces):
+                    mesh = f"{self.name}/{p.name}/{k}"
+                    assets.append(f'<mesh name="{mesh}" vertex="{" ".join(f"{c:.6f}" for c in np.ravel(v))}" '
+                                  f'face="{" ".join(str(int(i)) for i in np.ravel(f))}"/>')
+                    geoms.append(f'<geom name="{mesh}" type="mesh" mesh="{mesh}" '
+                                 f'mass="{self.mass * _hull_volume(v, f) / vol:.6f}" {surface}/>')
+                continue
             size = " ".join(f"{v:.5f}" for v in p.size)
-            q = f"{np.cos(p.yaw / 2):.9f} 0 0 {np.sin(p.yaw / 2):.9f}"
-            geoms.append(f'<geom name="{self.name}/{p.name}" type="{p.kind}" size="{size}" '
-                         f'pos="{p.pos[0]:.5f} {p.pos[1]:.5f} {p.pos[2]:.5f}" quat="{q}" '
-                         f'mass="{self.mass * p.volume() / vol:.5f}" friction="{self.friction} 0.01 0.001" '
-                         f'condim="4" rgba="0.2 0.45 0.8 1"/>')
+            geoms.append(f'<geom name="{self.name}/{p.name}" type="{p.kind}" size="{size}" pos="{pos}" '
+                         f'quat="{q}" {common}/>')
         z = table_z + 0.0005
-        body = (f'<body name="{self.name}" pos="{x:.5f} {y:.5f} {z:.5f}" '
-                f'quat="{np.cos(yaw / 2):.9f} 0 0 {np.sin(yaw / 2):.9f}">'
+        quat = f"{math.cos(yaw / 2):.9f} 0 0 {math.sin(yaw / 2):.9f}"
+        body = (f'<body name="{self.name}" pos="{x:.5f} {y:.5f} {z:.5f}" quat="{quat}">'
                 f'<freejoint name="{self.name}"/>{"".join(geoms)}</body>')
-        qpos = f"{x:.5f} {y:.5f} {z:.5f} {np.cos(yaw / 2):.9f} 0 0 {np.sin(yaw / 2):.9f}"
-        return body, qpos
+        return "".join(assets), body, f"{x:.5f} {y:.5f} {z:.5f} {quat}"
+
+
+
+def _hull_volume(v, f) -> float:
+    return float(trimesh.Trimesh(v, f).convex_hull.volume)
+
+
+def _box(name, hx, hy, hz, x=0.0, y=0.0, z=None, yaw=0.0, rgba=(0.2, 0.45, 0.8, 1.0)) -> Part:
+    return Part(name, "box", (hx, hy, hz), (x, y, hz if z is None else z), yaw, rgba=rgba)
+
+
+def _cyl(name, r, h, x=0.0, y=0.0, z=None, axis="z", rgba=(0.2, 0.45, 0.8, 1.0)) -> Part:
+    zc = (h if axis == "z" else r) if z is None else z
+    return Part(name, "cylinder", (r, h), (x, y, zc), axis=axis, rgba=rgba)
+
+
+def _torus_part() -> Part:
+    mesh = trimesh.creation.torus(0.048, 0.016, major_sections=48, minor_sections=16)
+    mesh.apply_translation([0, 0, 0.016])
+    return Part("ring", "mesh", pieces=_decompose(mesh, "torus"), rgba=(0.85, 0.55, 0.2, 1.0))
+
+
+def _decompose(mesh: trimesh.Trimesh, label: str, max_hulls: int = 16) -> tuple:
+    """Convex pieces for collision (V-HACD through trimesh; vhacdx is a dependency)."""
+    try:
+        parts = trimesh.decomposition.convex_decomposition(mesh, maxConvexHulls=max_hulls, resolution=40000)
+    except Exception as e:  # the backend is missing or failed on this mesh
+        raise RuntimeError(f"{label}: convex decomposition failed ({e}); is vhacdx installed?") from e
+    parts = parts if isinstance(parts, list) else [parts]
+    out = []
+    for p in parts:
+        v, f = (p["vertices"], p["faces"]) if isinstance(p, dict) else (p.vertices, p.faces)
+        out.append((np.asarray(v, float), np.asarray(f, int)))
+    return tuple(out)
+
+
+PI2 = math.pi / 2
+RED, GREY, DARK, YELLOW = (0.8, 0.2, 0.2, 1), (0.6, 0.6, 0.62, 1), (0.15, 0.15, 0.18, 1), (0.9, 0.75, 0.2, 1)
+
+
+def _catalogue() -> dict[str, TwinObject]:
+    objs = [
+        TwinObject("airplane", (
+            _box("fuselage", 0.085, 0.014, 0.014),
+            _box("wings", 0.025, 0.085, 0.003, x=0.01, z=0.022, rgba=GREY),
+            _box("tail", 0.012, 0.03, 0.003, x=-0.075, z=0.024, rgba=GREY),
+            _box("fin", 0.012, 0.003, 0.014, x=-0.075, z=0.04, rgba=RED),
+        ), 0.12, "grasp the airplane by the fuselage", KnownGrasp(0.06, 0.0, 0.006, PI2, 0.07)),
+        TwinObject("binoculars", (
+            _cyl("left barrel", 0.028, 0.055, y=0.033, axis="x", rgba=DARK),
+            _cyl("right barrel", 0.028, 0.055, y=-0.033, axis="x", rgba=DARK),
+            _box("bridge", 0.02, 0.012, 0.008, z=0.046, rgba=GREY),
+        ), 0.45, "grasp the binoculars by the left barrel", KnownGrasp(0.0, 0.033, 0.02, 0.0, 0.13)),
+        TwinObject("cube", (_box("body", 0.025, 0.025, 0.025, rgba=RED),), 0.1,
+                   "grasp the cube", KnownGrasp(0.0, 0.0, 0.012, 0.0, 0.085)),
+        TwinObject("game-controller", (
+            _box("body", 0.05, 0.028, 0.015, rgba=DARK),
+            _box("left grip", 0.016, 0.02, 0.013, x=0.04, y=-0.035, rgba=DARK),
+            _box("right grip", 0.016, 0.02, 0.013, x=-0.04, y=-0.035, rgba=DARK),
+        ), 0.2, "grasp the game controller by the body", KnownGrasp(0.0, 0.0, 0.008, PI2, 0.09)),
+        TwinObject("hammer", (
+            _box("handle", 0.11, 0.0125, 0.0125, x=-0.03, rgba=YELLOW),
+            _box("head", 0.016, 0.05, 0.016, x=0.095, rgba=GREY),
+        ), 0.45, "grasp the hammer by the handle", KnownGrasp(-0.02, 0.0, 0.006, PI2, 0.065)),
+        TwinObject("mouse", (
+            _box("body", 0.05, 0.03, 0.016, rgba=GREY),
+            _box("buttons", 0.018, 0.028, 0.004, x=0.03, z=0.034, rgba=DARK),
+        ), 0.1, "grasp the mouse by the body", KnownGrasp(-0.01, 0.0, 0.01, PI2, 0.1)),
+        TwinObject("phone", (_box("body", 0.0735, 0.036, 0.0045, rgba=DARK),), 0.18,
+                   "grasp the phone by the body", KnownGrasp(0.0, 0.0, 0.003, PI2, 0.1)),
+        TwinObject("stapler", (
+            _box("base", 0.08, 0.019, 0.008, rgba=DARK),
+            _box("arm", 0.075, 0.017, 0.01, x=0.003, z=0.026, rgba=RED),
+        ), 0.3, "grasp the stapler by the arm", KnownGrasp(0.0, 0.0, 0.02, PI2, 0.075)),
+        TwinObject("torus", (_torus_part(),), 0.12, "grasp the torus by the ring",
+                   KnownGrasp(0.048, 0.0, 0.008, 0.0, 0.07)),
+        TwinObject("train", (
+            _box("body", 0.07, 0.025, 0.02, rgba=RED),
+            _box("cabin", 0.02, 0.025, 0.015, x=-0.05, z=0.055, rgba=RED),
+            _cyl("chimney", 0.008, 0.01, x=0.045, z=0.05, rgba=DARK),
+        ), 0.3, "grasp the train by the body", KnownGrasp(0.01, 0.0, 0.012, PI2, 0.09)),
+    ]
+    return {o.name: o for o in objs}
+
+
+OBJECT_NAMES = ("airplane", "binoculars", "cube", "game-controller", "hammer", "mouse", "phone", "stapler",
+                "torus", "train")
+
+
+@functools.cache
+def _catalogue_cached() -> dict[str, TwinObject]:
+    return _catalogue()
+
+
+def get_object(name: str) -> TwinObject:
+    """One of the paper's ten objects (built on first use: the torus needs a decomposition)."""
+    if name not in OBJECT_NAMES:
+        raise ValueError(f"object: unknown object {name!r}; choose one of {', '.join(OBJECT_NAMES)}")
+    return _catalogue_cached()[name]
+
+
+def object_from_mesh(path, *, mass: float, scale: float = 1.0, name: str | None = None,
+                     instruction: str | None = None) -> TwinObject:
+    """A lab object from an STL/OBJ/PLY mesh: scaled, set on the table with O at its footprint
+    centroid, convex-decomposed for collision. One part, ``body``, until annotated."""
+    path = pathlib.Path(path)
+    if path.suffix.lower() not in MESH_SUFFIXES:
+        raise ValueError(f"{path}: not a mesh file (expected one of {', '.join(MESH_SUFFIXES)})")
+    if not path.is_file():
+        raise ValueError(f"{path}: no such mesh file")
+    if not (mass > 0 and scale > 0):
+        raise ValueError(f"{path}: mass and scale must be positive (got mass={mass}, scale={scale})")
+    try:
+        mesh = trimesh.load(path, force="mesh")
+    except Exception as e:
+        raise ValueError(f"{path}: cannot read the mesh ({e})") from e
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise ValueError(f"{path}: the file holds no triangles")
+    mesh = mesh.copy()
+    mesh.apply_scale(scale)
+    lo, hi = mesh.bounds
+    if np.max(hi - lo) > 0.3:
+        raise ValueError(f"{path}: {np.max(hi - lo):.3f} m across after scale {scale}: too big for the "
+                         "2F-140 workspace (is the file in mm? try --mesh-scale 0.001)")
+    foot = mesh.vertices[mesh.vertices[:, 2] < lo[2] + 0.25 * (hi[2] - lo[2])][:, :2].mean(axis=0)
+    mesh.apply_translation([-foot[0], -foot[1], -lo[2]])
+    label = name or path.stem
+    part = Part("body", "mesh", pieces=_decompose(mesh, str(path)))
+    width = float(min(mesh.extents[0], mesh.extents[1]))
+    yaw = 0.0 if mesh.extents[0] <= mesh.extents[1] else PI2
+    grasp = KnownGrasp(0.0, 0.0, min(0.01, 0.4 * float(mesh.extents[2])), yaw, min(width + 0.03, 0.14))
+    return TwinObject(label, (part,), mass, instruction or f"grasp the {label} by the body", grasp)

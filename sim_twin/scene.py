@@ -102,7 +102,8 @@ def robot_xml(cfg: SceneConfig) -> str:
     return xml
 
 
-def scene_xml(cfg: SceneConfig | None = None, objects_xml: str = "", objects_qpos: str = "") -> str:
+def scene_xml(cfg: SceneConfig | None = None, objects_xml: str = "", objects_qpos: str = "",
+              assets_xml: str = "") -> str:
     """The whole scene; ``objects_qpos`` is the objects' free-joint qpos for the home key."""
     cfg = cfg or SceneConfig()
     tx, ty = cfg.table_centre
@@ -118,24 +119,25 @@ def scene_xml(cfg: SceneConfig | None = None, objects_xml: str = "", objects_qpo
       <position kp="4000" kv="200" forcerange="-150 150"/>
     </default>
     <default class="link">
-      <geom type="capsule" contype="0" conaffinity="0" rgba="0.6 0.65 0.7 1" mass="0"/>
+      <geom type="capsule" contype="0" conaffinity="0" rgba="0.6 0.65 0.7 1" mass="0" group="1"/>
     </default>
     <default class="palm">
-      <geom type="box" rgba="0.15 0.15 0.15 1" mass="0.5" contype="1" conaffinity="1"/>
+      <geom type="box" rgba="0.15 0.15 0.15 1" mass="0.5" contype="1" conaffinity="1" group="1"/>
     </default>
     <default class="finger">
       <joint type="slide" range="0 {cfg.max_opening / 2:.4f}" damping="20" armature="0.05"/>
       <geom type="box" rgba="0.2 0.2 0.2 1" mass="0.08" friction="{cfg.finger_friction} 0.02 0.001"
-            condim="4" solref="0.004 1" contype="1" conaffinity="1"/>
+            condim="4" solref="0.004 1" contype="1" conaffinity="1" group="1"/>
       <position kp="800" kv="40" forcerange="-{cfg.gripper_force_n} {cfg.gripper_force_n}"/>
     </default>
   </default>
+  <asset>{assets_xml}</asset>
   <worldbody>
     <light pos="0.5 0 1.5" dir="0 0 -1" directional="true"/>
     <geom name="table" type="box" pos="{tx} {ty} {cfg.table_z - 0.02}" size="{sx / 2} {sy / 2} 0.02"
           rgba="0.75 0.7 0.6 1" friction="0.8 0.01 0.001"/>
     <body name="base" pos="0 0 {cfg.table_z}">
-      <geom type="cylinder" size="0.075 0.04" pos="0 0 0.04" rgba="0.3 0.3 0.35 1" contype="0" conaffinity="0"/>
+      <geom type="cylinder" size="0.075 0.04" pos="0 0 0.04" rgba="0.3 0.3 0.35 1" contype="0" conaffinity="0" group="1"/>
       {robot_xml(cfg)}
     </body>
     {objects_xml}

@@ -2,9 +2,10 @@
 derived from MuJoCo contact forces through a response curve, bias and noise, sampled at the
 hardware's rates. Reading one advances simulated time to its next sample.
 
-A pad reports *where* it was touched only through the selected contact-position model: the pad
-centre (all the hardware can know) or, twin only, the exact MuJoCo contact point. Neither the
-object's pose nor the contact normal is ever exposed.
+Like the hardware, a pad reports only how hard it is pressed; where it was touched is the
+executor's business (the pad centre, from the arm's pose). The twin can also give the exact
+MuJoCo contact point on a pad, for the exact-contact model. Neither the object's pose nor the
+contact normal is ever exposed.
 """
 
 from __future__ import annotations
@@ -17,8 +18,6 @@ import numpy as np
 from drivers.interfaces import FSRSample, Wrench
 
 from .sim import TwinSim
-
-CONTACT_POSITION_MODELS = ("pad", "exact")
 
 
 @dataclass(frozen=True)
@@ -63,16 +62,12 @@ class TwinFSR(_Stream):
     name = "twin FSR"
 
     def __init__(self, sim: TwinSim, *, rate_hz: float = 500.0, response: FSRResponse | None = None,
-                 contact_position: str = "pad", seed: int = 0):
-        if contact_position not in CONTACT_POSITION_MODELS:
-            raise ValueError(f"contact_position: {contact_position!r} is not one of {CONTACT_POSITION_MODELS}")
+                 seed: int = 0):
         super().__init__(sim, rate_hz, seed)
         self.response = response or FSRResponse()
-        self.contact_position = contact_position
         m = sim.model
         self._finger_geoms = [m.geom(f"finger_{s}").id for s in "ab"]
         self._finger_bodies = [m.body(f"finger_{s}").id for s in "ab"]
-        self._pad_sites = [m.site(f"fsr_{s}").id for s in "ab"]
         self._sign = (1.0, -1.0)
         self._seq = 0
         self._f6 = np.zeros(6)
@@ -110,13 +105,9 @@ class TwinFSR(_Stream):
         self._seq += 1
         return FSRSample(self._seq, self.sim.t, self.sim.t, tuple(int(c) for c in counts))
 
-    def contact_point(self, channel: int) -> np.ndarray:
-        """Where pad ``channel`` reports its contact (world): its centre, or the exact point."""
-        centre = self.sim.data.site_xpos[self._pad_sites[channel]].copy()
-        if self.contact_position == "pad":
-            return centre
-        _, point = self.pad_contacts()[channel]
-        return centre if point is None else point
+    def exact_contact_point(self, channel: int) -> np.ndarray | None:
+        """The force-weighted MuJoCo contact point on pad ``channel`` (world), if touched."""
+        return self.pad_contacts()[channel][1]
 
 
 class TwinWrench(_Stream):

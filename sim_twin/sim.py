@@ -25,9 +25,15 @@ class _Periodic:
 
 
 class TwinSim:
-    def __init__(self, cfg: SceneConfig | None = None, objects_xml: str = "", objects_qpos: str = ""):
+    def __init__(self, cfg: SceneConfig | None = None, objects=()):
+        """``objects``: ``(TwinObject, (x, y, yaw))`` pairs placed on the table."""
         self.cfg = cfg or SceneConfig()
-        self.model = mujoco.MjModel.from_xml_string(scene_xml(self.cfg, objects_xml, objects_qpos))
+        parts = [o.xml(*pose, self.cfg.table_z) for o, pose in objects]
+        assets = "".join(p[0] for p in parts)
+        bodies = "".join(p[1] for p in parts)
+        qpos = " ".join(p[2] for p in parts)
+        self.objects = {o.name: o for o, _ in objects}
+        self.model = mujoco.MjModel.from_xml_string(scene_xml(self.cfg, bodies, qpos, assets))
         self.data = mujoco.MjData(self.model)
         self._periodic: list[_Periodic] = []
         self.reset()
@@ -35,7 +41,6 @@ class TwinSim:
         ids = [b for b in range(self.model.nbody) if self._is_descendant(b, gripper)]
         self.gripper_geoms = np.flatnonzero(np.isin(self.model.geom_bodyid, ids))
         self.table_geom = self.model.geom("table").id
-        self._force = np.zeros(6)
 
     def _is_descendant(self, body: int, ancestor: int) -> bool:
         while body != 0:
@@ -70,22 +75,18 @@ class TwinSim:
         while self.t < end - 1e-12:
             self.step()
 
-    def gripper_contact_force(self, other_geoms: np.ndarray | None = None) -> float:
-        """Largest contact normal force between the gripper and anything else (or ``other_geoms``)."""
-        d, m = self.data, self.model
-        best = 0.0
-        for i in range(d.ncon):
-            c = d.contact[i]
-            g1, g2 = int(c.geom1), int(c.geom2)
-            in1, in2 = g1 in self.gripper_geoms, g2 in self.gripper_geoms
-            if in1 == in2:
-                continue
-            other = g2 if in1 else g1
-            if other_geoms is not None and other not in other_geoms:
-                continue
-            mujoco.mj_contactForce(m, d, i, self._force)
-            best = max(best, abs(float(self._force[0])))
-        return best
+    def gripper_contact_force(self) -> float:
+        """Largest contact normal force between the gripper and anything else (N)."""
+        d = self.data
+        if d.ncon == 0:
+            return 0.0
+        g = d.contact.geom
+        mine = np.isin(g, self.gripper_geoms)
+        touching = mine[:, 0] != mine[:, 1]
+        if not touching.any():
+            return 0.0
+        # With elliptic cones the first constraint row of a contact is its normal force.
+        return float(np.abs(d.efc_force[d.contact.efc_address[touching]]).max())
 
     def site_pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         s = self.model.site(name).id

@@ -9,8 +9,12 @@ from scipy.spatial.transform import Rotation
 from drivers.interfaces import DeviceError, NotConnectedError, ProtectiveStop, SafetyState
 from sim_twin.arm import TwinArm
 from sim_twin.gripper import TwinGripper
-from sim_twin.objects import Part, TwinObject
+from sim_twin.objects import KnownGrasp, Part, TwinObject
 from sim_twin.sim import TwinSim
+
+
+BOX = TwinObject("box", (Part("body", "box", (0.04, 0.025, 0.02), (0, 0, 0.02)),), 0.2, "grasp the box",
+                KnownGrasp(0.0, 0.0, 0.012, math.pi / 2, 0.09))
 
 
 def top_down(x, y, z, yaw):
@@ -20,8 +24,7 @@ def top_down(x, y, z, yaw):
 
 
 def rig(objects=()):
-    xml, qpos = zip(*(o.xml(*pose, 0.0) for o, pose in objects)) if objects else ((), ())
-    sim = TwinSim(objects_xml="".join(xml), objects_qpos=" ".join(qpos))
+    sim = TwinSim(objects=objects)
     arm, grip = TwinArm(sim), TwinGripper(sim)
     arm.connect()
     grip.connect()
@@ -96,8 +99,7 @@ def test_commands_need_a_connection_and_sane_limits():
 
 
 def test_gripper_reaches_widths_and_detects_a_held_box():
-    box = TwinObject("box", (Part("body", "box", (0.04, 0.025, 0.02), (0, 0, 0.02)),), 0.2)
-    sim, arm, grip = rig([(box, (0.5, 0.1, 0.0))])
+    sim, arm, grip = rig([(BOX, (0.5, 0.1, 0.0))])
     st = grip.move(0.06, 0.1, 50)
     assert abs(st.width_m - 0.06) < 0.002 and not st.object_detected
     grip.move(0.09, 0.1, 50)
@@ -110,55 +112,6 @@ def test_gripper_reaches_widths_and_detects_a_held_box():
     sim.advance(0.5)
     assert sim.data.body("box").xpos[2] - z0 > 0.048  # lifted 5 cm and still held
     assert grip.state().object_detected
-
-
-BOX = TwinObject("box", (Part("body", "box", (0.04, 0.025, 0.02), (0, 0, 0.02)),), 0.2)
-LEAD = 0.07 + 0.006  # TCP to the leading finger's centre with the gripper open
-
-
-def sweep_x(y, contact_position="exact", x0=0.35, x1=0.65):
-    """Sweep finger a along +x at fingertip height 10 mm until the FSR detector fires."""
-    from drivers.contact import ContactDetector
-    from sim_twin.sensors import TwinFSR, TwinWrench
-
-    sim, arm, _ = rig([(BOX, (0.55, 0.1, 0.0))])
-    fsr, ft = TwinFSR(sim, contact_position=contact_position), TwinWrench(sim)
-    det = ContactDetector()
-    arm.move_linear(top_down(x0 - LEAD, y, 0.10, 0.0), 0.25, 1.0)
-    arm.move_linear(top_down(x0 - LEAD, y, 0.01, 0.0), 0.1, 0.5)
-    det.tare(fsr.read(), ft.read())
-    arm.move_linear(top_down(x1 - LEAD, y, 0.01, 0.0), 0.05, 0.5, wait=False)
-    found = None
-    while arm.is_moving() and found is None:
-        s = fsr.read(0.01)
-        if s is not None and (ev := det.update_fsr(s)):
-            arm.stop(2.0)
-            found = ev, fsr.contact_point(int(ev.source[-1]))
-    while arm.is_moving():
-        sim.advance(0.008)
-    return sim, found
-
-
-def test_sweep_stops_at_first_contact_on_the_true_surface():
-    sim, found = sweep_x(0.1)
-    assert found is not None
-    ev, point = found
-    assert ev.kind == "lateral" and ev.source == "fsr0"
-    assert abs(point[0] - 0.51) < 0.003 and abs(point[1] - 0.1) < 0.0135
-    assert np.linalg.norm(sim.data.body("box").xpos[:2] - [0.55, 0.1]) < 0.003  # barely pushed
-
-
-def test_pad_centre_model_reports_only_the_pad():
-    _, found = sweep_x(0.11, contact_position="pad")
-    assert found is not None
-    _, point = found
-    assert abs(point[0] - 0.51) < 0.006  # the pad's face touches the box face
-    assert abs(point[1] - 0.11) < 1e-3  # the pad centre, not where on the pad it was touched
-
-
-def test_sweep_beside_the_object_reports_no_contact():
-    _, found = sweep_x(0.1 + 0.025 + 0.03)
-    assert found is None
 
 
 def test_wrench_senses_a_descent_onto_the_top():

@@ -1,0 +1,101 @@
+"""The twin's static RGB-D cameras, ray cast with ``mujoco.mj_multiRay`` (no OpenGL needed).
+
+Pixels follow the pinhole model with intrinsics K; the camera frame is x right, y down,
+z forward, as a RealSense reports it. Depth is metric z-depth with configurable Gaussian noise
+and 0 where a ray hits nothing. The robot is not drawn (its geoms are in another geom group):
+the cameras are only used before the perturbation, with the arm out of the way.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from drivers.interfaces import Camera, RGBDFrame
+
+from .sim import TwinSim
+
+
+def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """``T_world_camera`` for a camera at ``eye`` looking at ``target`` (x right, y down, z forward)."""
+    eye, target, up = (np.asarray(v, float) for v in (eye, target, up))
+    z = target - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, up)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    t = np.eye(4)
+    t[:3, :3] = np.column_stack((x, y, z))
+    t[:3, 3] = eye
+    return t
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    name: str
+    eye: tuple[float, float, float]
+    target: tuple[float, float, float]
+    width: int = 320
+    height: int = 240
+    fov_y_deg: float = 42.0
+    depth_noise_m: float = 0.001
+    max_range_m: float = 2.0
+
+    def intrinsics(self) -> np.ndarray:
+        f = 0.5 * self.height / np.tan(np.radians(self.fov_y_deg) / 2)
+        return np.array([[f, 0, (self.width - 1) / 2], [0, f, (self.height - 1) / 2], [0, 0, 1.0]])
+
+
+# Two static cameras in front of the table, left and right, as in the paper's setup.
+DEFAULT_CAMERAS = (
+    CameraSpec("front_left", (0.95, 0.35, 0.45), (0.5, 0.0, 0.0)),
+    CameraSpec("front_right", (0.95, -0.35, 0.45), (0.5, 0.0, 0.0)),
+)
+SCENE_GROUP = 0  # table and objects; the robot's geoms live in group 1
+
+
+class TwinCamera(Camera):
+    def __init__(self, sim: TwinSim, spec: CameraSpec, seed: int = 0):
+        self.sim, self.spec = sim, spec
+        self.name = f"twin camera {spec.name}"
+        self.rng = np.random.default_rng(seed)
+        self.K = spec.intrinsics()
+        self.T = look_at(spec.eye, spec.target)
+        u, v = np.meshgrid(np.arange(spec.width), np.arange(spec.height))
+        rays_cam = np.stack(((u - self.K[0, 2]) / self.K[0, 0], (v - self.K[1, 2]) / self.K[1, 1],
+                             np.ones_like(u, float)), -1).reshape(-1, 3)
+        self._z_per_len = 1.0 / np.linalg.norm(rays_cam, axis=1)  # z-depth per unit ray length
+        self._dirs = (rays_cam * self._z_per_len[:, None]) @ self.T[:3, :3].T
+        self._group = np.zeros(6, np.uint8)
+        self._group[SCENE_GROUP] = 1
+        self._connected = False
+
+    def connect(self) -> None:
+        self._connected = True
+
+    def close(self) -> None:
+        self._connected = False
+
+    @property
+    def connected(self) -> bool:
+        return self._connected
+
+    def capture(self) -> RGBDFrame:
+        self._require_connected()
+        m, d, s = self.sim.model, self.sim.data, self.spec
+        n = len(self._dirs)
+        geom = np.full(n, -1, np.int32)
+        dist = np.full(n, -1.0)
+        mujoco.mj_multiRay(m, d, self.T[:3, 3].copy(), self._dirs.ravel().copy(), self._group, 1, -1,
+                           geom, dist, None, n, s.max_range_m)
+        hit = (geom >= 0) & (dist > 0)
+        depth = np.where(hit, dist * self._z_per_len, 0.0)
+        depth = np.where(hit, depth + self.rng.normal(0, s.depth_noise_m, n), 0.0)
+        rgba = m.geom_rgba[np.maximum(geom, 0), :3]
+        shade = np.clip(1.1 - 0.25 * np.where(hit, dist, 0.0), 0.3, 1.0)[:, None]
+        color = np.where(hit[:, None], rgba * shade, 0.0)
+        return RGBDFrame((color.reshape(s.height, s.width, 3) * 255).astype(np.uint8),
+                         depth.reshape(s.height, s.width).astype(np.float32), self.K.copy(), self.T.copy(),
+                         self.sim.t)

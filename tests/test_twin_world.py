@@ -1,0 +1,134 @@
+"""The twin as trial code sees it: objects, probes through the executor, grasps, cameras."""
+
+import math
+
+import numpy as np
+import pytest
+
+from dagrd.types import Grasp, HorizontalProbe, VerticalProbe
+from sim_twin.objects import OBJECT_NAMES, get_object, object_from_mesh
+from sim_twin.world import TwinWorld, sample_perturbation
+from trials.executor import DeviceExecutor, MotionLimits, MotionOutsideLimits
+
+NOMINAL = (0.5, 0.0, 0.0)
+
+
+def world_and_executor(name, contact_position="pad", nominal=NOMINAL):
+    w = TwinWorld(get_object(name), nominal)
+    for dev in w.devices():
+        dev.connect()
+    w.gripper.activate()
+    return w, DeviceExecutor(w.arm, w.gripper, w.fsr, w.wrench, contact_position=contact_position)
+
+
+@pytest.mark.parametrize("name", OBJECT_NAMES)
+def test_each_object_settles_and_its_known_grasp_lifts_it(name):
+    w, ex = world_and_executor(name)
+    assert w.evaluator.on_table()
+    x, y, _ = w.evaluator.object_pose()
+    assert math.hypot(x - NOMINAL[0], y - NOMINAL[1]) < 0.002
+    g = get_object(name).grasp
+    h0 = w.evaluator.object_height()
+    heights = []
+    lift = ex.limits.lift_height
+
+    def watch():  # the object's height while the gripper holds it up
+        heights.append(w.evaluator.object_height() - h0)
+
+    w.sim.every(0.05, watch)
+    out = ex.execute_grasp(Grasp(NOMINAL[0] + g.x, NOMINAL[1] + g.y, g.z, g.yaw, g.width))
+    assert not out.descent.hit and out.caught and out.lifted, out
+    assert max(heights) > 0.9 * lift
+    assert w.evaluator.on_table()  # set back down
+
+
+def test_sweep_across_the_object_stops_at_its_surface():
+    w, ex = world_and_executor("cube", contact_position="exact")
+    probe = HorizontalProbe((0.3, 0.005), 0.0, 0.4, 0.012)
+    out = ex.execute_probe(probe)
+    assert out.hit and out.source == "fsr0"
+    c = out.contact.points[0]
+    assert out.contact.radius_xy == 0.0
+    assert abs(c[0] - (0.5 - 0.025)) < 0.003 and abs(c[1] - 0.005) < 0.0135
+    # travel is the sensing finger's: its centre stops half a finger short of the face
+    assert abs(out.travel - (0.5 - 0.025 - 0.006 - 0.3)) < 0.004
+    x, y, _ = w.evaluator.object_pose()
+    assert math.hypot(x - 0.5, y) < 0.004  # pushed at most a few mm
+
+
+def test_pad_centre_contacts_report_the_pad_not_the_point():
+    _, ex = world_and_executor("cube", contact_position="pad")
+    out = ex.execute_probe(HorizontalProbe((0.3, 0.012), 0.0, 0.4, 0.012))
+    assert out.hit
+    c = out.contact.points[0]
+    assert abs(c[1] - 0.012) < 1e-3 and out.contact.radius_xy == pytest.approx(0.0135)
+    assert abs(c[0] - 0.475) < 0.005
+
+
+def test_sweep_beside_the_object_is_a_miss():
+    _, ex = world_and_executor("cube")
+    out = ex.execute_probe(HorizontalProbe((0.3, 0.025 + 0.0135 + 0.01), 0.0, 0.4, 0.012))
+    assert not out.hit and out.travel == pytest.approx(0.4)
+
+
+def test_descent_onto_the_top_is_a_vertical_hit_at_its_height():
+    _, ex = world_and_executor("hammer")
+    out = ex.execute_probe(VerticalProbe(Grasp(0.595, 0.0, 0.006, 0.0, 0.02), 0.1))
+    assert out.hit and out.source == "ft" and len(out.contact.points) == 2
+    assert abs(out.contact.z_low - 0.032) < 0.004  # the head is 32 mm tall
+
+
+def test_perturbation_is_hidden_applied_and_settled():
+    w, _ = world_and_executor("hammer")
+    d = sample_perturbation(np.random.default_rng(3))
+    w.perturb(*d)
+    x, y, yaw = w.evaluator.object_pose()
+    assert math.hypot(x - NOMINAL[0] - d[0], y - d[1]) < 0.003 and abs(yaw - d[2]) < math.radians(1)
+    assert w.evaluator.on_table()
+    # The devices expose no pose: only the evaluator does.
+    for dev in (w.arm, w.gripper, w.fsr, w.wrench, *w.cameras):
+        assert not any("object_pose" in a for a in dir(dev))
+
+
+def test_motions_outside_the_workspace_are_refused_before_moving():
+    w, _ = world_and_executor("cube")
+    ex = DeviceExecutor(w.arm, w.gripper, w.fsr, w.wrench,
+                        limits=MotionLimits(workspace=(0.3, 0.7, -0.2, 0.2, 0.0, 0.4)))
+    before = w.arm.tcp_pose()
+    with pytest.raises(MotionOutsideLimits, match="outside the workspace"):
+        ex.execute_probe(HorizontalProbe((0.1, 0.0), 0.0, 0.3, 0.012))
+    assert np.allclose(w.arm.tcp_pose()[:3], before[:3], atol=0.002)
+
+
+def test_cameras_see_the_object_where_it_is():
+    w, _ = world_and_executor("cube")
+    for cam in w.cameras:
+        f = cam.capture()
+        v, u = np.nonzero(f.depth_m > 0)
+        z = f.depth_m[v, u].astype(float)
+        pc = np.stack(((u - f.K[0, 2]) / f.K[0, 0] * z, (v - f.K[1, 2]) / f.K[1, 1] * z, z), 1)
+        pw = pc @ f.T_world_camera[:3, :3].T + f.T_world_camera[:3, 3]
+        top = pw[pw[:, 2] > 0.045]
+        assert len(top) > 50
+        assert np.all(np.abs(top[:, 0] - 0.5) < 0.03) and np.all(np.abs(top[:, 1]) < 0.03)
+        assert np.median(top[:, 2]) == pytest.approx(0.05, abs=0.002)
+        assert f.color.shape == (*f.depth_m.shape, 3) and f.color.dtype == np.uint8
+
+
+def test_lab_meshes_load_with_clear_errors(tmp_path):
+    import trimesh
+
+    path = tmp_path / "mug.stl"
+    trimesh.creation.cylinder(radius=0.04, height=0.09).export(path)
+    obj = object_from_mesh(path, mass=0.3)
+    assert obj.part_names == ("body",) and obj.grasp.width <= 0.14
+    w = TwinWorld(obj, NOMINAL)
+    assert w.evaluator.on_table()
+    with pytest.raises(ValueError, match="no such mesh file"):
+        object_from_mesh(tmp_path / "none.stl", mass=0.3)
+    with pytest.raises(ValueError, match="too big"):
+        object_from_mesh(path, mass=0.3, scale=1000)
+    bad = tmp_path / "x.txt"
+    bad.write_text("nope")
+    with pytest.raises(ValueError, match="not a mesh file"):
+        object_from_mesh(bad, mass=0.3)

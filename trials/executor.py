@@ -1,0 +1,210 @@
+"""Probe and grasp execution on the device interfaces: one code path for the twin and the robot.
+
+It turns the planner's probes and grasps into arm and gripper motions, and runs its own
+contact stop (an asynchronous linear move, the detector polled at the sensor rate, ``stop()``),
+as it must on a CB3. Every motion is checked against the workspace and speed limits first.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from dagrd.types import ContactObservation, FingerGeometry, Grasp, GraspOutcome, HorizontalProbe, ProbeOutcome, VerticalProbe
+from drivers.contact import ContactDetector, ContactEvent
+from drivers.interfaces import Arm, DeviceError, Gripper
+
+CONTACT_POSITIONS = ("pad", "exact")
+
+
+class MotionOutsideLimits(DeviceError):
+    """A commanded motion left the configured workspace or exceeded a speed limit."""
+
+
+@dataclass(frozen=True)
+class MotionLimits:
+    """TCP box ``(xmin, xmax, ymin, ymax, zmin, zmax)`` (m, world) and motion parameters."""
+
+    workspace: tuple[float, float, float, float, float, float] = (0.2, 0.85, -0.4, 0.4, -0.005, 0.45)
+    max_speed: float = 0.25
+    max_accel: float = 1.0
+    transit_speed: float = 0.25
+    probe_speed: float = 0.05
+    descend_speed: float = 0.03
+    accel: float = 0.5
+    stop_decel: float = 2.0
+    clear_height: float = 0.12  # above the table, for every transit
+    lift_height: float = 0.05
+    hold_s: float = 0.5
+    grasp_force: float = 60.0
+    grasp_speed: float = 0.05
+
+
+def tcp_pose_for(x: float, y: float, z: float, closing_yaw: float) -> list[float]:
+    """Top-down TCP pose (fingertip centre) whose closing axis (tool y) has world yaw ``closing_yaw``."""
+    r = Rotation.from_euler("z", closing_yaw + math.pi / 2) * Rotation.from_matrix(np.diag([1.0, -1.0, -1.0]))
+    return [x, y, z, *r.as_rotvec()]
+
+
+class DeviceExecutor:
+    """Implements the recovery loop's executor on an arm, a gripper and two signal streams."""
+
+    def __init__(self, arm: Arm, gripper: Gripper, fsr, wrench, detector: ContactDetector | None = None, *,
+                 finger: FingerGeometry | None = None, table_z: float = 0.0, limits: MotionLimits | None = None,
+                 contact_position: str = "pad"):
+        if contact_position not in CONTACT_POSITIONS:
+            raise ValueError(f"contact_position: {contact_position!r} is not one of {CONTACT_POSITIONS}")
+        if contact_position == "exact" and not hasattr(fsr, "exact_contact_point"):
+            raise ValueError(f"contact_position: {type(fsr).__name__} cannot report exact contact points "
+                             "(only the twin can); use 'pad'")
+        self.arm, self.gripper, self.fsr, self.wrench = arm, gripper, fsr, wrench
+        self.detector = detector or ContactDetector()
+        self.finger = finger or FingerGeometry()
+        self.table_z = table_z
+        self.limits = limits or MotionLimits()
+        self.contact_position = contact_position
+
+    # ----- guarded motion --------------------------------------------------------------------
+    def _check(self, pose, speed: float) -> None:
+        x0, x1, y0, y1, z0, z1 = self.limits.workspace
+        x, y, z = pose[:3]
+        if not (x0 <= x <= x1 and y0 <= y <= y1 and z0 + self.table_z <= z <= z1 + self.table_z):
+            raise MotionOutsideLimits(f"executor: TCP target ({x:.3f}, {y:.3f}, {z:.3f}) m is outside the "
+                                      f"workspace {self.limits.workspace}")
+        if not 0 < speed <= self.limits.max_speed:
+            raise MotionOutsideLimits(f"executor: speed {speed} m/s exceeds the limit {self.limits.max_speed}")
+
+    def _move(self, pose, speed: float) -> None:
+        self._check(pose, speed)
+        self.arm.move_linear(pose, speed, min(self.limits.accel, self.limits.max_accel))
+
+    def _monitored(self, pose, speed: float, vertical: bool):
+        """Move until the contact detector fires. Returns the event, the TCP pose at it, and
+        (exact-contact model only) the exact contact point then."""
+        self._check(pose, speed)
+        if vertical:
+            self.detector.tare(wrench=self._read(self.wrench))
+        else:
+            self.detector.tare(fsr=self._read(self.fsr))
+        self.arm.move_linear(pose, speed, min(self.limits.accel, self.limits.max_accel), wait=False)
+        event, at, exact = None, None, None
+        while self.arm.is_moving():
+            if vertical:
+                w = self.wrench.read(0.05)
+                event = self.detector.update_wrench(w) if w is not None else None
+            else:
+                s = self.fsr.read(0.05)
+                event = self.detector.update_fsr(s) if s is not None else None
+            if event is not None:
+                at = self.arm.tcp_pose()
+                if not vertical and self.contact_position == "exact":
+                    exact = self.fsr.exact_contact_point(int(event.source[-1]))
+                self.arm.stop(self.limits.stop_decel)
+                break
+        while self.arm.is_moving():
+            (self.wrench if vertical else self.fsr).read(0.05)
+        return event, at or self.arm.tcp_pose(), exact
+
+    @staticmethod
+    def _read(stream):
+        sample = stream.read(0.5)
+        if sample is None:
+            raise DeviceError(f"executor: no sample from {getattr(stream, 'name', stream)} within 0.5 s")
+        return sample
+
+    def _clear_z(self) -> float:
+        return self.table_z + self.limits.clear_height
+
+    def _retreat(self) -> None:
+        p = self.arm.tcp_pose()
+        self._move([p[0], p[1], self._clear_z(), *p[3:]], self.limits.transit_speed)
+
+    # ----- probes ----------------------------------------------------------------------------
+    def execute_probe(self, probe) -> ProbeOutcome:
+        if isinstance(probe, HorizontalProbe):
+            return self._sweep(probe)
+        if isinstance(probe, VerticalProbe):
+            return self._descend(probe)
+        raise TypeError(f"executor: cannot execute a {type(probe).__name__}")
+
+    def _sweep(self, probe: HorizontalProbe) -> ProbeOutcome:
+        """Finger a leads with its outer pad (closing axis along the sweep, gripper closed)."""
+        lim, f = self.limits, self.finger
+        width = self.gripper.move(0.0, 0.15, 20.0).width_m
+        d = probe.direction
+        lead = width / 2 + f.thickness / 2  # TCP to the sensing finger's centre
+        s, e = np.asarray(probe.start) - lead * d, probe.end - lead * d
+        self._move(tcp_pose_for(*s, self._clear_z(), probe.heading), lim.transit_speed)
+        event, _, _ = self._monitored(tcp_pose_for(*s, probe.z, probe.heading), lim.descend_speed, vertical=True)
+        if event is not None:  # landed on something before the sweep began
+            top = self.arm.tcp_pose()[2]
+            self._retreat()
+            return ProbeOutcome(True, 0.0, self._fingertip_contact(top, probe.heading, width, s), 0.0, "ft")
+        event, at, exact = self._monitored(tcp_pose_for(*e, probe.z, probe.heading), lim.probe_speed,
+                                           vertical=False)
+        self._retreat()
+        if event is None:
+            return ProbeOutcome(False, probe.length, None, probe.length / lim.probe_speed, "fsr")
+        travel = float(np.clip((np.asarray(at[:2]) - s) @ d, 0.0, probe.length))
+        face = np.asarray(at[:2]) + (lead + f.thickness / 2) * d
+        if exact is not None:
+            obs = ContactObservation(np.asarray(exact, float)[None], 0.0, float(exact[2]), math.inf)
+        else:
+            centre = [face[0], face[1], probe.z + f.pad_height / 2]
+            obs = ContactObservation(np.array([centre]), f.pad_width / 2, probe.z, math.inf)
+        return ProbeOutcome(True, travel, obs, travel / lim.probe_speed, event.source)
+
+    def _fingertip_contact(self, z: float, yaw: float, width: float, centre) -> ContactObservation:
+        """A wrist-FT contact: either fingertip may have touched."""
+        u = np.array([math.cos(yaw), math.sin(yaw)])
+        off = (width / 2 + self.finger.thickness / 2) * u
+        tips = np.array([[*(np.asarray(centre) + off), z], [*(np.asarray(centre) - off), z]])
+        return ContactObservation(tips, math.hypot(self.finger.thickness, self.finger.pad_width) / 2, z, z)
+
+    def _descend(self, probe: VerticalProbe) -> ProbeOutcome:
+        outcome = self._descent(probe.grasp, probe.z_start)
+        self._retreat()
+        return outcome
+
+    def _descent(self, g: Grasp, z_start: float) -> ProbeOutcome:
+        """Open to the grasp's width above it, then descend to its height until the wrist feels
+        a contact."""
+        lim = self.limits
+        width = self.gripper.move(min(g.width, self.finger.max_opening), 0.15, 20.0).width_m
+        self._move(tcp_pose_for(g.x, g.y, max(z_start, self._clear_z()), g.yaw), lim.transit_speed)
+        self._move(tcp_pose_for(g.x, g.y, z_start, g.yaw), lim.transit_speed)
+        event, at, _ = self._monitored(tcp_pose_for(g.x, g.y, g.z, g.yaw), lim.descend_speed, vertical=True)
+        length = z_start - g.z
+        if event is None:
+            return ProbeOutcome(False, length, None, length / lim.descend_speed, "ft")
+        z = float(at[2])
+        return ProbeOutcome(True, z_start - z, self._fingertip_contact(z, g.yaw, width, (g.x, g.y)),
+                            (z_start - z) / lim.descend_speed, "ft")
+
+    def _wait(self, seconds: float) -> None:
+        """Let time pass by reading the wrench stream (real time on the robot, sim time in the twin)."""
+        for _ in range(max(1, math.ceil(seconds * 100))):
+            self.wrench.read(0.05)
+
+    # ----- grasps ----------------------------------------------------------------------------
+    def execute_grasp(self, grasp: Grasp) -> GraspOutcome:
+        """Pre-grasp, descend (a vertical probe), close, lift 5 cm, judge the hold, set down, release."""
+        lim = self.limits
+        descent = self._descent(grasp, grasp.z + self.finger.approach_height)
+        if descent.hit:
+            self._retreat()
+            return GraspOutcome(descent, False, False, descent.duration_s)
+        closed = self.gripper.move(0.0, lim.grasp_speed, lim.grasp_force)
+        held = False
+        if closed.object_detected:
+            self._move(tcp_pose_for(grasp.x, grasp.y, grasp.z + lim.lift_height, grasp.yaw), lim.descend_speed)
+            self._wait(lim.hold_s)
+            held = self.gripper.state().object_detected
+            self._move(tcp_pose_for(grasp.x, grasp.y, grasp.z + 0.003, grasp.yaw), lim.descend_speed)
+        self.gripper.move(min(grasp.width, self.finger.max_opening), 0.15, 20.0)
+        self._retreat()
+        return GraspOutcome(descent, closed.object_detected, held, descent.duration_s,
+                            {"closed_width_m": round(closed.width_m, 5)})
