@@ -35,3 +35,22 @@ def test_bad_arguments_fail_with_the_option_named():
     r = subprocess.run([sys.executable, "-m", "trials.cli", "demo", "--episodes", "0"],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "--episodes" in r.stderr
+
+
+def test_twin_demo_performs_a_probe_and_a_grasp(capsys):
+    assert main(["twin-demo", "--object", "cube", "--perturbation", "none"]) == 0
+    out = capsys.readouterr().out
+    assert "camera front_left" in out and "camera front_right" in out
+    assert "sweep along +x through the nominal centre: HIT" in out
+    assert "held through the 5 cm lift" in out  # unperturbed, the stale grasp holds
+    assert "x real time" in out
+
+
+def test_viewer_without_a_display_says_so_and_carries_on():
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    r = subprocess.run([sys.executable, "-m", "trials.cli", "twin-demo", "--object", "cube", "--viewer",
+                        "--perturbation", "none"], capture_output=True, text=True, env=env)
+    assert r.returncode == 0
+    assert "--viewer: no display found" in r.stderr and "stale grasp" in r.stdout

@@ -11,6 +11,8 @@ from dagrd.config import CONTACT_MODELS, PlannerConfig
 from dagrd.oracle import CONTACT_REPORTS
 from dagrd.policies import POLICIES
 from dagrd.shapes import SHAPES
+from sim_twin.objects import OBJECT_NAMES
+from trials.executor import CONTACT_POSITIONS
 
 
 def _demo(args) -> int:
@@ -45,6 +47,14 @@ def _demo(args) -> int:
     return 0
 
 
+def _twin_demo(args) -> int:
+    from .twin_demo import run_twin_demo
+
+    run_twin_demo(args.object, seed=args.seed, perturbation=args.perturbation,
+                  contact_position=args.contact_position, viewer=args.viewer)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="dagrd", description="DA-GRD lab stack: tactile grasp recovery.")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
@@ -59,6 +69,15 @@ def build_parser() -> argparse.ArgumentParser:
                       help="how the belief matches contacts: projected to xy (paper) or with heights")
     demo.add_argument("--json", action="store_true", help="one JSON object per episode instead of a table")
     demo.set_defaults(func=_demo)
+    twin = sub.add_parser("twin-demo", help="in the MuJoCo twin: capture, hide a perturbation, one sweep and "
+                                            "one grasp, and print what was sensed")
+    twin.add_argument("--object", default="hammer", choices=OBJECT_NAMES)
+    twin.add_argument("--seed", type=int, default=0)
+    twin.add_argument("--perturbation", default="random", choices=("random", "none"))
+    twin.add_argument("--contact-position", default="pad", choices=CONTACT_POSITIONS,
+                      help="what a lateral contact reports: the pad centre (as the hardware) or the exact point")
+    twin.add_argument("--viewer", action="store_true", help="open MuJoCo's passive viewer (needs a display)")
+    twin.set_defaults(func=_twin_demo)
     return ap
 
 
