@@ -37,12 +37,6 @@ def to_world_frame(poses: np.ndarray, pts_obj: np.ndarray) -> np.ndarray:
     return np.stack((c * px - s * py + poses[:, 0:1], s * px + c * py + poses[:, 1:2]), axis=-1)
 
 
-def rotate_dirs_to_object(poses: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """A world direction (2,) expressed in each pose's object frame: ``(N,2)``."""
-    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-    return np.stack((c * d[0] + s * d[1], -s * d[0] + c * d[1]), axis=-1)
-
-
 def weighted_pose_stats(poses: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Weighted mean pose (circular mean for yaw) and per-axis std (circular std for yaw)."""
     w = w / w.sum()

@@ -43,10 +43,6 @@ class Grasp:
     def to_dict(self) -> dict:
         return asdict(self)
 
-    @classmethod
-    def from_dict(cls, d: dict) -> "Grasp":
-        return cls(**{k: float(d[k]) for k in ("x", "y", "z", "yaw", "width")})
-
     def in_world(self, pose, table_z: float) -> "Grasp":
         """``T G_O*``: this object-frame grasp under object pose ``(x, y, yaw)``."""
         c, s = math.cos(pose[2]), math.sin(pose[2])
@@ -120,14 +116,6 @@ class VerticalProbe:
 Probe = Union[HorizontalProbe, VerticalProbe]
 
 
-def probe_from_dict(d: dict) -> Probe:
-    if d["kind"] == "horizontal":
-        return HorizontalProbe(tuple(d["start"]), d["heading"], d["length"], d["z"], d.get("label", ""))
-    if d["kind"] == "vertical":
-        return VerticalProbe(Grasp.from_dict(d["grasp"]), d["z_start"], d.get("label", ""))
-    raise ValueError(f"probe.kind: unknown probe kind {d['kind']!r}")
-
-
 @dataclass(frozen=True)
 class ContactObservation:
     """Where a sensor says the contact was: one or more candidate points (world).
@@ -149,11 +137,6 @@ class ContactObservation:
     def to_dict(self) -> dict:
         return {"points": np.round(self.points, 5).tolist(), "radius_xy": self.radius_xy,
                 "z_low": self.z_low, "z_high": None if math.isinf(self.z_high) else self.z_high}
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "ContactObservation":
-        return cls(np.asarray(d["points"], float).reshape(-1, 3), float(d["radius_xy"]),
-                   float(d["z_low"]), math.inf if d["z_high"] is None else float(d["z_high"]))
 
 
 @dataclass(frozen=True)

@@ -25,10 +25,6 @@ class ProtectiveStop(DeviceError):
     """The arm is in a protective stop: motion is blocked until it is cleared."""
 
 
-class EmergencyStop(DeviceError):
-    """The arm is emergency-stopped: a person must release it."""
-
-
 class SafetyState(enum.Enum):
     NORMAL = "normal"
     PROTECTIVE_STOP = "protective_stop"

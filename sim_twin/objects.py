@@ -11,10 +11,11 @@ from __future__ import annotations
 import functools
 import math
 import pathlib
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 
 import numpy as np
 import trimesh
+from scipy.spatial.transform import Rotation
 
 PART_KINDS = ("box", "cylinder", "mesh")
 MESH_SUFFIXES = (".stl", ".obj", ".ply")
@@ -53,15 +54,11 @@ class Part:
         return float(sum(trimesh.Trimesh(v, f).convex_hull.volume for v, f in self.pieces))
 
     def quat(self) -> np.ndarray:
-        """Orientation in O: the yaw, then the cylinder axis."""
-        yaw = np.array([math.cos(self.yaw / 2), 0, 0, math.sin(self.yaw / 2)])
-        tilt = {"z": np.array([1.0, 0, 0, 0]),
-                "x": np.array([math.cos(math.pi / 4), 0, math.sin(math.pi / 4), 0]),
-                "y": np.array([math.cos(math.pi / 4), math.sin(math.pi / 4), 0, 0])}[self.axis]
-        w1, x1, y1, z1 = yaw
-        w2, x2, y2, z2 = tilt
-        return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                         w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+        """Orientation in O as MuJoCo's (w, x, y, z): the yaw, after laying the cylinder axis."""
+        tilt = {"z": Rotation.identity(), "x": Rotation.from_euler("y", math.pi / 2),
+                "y": Rotation.from_euler("x", math.pi / 2)}[self.axis]
+        x, y, z, w = (Rotation.from_euler("z", self.yaw) * tilt).as_quat()
+        return np.array([w, x, y, z])
 
 
 @dataclass(frozen=True)
@@ -83,7 +80,6 @@ class TwinObject:
     instruction: str
     grasp: KnownGrasp
     friction: float = 0.9
-    extra: dict = field(default_factory=dict)
 
     @property
     def part_names(self) -> tuple[str, ...]:
@@ -168,7 +164,7 @@ def _catalogue() -> dict[str, TwinObject]:
             _box("bridge", 0.02, 0.012, 0.008, z=0.046, rgba=GREY),
         ), 0.45, "grasp the binoculars by the left barrel", KnownGrasp(0.0, 0.033, 0.02, 0.0, 0.13)),
         TwinObject("cube", (_box("body", 0.025, 0.025, 0.025, rgba=RED),), 0.1,
-                   "grasp the cube", KnownGrasp(0.0, 0.0, 0.012, 0.0, 0.085)),
+                   "grasp the cube by the body", KnownGrasp(0.0, 0.0, 0.012, 0.0, 0.085)),
         TwinObject("game-controller", (
             _box("body", 0.05, 0.028, 0.015, rgba=DARK),
             _box("left grip", 0.016, 0.02, 0.013, x=0.04, y=-0.035, rgba=DARK),

@@ -40,7 +40,6 @@ class TwinSim:
         gripper = self.model.body("gripper").id
         ids = [b for b in range(self.model.nbody) if self._is_descendant(b, gripper)]
         self.gripper_geoms = np.flatnonzero(np.isin(self.model.geom_bodyid, ids))
-        self.table_geom = self.model.geom("table").id
 
     def _is_descendant(self, body: int, ancestor: int) -> bool:
         while body != 0:

@@ -14,7 +14,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from dagrd.types import ContactObservation, FingerGeometry, Grasp, GraspOutcome, HorizontalProbe, ProbeOutcome, VerticalProbe
-from drivers.contact import ContactDetector, ContactEvent
+from drivers.contact import ContactDetector
 from drivers.interfaces import Arm, DeviceError, Gripper
 
 CONTACT_POSITIONS = ("pad", "exact")
