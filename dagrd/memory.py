@@ -40,3 +40,16 @@ class VisualMemory:
     @cached_property
     def model(self) -> ProbeModel:
         return ProbeModel(self.geometry, self.table_z, self.finger)
+
+
+def memory_from_capture(points: np.ndarray, table_z: float, task_grasp_world: Grasp,
+                        finger: FingerGeometry | None = None, *, seed: int = 0) -> VisualMemory:
+    """The visual memory of a segmented capture: O at the footprint centroid on the table, axes
+    parallel to the world, P_O the cloud in O, G_O* the task grasp in O."""
+    rel = points - [0.0, 0.0, table_z]
+    cells = np.unique(np.floor(rel[:, :2] / 0.002).astype(np.int64), axis=0)
+    origin = (cells.mean(axis=0) + 0.5) * 0.002  # area centroid of the seen footprint
+    nominal = np.array([origin[0], origin[1], 0.0])
+    geometry = RememberedGeometry.from_points(rel - [origin[0], origin[1], 0.0], seed=seed)
+    g_obj = task_grasp_world.in_object(nominal, table_z)
+    return VisualMemory(geometry, g_obj, (float(origin[0]), float(origin[1])), table_z, finger or FingerGeometry())

@@ -1,0 +1,138 @@
+"""Top-down antipodal grasp proposal on the partial cloud, restricted to the grounded region.
+
+A candidate is a grasp centre in the region and a closing-axis yaw. Along the closing line, at
+the fingertip height, the material run through the centre gives the two contact points (the
+opposing point must lie within the 140 mm stroke); the footprint outline's normals there must
+lie inside the friction cone of the closing direction; both finger boxes, opened a clearance
+beyond the contacts, must descend without touching the cloud and stay above the table.
+Survivors are ranked by friction alignment, pad coverage and closeness to the region's centre.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from .geometry import HeightMap, build_heightmap
+from .types import FingerGeometry, Grasp
+
+
+@dataclass(frozen=True)
+class ProposalConfig:
+    mu: float = 0.5  # friction coefficient for the cone test
+    clearance: float = 0.012  # each finger opens this far beyond its contact
+    samples: int = 300
+    yaws: int = 12
+    min_tip_height: float = 0.003  # fingertips never lower than this above the table
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class ScoredGrasp:
+    grasp: Grasp  # world frame
+    score: float
+    contact_width: float
+
+    def to_dict(self) -> dict:
+        return {"grasp": self.grasp.to_dict(), "score": round(self.score, 4),
+                "contact_width": round(self.contact_width, 5)}
+
+
+class GraspProposer(ABC):
+    @abstractmethod
+    def propose(self, points: np.ndarray, region: np.ndarray, table_z: float) -> list[ScoredGrasp]:
+        """Ranked world-frame grasps on ``points`` (object cloud) inside ``region`` (a mask)."""
+
+
+def _outline_normals(hm: HeightMap, z: float) -> tuple[np.ndarray, np.ndarray]:
+    """Outward unit normals of the footprint taller than ``z`` (per cell), from the gradient of
+    the smoothed occupancy."""
+    occ = ndimage.gaussian_filter((hm.height > z).astype(float), 1.5)
+    gx, gy = ndimage.sobel(occ, 0), ndimage.sobel(occ, 1)
+    norm = np.hypot(gx, gy) + 1e-12
+    return -gx / norm, -gy / norm
+
+
+class AntipodalProposer(GraspProposer):
+    def __init__(self, finger: FingerGeometry | None = None, cfg: ProposalConfig | None = None):
+        self.finger = finger or FingerGeometry()
+        self.cfg = cfg or ProposalConfig()
+
+    def propose(self, points: np.ndarray, region: np.ndarray, table_z: float) -> list[ScoredGrasp]:
+        f, cfg = self.finger, self.cfg
+        if region.sum() == 0:
+            raise ValueError("grasp proposal: the grounded region holds no points")
+        rel = points - [0.0, 0.0, table_z]
+        hm = build_heightmap(rel, region.astype(np.int64), 0.002)
+        rng = np.random.default_rng(cfg.seed)
+        reg = rel[region]
+        centres = reg[rng.choice(len(reg), size=min(cfg.samples, len(reg)), replace=False), :2]
+        centres = np.vstack((reg[:, :2].mean(axis=0), centres))
+        yaws = np.arange(cfg.yaws) * np.pi / cfg.yaws
+        c = np.repeat(centres, len(yaws), 0)
+        yaw = np.tile(yaws, len(centres))
+        u = np.stack((np.cos(yaw), np.sin(yaw)), 1)
+        v = np.stack((-u[:, 1], u[:, 0]), 1)
+        h_c, lab_c = hm.lookup(c)
+        ok = np.isfinite(h_c) & (lab_c == 1)
+        z = np.maximum(cfg.min_tip_height, np.minimum(0.5 * h_c, h_c - 0.015))
+        # Material along the closing line at the fingertip height: s in [-70, 70] mm.
+        s = np.arange(-0.5 * f.max_opening, 0.5 * f.max_opening + 1e-9, 0.001)
+        mid = len(s) // 2
+        line = c[:, None, :] + s[None, :, None] * u[:, None, :]
+        h_line, _ = hm.lookup(line)
+        mat = h_line > (z + 0.002)[:, None]
+        gap_right = ~mat[:, mid:]
+        gap_left = ~mat[:, :mid + 1][:, ::-1]
+        ok &= gap_right.any(axis=1) & gap_left.any(axis=1)  # the opposing side lies within the stroke
+        s_b = s[mid + np.argmax(gap_right, axis=1)] - 0.001
+        s_a = s[mid - np.argmax(gap_left, axis=1)] + 0.001
+        width = s_b - s_a
+        opening = width + 2 * cfg.clearance
+        ok &= opening <= f.max_opening
+        centre = c + (0.5 * (s_a + s_b))[:, None] * u
+        # Finger boxes: nothing above the fingertip height under either footprint, and nothing
+        # in the clearance between finger and contact.
+        half = (0.5 * opening + 0.5 * f.thickness)[:, None]
+        au = np.linspace(-0.5, 1.0, 4) * f.thickness  # from the inner face outwards
+        av = np.linspace(-0.5, 0.5, 5) * f.pad_width
+        for sign in (1.0, -1.0):
+            base = centre + sign * half * u
+            pts = (base[:, None, None, :] + sign * au[None, :, None, None] * u[:, None, None, :]
+                   + av[None, None, :, None] * v[:, None, None, :]).reshape(len(c), -1, 2)
+            h, _ = hm.lookup(pts)
+            ok &= ~np.any(h > z[:, None] + 0.002, axis=1)
+        # Friction cone at both contacts (outline normals at the fingertip height).
+        cone = np.cos(np.arctan(cfg.mu))
+        align = np.ones(len(c))
+        normals: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        for k in np.flatnonzero(ok):
+            key = round(float(z[k]), 3)
+            if key not in normals:
+                normals[key] = _outline_normals(hm, key)
+            nx, ny = normals[key]
+            hit = []
+            for sv, sign in ((s_a[k], -1.0), (s_b[k], 1.0)):
+                p = c[k] + sv * u[k]
+                i, j = np.clip(((p - hm.origin) / hm.cell).astype(int), 0, np.array(nx.shape) - 1)
+                hit.append(sign * (nx[i, j] * u[k, 0] + ny[i, j] * u[k, 1]))
+            align[k] = min(hit)
+            if align[k] < cone:
+                ok[k] = False
+        if not ok.any():
+            raise ValueError("grasp proposal: no collision-free antipodal top-down grasp in the grounded region")
+        # Pad coverage: material across the pad at both contacts' depth.
+        cover = np.zeros(len(c))
+        for off in (-0.35, 0.35):
+            q = centre + off * f.pad_width * v
+            hq, _ = hm.lookup(q)
+            cover += (hq > z + 0.002) * 0.5
+        dist = np.linalg.norm(centre - reg[:, :2].mean(axis=0), axis=1)
+        score = np.where(ok, align + 0.5 * cover - dist / 0.05, -np.inf)
+        order = np.argsort(-score)[: int(ok.sum())]
+        return [ScoredGrasp(Grasp(float(centre[k, 0]), float(centre[k, 1]), float(z[k] + table_z),
+                                  float(yaw[k]), float(opening[k])), float(score[k]), float(width[k]))
+                for k in order[:20]]

@@ -1,0 +1,98 @@
+"""Grounding an instruction to the task-relevant region of the captured object.
+
+Built in: the instruction's words are matched against annotated part names. A part is given
+either as an oriented box in the world at capture time (twin objects, or lab objects with an
+annotation file) or as a 2D box drawn on one of the captured images. A vision-language model
+can take the grounder's place through :class:`VLMGrounder`.
+"""
+
+from __future__ import annotations
+
+import re
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+
+from .perception import Segmentation
+
+
+@dataclass(frozen=True)
+class BoxPart:
+    """A part as an oriented box in the world at capture: centre, half extents, yaw."""
+
+    name: str
+    centre: tuple[float, float, float]
+    half_extents: tuple[float, float, float]
+    yaw: float = 0.0
+
+    def contains(self, pts: np.ndarray, margin: float = 0.004) -> np.ndarray:
+        c, s = np.cos(self.yaw), np.sin(self.yaw)
+        d = pts - np.asarray(self.centre)
+        local = np.stack((c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]), 1)
+        return np.all(np.abs(local) <= np.asarray(self.half_extents) + margin, axis=1)
+
+
+@dataclass(frozen=True)
+class ImageBoxPart:
+    """A part as a pixel box ``(u0, v0, u1, v1)`` drawn on captured frame ``frame``."""
+
+    name: str
+    frame: int
+    box: tuple[int, int, int, int]
+
+
+@dataclass(frozen=True)
+class GroundedRegion:
+    part: str
+    mask: np.ndarray  # over the segmented points
+
+    def to_dict(self) -> dict:
+        return {"part": self.part, "points": int(self.mask.sum())}
+
+
+def match_part(instruction: str, names) -> str:
+    """The part whose every word appears in the instruction (the most specific one wins)."""
+    words = set(re.findall(r"[a-z0-9]+", instruction.lower()))
+    hits = [n for n in names if set(re.findall(r"[a-z0-9]+", n.lower())) <= words]
+    if not hits:
+        raise ValueError(f"instruction: {instruction!r} names no known part; known parts: {', '.join(names)}")
+    return max(hits, key=lambda n: len(n.split()))
+
+
+class Grounder(ABC):
+    @abstractmethod
+    def ground(self, instruction: str, seg: Segmentation) -> GroundedRegion: ...
+
+
+class PartNameGrounder(Grounder):
+    def __init__(self, parts):
+        self.parts = {p.name: p for p in parts}
+        if not self.parts:
+            raise ValueError("grounder: no annotated parts for this object")
+
+    def ground(self, instruction: str, seg: Segmentation) -> GroundedRegion:
+        name = match_part(instruction, list(self.parts))
+        part = self.parts[name]
+        if isinstance(part, BoxPart):
+            mask = part.contains(seg.points)
+        else:
+            u0, v0, u1, v1 = part.box
+            v, u = seg.pixels[:, 0], seg.pixels[:, 1]
+            mask = (seg.frame_index == part.frame) & (u >= u0) & (u <= u1) & (v >= v0) & (v <= v1)
+        if not mask.any():
+            raise ValueError(f"grounding: part {name!r} covers none of the object's captured points")
+        return GroundedRegion(name, mask)
+
+
+class VLMGrounder(Grounder):
+    """The slot for a vision-language model (the paper's front end). No such model ships with
+    this stack or can be downloaded at run time; plug one in by subclassing and overriding
+    :meth:`ground`."""
+
+    def __init__(self, model: str):
+        self.model = model
+
+    def ground(self, instruction: str, seg: Segmentation) -> GroundedRegion:
+        raise RuntimeError(f"grounder {self.model!r}: no vision-language model is installed; use the built-in "
+                           "part-name grounder (twin objects, or a part annotation file next to a lab mesh)")

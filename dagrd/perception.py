@@ -1,0 +1,110 @@
+"""RGB-D frames to the object's point cloud: back-projection, fusion of both cameras, RANSAC
+table plane, and the largest cluster above the table inside the workspace.
+
+Frames are duck-typed (``depth_m``, ``K``, ``T_world_camera``, optional ``color``) so this
+module stays free of any device package.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+
+def frame_points(frame, max_depth: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
+    """World points of a frame's valid depth pixels, and their pixel indices ``(v, u)``."""
+    depth = np.asarray(frame.depth_m, float)
+    v, u = np.nonzero((depth > 0) & (depth < max_depth) & np.isfinite(depth))
+    z = depth[v, u]
+    K = np.asarray(frame.K, float)
+    cam = np.stack(((u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z), 1)
+    T = np.asarray(frame.T_world_camera, float)
+    return cam @ T[:3, :3].T + T[:3, 3], np.stack((v, u), 1)
+
+
+@dataclass(frozen=True)
+class Plane:
+    normal: np.ndarray  # unit, pointing up
+    offset: float  # normal . p = offset on the plane
+
+    def height(self, pts: np.ndarray) -> np.ndarray:
+        return pts @ self.normal - self.offset
+
+
+def fit_table_plane(pts: np.ndarray, rng: np.random.Generator, *, iters: int = 300, tol: float = 0.003,
+                    max_tilt_deg: float = 10.0) -> Plane:
+    """RANSAC for the dominant near-horizontal plane, refined by least squares on its inliers."""
+    if len(pts) < 3:
+        raise ValueError("table plane: fewer than 3 depth points in the capture")
+    best, best_count = None, -1
+    idx = rng.integers(len(pts), size=(iters, 3))
+    a, b, c = pts[idx[:, 0]], pts[idx[:, 1]], pts[idx[:, 2]]
+    n = np.cross(b - a, c - a)
+    norm = np.linalg.norm(n, axis=1)
+    ok = norm > 1e-9
+    n[ok] /= norm[ok, None]
+    n[n[:, 2] < 0] *= -1
+    ok &= n[:, 2] > np.cos(np.radians(max_tilt_deg))
+    sample = pts[rng.choice(len(pts), size=min(len(pts), 4000), replace=False)]
+    for k in np.flatnonzero(ok):
+        count = int((np.abs(sample @ n[k] - n[k] @ a[k]) < tol).sum())
+        if count > best_count:
+            best, best_count = k, count
+    if best is None:
+        raise ValueError("table plane: no near-horizontal plane found in the capture")
+    inl = pts[np.abs(pts @ n[best] - n[best] @ a[best]) < tol]
+    centre = inl.mean(axis=0)
+    _, _, vt = np.linalg.svd(inl - centre, full_matrices=False)
+    normal = vt[2] if vt[2][2] > 0 else -vt[2]
+    return Plane(normal, float(normal @ centre))
+
+
+def largest_cluster(pts: np.ndarray, radius: float) -> np.ndarray:
+    """Indices of the largest set of points connected by hops shorter than ``radius``."""
+    if len(pts) == 0:
+        return np.empty(0, int)
+    pairs = cKDTree(pts).query_pairs(radius, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(pts), len(pts)))
+    _, labels = connected_components(graph, directed=False)
+    return np.flatnonzero(labels == np.bincount(labels).argmax())
+
+
+@dataclass
+class Segmentation:
+    """The object's points (world) and, per point, which frame and pixel it came from."""
+
+    points: np.ndarray
+    frame_index: np.ndarray
+    pixels: np.ndarray
+    table: Plane
+
+
+def segment_object(frames, workspace: tuple[float, float, float, float], rng: np.random.Generator, *,
+                   min_height: float = 0.004, cluster_radius: float = 0.008, voxel: float = 0.0015) -> Segmentation:
+    """Fuse the frames, drop the table, keep the largest cluster above it inside ``workspace``
+    ``(xmin, xmax, ymin, ymax)``."""
+    pts, src, pix = [], [], []
+    for k, f in enumerate(frames):
+        p, vu = frame_points(f)
+        pts.append(p)
+        src.append(np.full(len(p), k))
+        pix.append(vu)
+    if not pts or sum(len(p) for p in pts) == 0:
+        raise ValueError("segmentation: the capture holds no valid depth")
+    pts, src, pix = np.concatenate(pts), np.concatenate(src), np.concatenate(pix)
+    table = fit_table_plane(pts, rng)
+    x0, x1, y0, y1 = workspace
+    keep = (table.height(pts) > min_height) & (pts[:, 0] >= x0) & (pts[:, 0] <= x1) & (pts[:, 1] >= y0) & (pts[:, 1] <= y1)
+    pts, src, pix = pts[keep], src[keep], pix[keep]
+    if len(pts) == 0:
+        raise ValueError(f"segmentation: nothing stands on the table inside the workspace {workspace}")
+    # Cluster on a thinned copy (both cameras overlap), then keep every point of that cluster.
+    keys = np.floor(pts / voxel).astype(np.int64)
+    _, first, inv = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    members = largest_cluster(pts[first], cluster_radius)
+    chosen = np.isin(inv.ravel(), members)
+    return Segmentation(pts[chosen], src[chosen], pix[chosen], table)

@@ -1,0 +1,108 @@
+"""The visual front end on twin captures of every object, and on synthetic frames."""
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from dagrd.grounding import BoxPart, ImageBoxPart, PartNameGrounder, VLMGrounder, match_part
+from dagrd.perception import fit_table_plane, largest_cluster, segment_object
+from sim_twin.objects import OBJECT_NAMES, get_object
+from sim_twin.world import TwinWorld
+from trials.capture import capture, twin_grounder, twin_part_regions
+from trials.executor import DeviceExecutor
+
+NOMINAL = (0.5, 0.0, 0.0)
+WORKSPACE = (0.3, 0.7, -0.25, 0.25)
+
+
+def twin_capture(name):
+    obj = get_object(name)
+    w = TwinWorld(obj, NOMINAL)
+    for dev in w.devices():
+        dev.connect()
+    w.gripper.activate()
+    return w, obj, capture(w.cameras, obj.instruction, twin_grounder(obj, NOMINAL, 0.0), workspace=WORKSPACE)
+
+
+@pytest.mark.parametrize("name", OBJECT_NAMES)
+def test_capture_segments_grounds_and_proposes_a_grasp_that_lifts(name):
+    w, obj, cap = twin_capture(name)
+    pts = cap.segmentation.points
+    parts = twin_part_regions(obj, NOMINAL, 0.0)
+    on_object = np.zeros(len(pts), bool)
+    for p in parts:
+        on_object |= p.contains(pts, margin=0.004)  # depth noise is 1 mm
+    assert len(pts) > 500 and on_object.mean() > 0.99
+    # The grounded region is the named part.
+    named = [p for p in parts if p.name == cap.region.part][0]
+    assert cap.region.part in obj.instruction
+    assert named.contains(pts[cap.region.mask], margin=0.004).mean() > 0.98
+    # The stale grasp lies on that part and lifts the object when nothing has moved.
+    g = cap.memory.stale_grasp
+    assert named.contains(np.array([[g.x, g.y, named.centre[2]]]), margin=0.01)[0]
+    out = DeviceExecutor(w.arm, w.gripper, w.fsr, w.wrench).execute_grasp(g)
+    assert not out.descent.hit and out.caught and out.lifted
+    assert cap.seconds < 1.0
+
+
+def test_memory_frame_and_task_grasp_are_consistent():
+    _, _, cap = twin_capture("hammer")
+    m = cap.memory
+    assert abs(m.geometry.points[:, 2].min()) < 0.006  # O sits on the table
+    g_w = cap.proposals[0].grasp
+    assert np.allclose([m.stale_grasp.x, m.stale_grasp.y, m.stale_grasp.z], [g_w.x, g_w.y, g_w.z])
+
+
+def test_an_instruction_naming_no_part_lists_the_known_parts():
+    with pytest.raises(ValueError, match="names no known part; known parts: handle, head"):
+        match_part("grasp the hammer by the claw", ["handle", "head"])
+    assert match_part("pick up the binoculars by the left barrel", ["left barrel", "right barrel", "bridge"]) == "left barrel"
+
+
+def test_vlm_slot_says_clearly_that_no_model_is_installed():
+    _, _, cap = twin_capture("cube")
+    with pytest.raises(RuntimeError, match="no vision-language model is installed"):
+        VLMGrounder("some-vlm").ground("grasp the cube by the body", cap.segmentation)
+
+
+def test_an_image_box_grounds_the_pixels_inside_it():
+    w, obj, cap = twin_capture("hammer")
+    seg = cap.segmentation
+    v, u = seg.pixels[seg.frame_index == 0].T
+    box = (int(u.min()), int(v.min()), int(np.median(u)), int(v.max()))
+    region = PartNameGrounder([ImageBoxPart("left half", 0, box)]).ground("the left half please", seg)
+    sel = seg.pixels[region.mask]
+    assert region.mask.sum() > 10 and np.all(sel[:, 1] <= box[2]) and np.all(seg.frame_index[region.mask] == 0)
+
+
+def _synthetic_frame(depth):
+    K = np.array([[200.0, 0, 31.5], [0, 200.0, 23.5], [0, 0, 1]])
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # looking straight down from z = 1
+    T[2, 3] = 1.0
+    return SimpleNamespace(depth_m=depth, K=K, T_world_camera=T)
+
+
+def test_table_plane_and_largest_cluster_on_synthetic_depth():
+    depth = np.full((48, 64), 1.0)  # the table at z = 0
+    depth[10:20, 10:20] = 0.95  # a 5 cm block
+    depth[30:33, 50:53] = 0.98  # a small crumb
+    seg = segment_object([_synthetic_frame(depth)], (-1, 1, -1, 1), np.random.default_rng(0))
+    assert abs(seg.table.offset) < 1e-6 and seg.table.normal[2] > 0.999
+    assert len(seg.points) == 100 and np.allclose(seg.points[:, 2], 0.05)
+    with pytest.raises(ValueError, match="nothing stands on the table"):
+        segment_object([_synthetic_frame(np.full((48, 64), 1.0))], (-1, 1, -1, 1), np.random.default_rng(0))
+
+
+def test_ransac_ignores_an_object_and_finds_a_tilted_table():
+    rng = np.random.default_rng(1)
+    xy = rng.uniform(-0.3, 0.3, (3000, 2))
+    tilt = math.radians(3)
+    table = np.column_stack((xy, 0.7 + xy[:, 0] * math.tan(tilt)))
+    box = np.column_stack((rng.uniform(-0.03, 0.03, (800, 2)), rng.uniform(0.72, 0.76, 800)))
+    plane = fit_table_plane(np.vstack((table, box)), rng)
+    assert math.degrees(math.acos(plane.normal[2])) == pytest.approx(3, abs=0.2)
+    assert np.abs(plane.height(table)).max() < 1e-6
+    assert len(largest_cluster(box, 0.01)) == len(box)

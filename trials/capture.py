@@ -1,0 +1,70 @@
+"""The capture step of a trial: both cameras -> segmented cloud -> grounded part -> proposed
+task grasp -> visual memory. The same code serves the twin and (with an annotation) the lab."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from dagrd.grasp_proposal import AntipodalProposer, GraspProposer, ScoredGrasp
+from dagrd.grounding import BoxPart, GroundedRegion, Grounder, PartNameGrounder
+from dagrd.memory import VisualMemory, memory_from_capture
+from dagrd.perception import Segmentation, segment_object
+from dagrd.types import FingerGeometry
+
+
+@dataclass
+class Capture:
+    memory: VisualMemory
+    segmentation: Segmentation
+    region: GroundedRegion
+    proposals: list[ScoredGrasp]
+    cameras: list[dict]
+    seconds: float
+
+    def summary(self) -> dict:
+        return {"points": int(len(self.segmentation.points)), "region": self.region.to_dict(),
+                "stale_grasp": self.proposals[0].to_dict(), "cameras": self.cameras,
+                "seconds": round(self.seconds, 3)}
+
+
+def twin_part_regions(obj, pose, table_z: float) -> list[BoxPart]:
+    """A twin object's parts as world boxes at the pose where it was placed for the capture."""
+    x, y, yaw = pose
+    c, s = math.cos(yaw), math.sin(yaw)
+    out = []
+    for p in obj.parts:
+        if p.kind == "box":
+            half, centre, part_yaw = p.size, np.asarray(p.pos), p.yaw
+        elif p.kind == "cylinder":
+            r, h = p.size
+            half = {"z": (r, r, h), "x": (h, r, r), "y": (r, h, r)}[p.axis]
+            centre, part_yaw = np.asarray(p.pos), p.yaw
+        else:
+            v = np.concatenate([np.asarray(vv) for vv, _ in p.pieces])
+            lo, hi = v.min(axis=0), v.max(axis=0)
+            half, centre, part_yaw = tuple((hi - lo) / 2), (hi + lo) / 2, 0.0
+        w = (x + c * centre[0] - s * centre[1], y + s * centre[0] + c * centre[1], table_z + centre[2])
+        out.append(BoxPart(p.name, w, tuple(map(float, half)), yaw + part_yaw))
+    return out
+
+
+def capture(cameras, instruction: str, grounder: Grounder, *, workspace, finger: FingerGeometry | None = None,
+            proposer: GraspProposer | None = None, seed: int = 0) -> Capture:
+    t0 = time.perf_counter()
+    frames = [cam.capture() for cam in cameras]
+    seg = segment_object(frames, workspace, np.random.default_rng(seed))
+    region = grounder.ground(instruction, seg)
+    table_z = seg.table.offset / seg.table.normal[2]
+    proposals = (proposer or AntipodalProposer(finger)).propose(seg.points, region.mask, table_z)
+    memory = memory_from_capture(seg.points, table_z, proposals[0].grasp, finger, seed=seed)
+    cams = [{"K": np.round(f.K, 4).tolist(), "T_world_camera": np.round(f.T_world_camera, 5).tolist(),
+             "size": list(f.depth_m.shape[::-1])} for f in frames]
+    return Capture(memory, seg, region, proposals, cams, time.perf_counter() - t0)
+
+
+def twin_grounder(obj, pose, table_z: float) -> PartNameGrounder:
+    return PartNameGrounder(twin_part_regions(obj, pose, table_z))
