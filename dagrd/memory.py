@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import json
+from dataclasses import astuple, dataclass, field
 from functools import cached_property
 
 import numpy as np
@@ -23,6 +24,29 @@ class VisualMemory:
     origin_xy: tuple[float, float]  # O in the world at capture
     table_z: float
     finger: FingerGeometry = field(default_factory=FingerGeometry)
+    capture_points: np.ndarray | None = None  # the full-resolution cloud in O, for saving
+
+    def save(self, path, **meta) -> None:
+        """One .npz: the captured cloud in O (P_O and its height map rebuild from it exactly),
+        G_O*, O, the table height, the finger model, and JSON metadata (cameras, instruction)."""
+        if self.capture_points is None:
+            raise ValueError("visual memory: no capture cloud to save (built without one)")
+        np.savez_compressed(
+            path, capture_points=self.capture_points, task_grasp=np.array(astuple(self.task_grasp)),
+            origin_xy=np.array(self.origin_xy), table_z=np.array(self.table_z),
+            finger=np.array(astuple(self.finger)), meta=np.array(json.dumps(meta)))
+
+    @classmethod
+    def load(cls, path) -> tuple["VisualMemory", dict]:
+        try:
+            z = np.load(path)
+            pts = z["capture_points"]
+            mem = cls(RememberedGeometry.from_points(pts), Grasp(*map(float, z["task_grasp"])),
+                      tuple(map(float, z["origin_xy"])), float(z["table_z"]),
+                      FingerGeometry(*map(float, z["finger"])), pts)
+            return mem, json.loads(str(z["meta"]))
+        except (OSError, KeyError, ValueError) as e:
+            raise ValueError(f"{path}: not a saved visual memory ({e})") from e
 
     @property
     def nominal_pose(self) -> np.ndarray:
@@ -43,13 +67,15 @@ class VisualMemory:
 
 
 def memory_from_capture(points: np.ndarray, table_z: float, task_grasp_world: Grasp,
-                        finger: FingerGeometry | None = None, *, seed: int = 0) -> VisualMemory:
+                        finger: FingerGeometry | None = None) -> VisualMemory:
     """The visual memory of a segmented capture: O at the footprint centroid on the table, axes
     parallel to the world, P_O the cloud in O, G_O* the task grasp in O."""
     rel = points - [0.0, 0.0, table_z]
     cells = np.unique(np.floor(rel[:, :2] / 0.002).astype(np.int64), axis=0)
     origin = (cells.mean(axis=0) + 0.5) * 0.002  # area centroid of the seen footprint
     nominal = np.array([origin[0], origin[1], 0.0])
-    geometry = RememberedGeometry.from_points(rel - [origin[0], origin[1], 0.0], seed=seed)
+    in_o = rel - [origin[0], origin[1], 0.0]
+    geometry = RememberedGeometry.from_points(in_o)
     g_obj = task_grasp_world.in_object(nominal, table_z)
-    return VisualMemory(geometry, g_obj, (float(origin[0]), float(origin[1])), table_z, finger or FingerGeometry())
+    return VisualMemory(geometry, g_obj, (float(origin[0]), float(origin[1])), table_z,
+                        finger or FingerGeometry(), in_o)

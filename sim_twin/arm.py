@@ -103,6 +103,8 @@ class TwinArm(Arm):
         self.max_accel = max_accel
         self._connected = False
         self._seg: _Segment | None = None
+        self._settle: tuple[np.ndarray, np.ndarray, int] | None = None  # final pose, ticks left
+        self._fault: str | None = None
         self._safety = SafetyState.NORMAL
         self._ik = mujoco.MjData(sim.model)
         self._tcp = sim.model.site("tcp").id
@@ -144,10 +146,12 @@ class TwinArm(Arm):
         angle = 2 * math.acos(min(abs(float(q0 @ q1)), 1.0))
         length = max(float(np.linalg.norm(pose[:3] - p0)), angle * self.rot_length)
         self._seg = _Segment(p0, pose[:3].copy(), q0, q1, length, speed, accel, self.sim.t)
+        self._settle = None
         if wait:
             while self.is_moving():
                 self.sim.advance(CONTROL_DT)
                 self._check_safety()
+            self._check_fault()
 
     def stop(self, decel: float = 2.0) -> None:
         seg = self._seg
@@ -159,7 +163,12 @@ class TwinArm(Arm):
         seg.stop_from, seg.decel = (self.sim.t, s, v), max(decel, 1e-3)
 
     def is_moving(self) -> bool:
-        return self._seg is not None
+        return self._seg is not None or self._settle is not None
+
+    def _check_fault(self) -> None:
+        if self._fault is not None:
+            msg, self._fault = self._fault, None
+            raise DeviceError(f"{self.name}: {msg}")
 
     def safety_state(self) -> SafetyState:
         return self._safety
@@ -171,6 +180,7 @@ class TwinArm(Arm):
 
     # ----- the servo loop -----------------------------------------------------------------
     def _check_safety(self) -> None:
+        self._check_fault()
         if self._safety is SafetyState.PROTECTIVE_STOP:
             raise ProtectiveStop(f"{self.name}: protective stop (gripper contact over "
                                  f"{self.force_limit_n:.0f} N); clear it before moving")
@@ -184,11 +194,14 @@ class TwinArm(Arm):
         mujoco.mju_mat2Quat(q, d.site_xmat[self._tcp])
         return d.site_xpos[self._tcp].copy(), q
 
-    def _ik_step(self, p: np.ndarray, q: np.ndarray, iters: int = 2) -> None:
+    def _ik_step(self, p: np.ndarray, q: np.ndarray, iters: int = 2) -> float:
         """Damped least squares from the last command towards the waypoint (warm-started at
-        125 Hz, so two iterations converge)."""
+        125 Hz, so two iterations converge); returns the remaining pose error, joint limits
+        respected."""
         m, d = self.sim.model, self._ik
         cur_q, rot_err = np.zeros(4), np.zeros(3)
+        lo, hi = m.jnt_range[:6, 0], m.jnt_range[:6, 1]
+        err_norm = np.inf
         for _ in range(iters):
             d.qpos[:6] = self._q_cmd
             mujoco.mj_kinematics(m, d)
@@ -196,22 +209,39 @@ class TwinArm(Arm):
             mujoco.mju_mat2Quat(cur_q, d.site_xmat[self._tcp])
             mujoco.mju_subQuat(rot_err, q, cur_q)
             err = np.concatenate((p - d.site_xpos[self._tcp], _world_rot_err(cur_q, rot_err)))
-            if np.linalg.norm(err) < 1e-7:
+            err_norm = float(np.linalg.norm(err))
+            if err_norm < 1e-7:
                 break
             mujoco.mj_jacSite(m, d, self._jac[:3], self._jac[3:], self._tcp)
             j = self._jac[:, :6]
             dq = j.T @ np.linalg.solve(j @ j.T + 1e-6 * np.eye(6), err)
-            self._q_cmd = self._q_cmd + dq
+            self._q_cmd = np.clip(self._q_cmd + dq, lo, hi)
+        return err_norm
 
     def _tick(self) -> None:
         if self._safety is SafetyState.NORMAL and self.sim.gripper_contact_force() > self.force_limit_n:
             self._safety = SafetyState.PROTECTIVE_STOP
-            self._seg = None
+            self._seg = self._settle = None
             self._q_cmd = self.sim.data.qpos[:6].copy()
         seg = self._seg
         if seg is not None:
             s, _, done = seg.at(self.sim.t)
-            self._ik_step(*seg.pose(s))
+            p, q = seg.pose(s)
+            self._ik_step(p, q)
             if done:
                 self._seg = None
+                self._settle = (p, q, 40)
+        elif self._settle is not None:
+            # Keep solving for the final pose until it converges (or give up and say why: a
+            # joint limit or a singularity, as a real controller would refuse the move).
+            p, q, left = self._settle
+            err = self._ik_step(p, q)
+            if err < 1e-5:
+                self._settle = None
+            elif left <= 1:
+                self._settle = None
+                self._fault = (f"could not reach the commanded pose (IK error {err:.4f}: a joint limit or a "
+                               "singularity on the way)")
+            else:
+                self._settle = (p, q, left - 1)
         self.sim.data.ctrl[:6] = self._q_cmd

@@ -46,7 +46,7 @@ def test_sweep_across_the_object_stops_at_its_surface():
     w, ex = world_and_executor("cube", contact_position="exact")
     probe = HorizontalProbe((0.3, 0.005), 0.0, 0.4, 0.012)
     out = ex.execute_probe(probe)
-    assert out.hit and out.source == "fsr0"
+    assert out.hit and out.source in ("fsr0", "fsr1")  # whichever finger led
     c = out.contact.points[0]
     assert out.contact.radius_xy == 0.0
     assert abs(c[0] - (0.5 - 0.025)) < 0.003 and abs(c[1] - 0.005) < 0.0135

@@ -60,7 +60,7 @@ def capture(cameras, instruction: str, grounder: Grounder, *, workspace, finger:
     region = grounder.ground(instruction, seg)
     table_z = seg.table.offset / seg.table.normal[2]
     proposals = (proposer or AntipodalProposer(finger)).propose(seg.points, region.mask, table_z)
-    memory = memory_from_capture(seg.points, table_z, proposals[0].grasp, finger, seed=seed)
+    memory = memory_from_capture(seg.points, table_z, proposals[0].grasp, finger)
     cams = [{"K": np.round(f.K, 4).tolist(), "T_world_camera": np.round(f.T_world_camera, 5).tolist(),
              "size": list(f.depth_m.shape[::-1])} for f in frames]
     return Capture(memory, seg, region, proposals, cams, time.perf_counter() - t0)

@@ -55,6 +55,81 @@ def _twin_demo(args) -> int:
     return 0
 
 
+def _trial(args) -> int:
+    from pathlib import Path
+
+    from .protocol import RunDirError, TrialSpec, episode_line, run_trial
+    from .report import summary_table, write_report
+
+    if args.backend == "real":
+        print("dagrd trial: --backend real needs the real drivers (UR5, 2F-140, FT300, FSR, RealSense), "
+              "which are not built yet; use --backend sim", file=sys.stderr)
+        return 2
+    if args.viewer:
+        print("--viewer: dagrd trial builds a fresh twin per episode; use dagrd twin-demo --viewer to watch one",
+              file=sys.stderr)
+    spec = TrialSpec(args.object, args.method, args.episodes, args.seed, args.perturbation, args.contact_model,
+                     args.contact_position, args.instruction, args.object_mesh, args.mesh_mass, args.mesh_scale)
+    out = Path(args.out)
+    try:
+        res = run_trial(spec, out, resume=args.resume, progress=not args.quiet, echo=print)
+    except (ValueError, RunDirError) as e:
+        print(f"dagrd trial: {e}", file=sys.stderr)
+        return 2
+    if res.ran == 0:
+        for rec in res.records:
+            print(episode_line(rec))
+    summary = write_report(out, res.records)
+    print(summary_table(summary))
+    print(f"logs: {out / 'episodes.jsonl'}; tables: {out / 'tables.md'}; plot: {out / 'results.png'}")
+    return 0
+
+
+def _bench(args) -> int:
+    from pathlib import Path
+
+    from .bench import KNOWN_METHODS, KNOWN_OBJECTS, parse_list, run_bench
+    from .protocol import RunDirError, TrialSpec
+    from .report import summary_table, write_report
+
+    try:
+        objects = parse_list(args.objects, KNOWN_OBJECTS, "--objects")
+        methods = parse_list(args.methods, KNOWN_METHODS, "--methods")
+        base = TrialSpec(objects[0], methods[0], args.episodes, args.seed, args.perturbation, args.contact_model,
+                         args.contact_position)
+        records = run_bench(objects, methods, args.episodes, args.seed, args.workers, Path(args.out),
+                            resume=args.resume, base=base, progress=not args.quiet)
+    except (ValueError, RunDirError) as e:
+        print(f"dagrd bench: {e}", file=sys.stderr)
+        return 2
+    print(summary_table(write_report(Path(args.out), records)))
+    return 0
+
+
+def _report(args) -> int:
+    from pathlib import Path
+
+    from .report import summary_table, write_report
+
+    try:
+        summary = write_report(Path(args.dir))
+    except ValueError as e:
+        print(f"dagrd report: {e}", file=sys.stderr)
+        return 2
+    print(summary_table(summary))
+    return 0
+
+
+def _add_run_options(p) -> None:
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--perturbation", default="random", choices=("random", "none"))
+    p.add_argument("--contact-model", default=PlannerConfig().belief.contact_model, choices=CONTACT_MODELS)
+    p.add_argument("--contact-position", default="pad", choices=CONTACT_POSITIONS,
+                   help="what a lateral contact reports: the pad centre (as the hardware) or the exact point")
+    p.add_argument("--resume", action="store_true", help="continue the run logged in --out")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="dagrd", description="DA-GRD lab stack: tactile grasp recovery.")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
@@ -78,6 +153,32 @@ def build_parser() -> argparse.ArgumentParser:
                       help="what a lateral contact reports: the pad centre (as the hardware) or the exact point")
     twin.add_argument("--viewer", action="store_true", help="open MuJoCo's passive viewer (needs a display)")
     twin.set_defaults(func=_twin_demo)
+    trial = sub.add_parser("trial", help="run a trial protocol (episodes of capture, hidden perturbation, recovery)")
+    trial.add_argument("--backend", default="sim", choices=("sim", "real"))
+    what = trial.add_mutually_exclusive_group()
+    what.add_argument("--object", choices=OBJECT_NAMES, default="hammer")
+    what.add_argument("--object-mesh", metavar="PATH", help="an STL/OBJ/PLY mesh of a lab object")
+    trial.add_argument("--mesh-mass", type=float, default=0.2, help="kg, with --object-mesh")
+    trial.add_argument("--mesh-scale", type=float, default=1.0, help="mesh units to metres, with --object-mesh")
+    trial.add_argument("--instruction", help="default: the object's own instruction")
+    trial.add_argument("--method", default="da-grd-pi", choices=list(POLICIES))
+    trial.add_argument("--episodes", type=int, default=10)
+    trial.add_argument("--config", help="lab.toml (the real backend's; not read by --backend sim yet)")
+    trial.add_argument("--out", required=True, metavar="DIR")
+    trial.add_argument("--viewer", action="store_true")
+    _add_run_options(trial)
+    trial.set_defaults(func=_trial)
+    bench = sub.add_parser("bench", help="the paper's benchmark: objects x methods x episodes in the twin")
+    bench.add_argument("--objects", default="all")
+    bench.add_argument("--methods", default="all")
+    bench.add_argument("--episodes", type=int, default=100)
+    bench.add_argument("--workers", type=int, default=2)
+    bench.add_argument("--out", required=True, metavar="DIR")
+    _add_run_options(bench)
+    bench.set_defaults(func=_bench)
+    report = sub.add_parser("report", help="regenerate summary.json, tables.md and plots from a run's logs")
+    report.add_argument("dir", metavar="DIR")
+    report.set_defaults(func=_report)
     return ap
 
 

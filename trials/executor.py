@@ -115,6 +115,14 @@ class DeviceExecutor:
             raise DeviceError(f"executor: no sample from {getattr(stream, 'name', stream)} within 0.5 s")
         return sample
 
+    def _closing_yaw(self, yaw: float) -> float:
+        """Of ``yaw`` and ``yaw + pi`` (the same for a symmetric gripper), the one nearer the
+        current tool yaw, so the wrist never turns more than 90 degrees between motions."""
+        r = Rotation.from_rotvec(self.arm.tcp_pose()[3:]).as_matrix()
+        now = math.atan2(r[1, 1], r[0, 1])
+        d = (yaw - now + math.pi) % (2 * math.pi) - math.pi
+        return yaw if abs(d) <= math.pi / 2 else yaw + math.pi
+
     def _clear_z(self) -> float:
         return self.table_z + self.limits.clear_height
 
@@ -131,20 +139,21 @@ class DeviceExecutor:
         raise TypeError(f"executor: cannot execute a {type(probe).__name__}")
 
     def _sweep(self, probe: HorizontalProbe) -> ProbeOutcome:
-        """Finger a leads with its outer pad (closing axis along the sweep, gripper closed)."""
+        """The leading finger sweeps with its outer pad (closing axis along the sweep, gripper
+        closed); either finger may lead, whichever needs less wrist rotation."""
         lim, f = self.limits, self.finger
         width = self.gripper.move(0.0, 0.15, 20.0).width_m
         d = probe.direction
+        yaw = self._closing_yaw(probe.heading)
         lead = width / 2 + f.thickness / 2  # TCP to the sensing finger's centre
         s, e = np.asarray(probe.start) - lead * d, probe.end - lead * d
-        self._move(tcp_pose_for(*s, self._clear_z(), probe.heading), lim.transit_speed)
-        event, _, _ = self._monitored(tcp_pose_for(*s, probe.z, probe.heading), lim.descend_speed, vertical=True)
+        self._move(tcp_pose_for(*s, self._clear_z(), yaw), lim.transit_speed)
+        event, _, _ = self._monitored(tcp_pose_for(*s, probe.z, yaw), lim.descend_speed, vertical=True)
         if event is not None:  # landed on something before the sweep began
             top = self.arm.tcp_pose()[2]
             self._retreat()
-            return ProbeOutcome(True, 0.0, self._fingertip_contact(top, probe.heading, width, s), 0.0, "ft")
-        event, at, exact = self._monitored(tcp_pose_for(*e, probe.z, probe.heading), lim.probe_speed,
-                                           vertical=False)
+            return ProbeOutcome(True, 0.0, self._fingertip_contact(top, yaw, width, s), 0.0, "ft")
+        event, at, exact = self._monitored(tcp_pose_for(*e, probe.z, yaw), lim.probe_speed, vertical=False)
         self._retreat()
         if event is None:
             return ProbeOutcome(False, probe.length, None, probe.length / lim.probe_speed, "fsr")
@@ -174,9 +183,10 @@ class DeviceExecutor:
         a contact."""
         lim = self.limits
         width = self.gripper.move(min(g.width, self.finger.max_opening), 0.15, 20.0).width_m
-        self._move(tcp_pose_for(g.x, g.y, max(z_start, self._clear_z()), g.yaw), lim.transit_speed)
-        self._move(tcp_pose_for(g.x, g.y, z_start, g.yaw), lim.transit_speed)
-        event, at, _ = self._monitored(tcp_pose_for(g.x, g.y, g.z, g.yaw), lim.descend_speed, vertical=True)
+        yaw = self._closing_yaw(g.yaw)
+        self._move(tcp_pose_for(g.x, g.y, max(z_start, self._clear_z()), yaw), lim.transit_speed)
+        self._move(tcp_pose_for(g.x, g.y, z_start, yaw), lim.transit_speed)
+        event, at, _ = self._monitored(tcp_pose_for(g.x, g.y, g.z, yaw), lim.descend_speed, vertical=True)
         length = z_start - g.z
         if event is None:
             return ProbeOutcome(False, length, None, length / lim.descend_speed, "ft")
@@ -199,11 +209,12 @@ class DeviceExecutor:
             return GraspOutcome(descent, False, False, descent.duration_s)
         closed = self.gripper.move(0.0, lim.grasp_speed, lim.grasp_force)
         held = False
+        yaw = self._closing_yaw(grasp.yaw)
         if closed.object_detected:
-            self._move(tcp_pose_for(grasp.x, grasp.y, grasp.z + lim.lift_height, grasp.yaw), lim.descend_speed)
+            self._move(tcp_pose_for(grasp.x, grasp.y, grasp.z + lim.lift_height, yaw), lim.descend_speed)
             self._wait(lim.hold_s)
             held = self.gripper.state().object_detected
-            self._move(tcp_pose_for(grasp.x, grasp.y, grasp.z + 0.003, grasp.yaw), lim.descend_speed)
+            self._move(tcp_pose_for(grasp.x, grasp.y, grasp.z + 0.003, yaw), lim.descend_speed)
         self.gripper.move(min(grasp.width, self.finger.max_opening), 0.15, 20.0)
         self._retreat()
         return GraspOutcome(descent, closed.object_detected, held, descent.duration_s,

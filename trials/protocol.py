@@ -1,0 +1,280 @@
+"""The trial protocol on the twin: capture, hidden perturbation, recovery, scoring, and the
+episode log (append-only, flushed per episode, resumable).
+
+Every method sees the same perturbation and the same capture for the same (seed, episode).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from dagrd.config import PlannerConfig
+from dagrd.policies import POLICIES, make_policy
+from dagrd.recovery import run_recovery
+from dagrd.se2 import wrap_half_turn
+from dagrd.types import Grasp
+from drivers.interfaces import DeviceError
+from sim_twin.objects import OBJECT_NAMES, get_object, object_from_mesh
+from sim_twin.world import TwinWorld, sample_perturbation
+
+from .capture import capture, twin_grounder
+from .executor import DeviceExecutor, MotionLimits
+
+NOMINAL = (0.5, 0.0, 0.0)
+LIFT_RISE_M = 0.04  # the object's centre of mass must rise this much for a lift to count
+TASK_POS_TOL, TASK_YAW_TOL = 0.010, math.radians(10.0)
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    object: str | None
+    method: str
+    episodes: int = 10
+    seed: int = 0
+    perturbation: str = "random"
+    contact_model: str = "xy"
+    contact_position: str = "pad"
+    instruction: str | None = None
+    mesh: str | None = None
+    mesh_mass: float = 0.2
+    mesh_scale: float = 1.0
+
+    def run_key(self) -> dict:
+        """What must match for a resumed run to be the same run."""
+        return {k: v for k, v in asdict(self).items() if k != "episodes"}
+
+
+def resolve_object(spec: TrialSpec):
+    if spec.mesh:
+        return object_from_mesh(spec.mesh, mass=spec.mesh_mass, scale=spec.mesh_scale, instruction=spec.instruction)
+    return get_object(spec.object)
+
+
+def planner_config(spec: TrialSpec, limits: MotionLimits) -> PlannerConfig:
+    x0, x1, y0, y1 = limits.workspace[:4]
+    margin = 0.03  # the TCP sits up to a finger and a clearance behind the probe's finger
+    return PlannerConfig().with_overrides(belief={"contact_model": spec.contact_model},
+                                          candidates={"workspace": (x0 + margin, x1 - margin, y0 + margin, y1 - margin)})
+
+
+class _ScoringExecutor:
+    """Passes probes and grasps through, noting the object's true pose before each grasp (for
+    scoring only; the policy never sees it)."""
+
+    def __init__(self, inner: DeviceExecutor, world: TwinWorld):
+        self.inner, self.world = inner, world
+        self.pose_before_grasp = None
+
+    def execute_probe(self, probe):
+        return self.inner.execute_probe(probe)
+
+    def execute_grasp(self, grasp):
+        self.pose_before_grasp = self.world.evaluator.object_pose()
+        return self.inner.execute_grasp(grasp)
+
+
+def _compose(a, b):
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2])
+
+
+def _inverse(a):
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return (-(c * a[0] + s * a[1]), s * a[0] - c * a[1], -a[2])
+
+
+def run_episode(spec: TrialSpec, episode: int, memory_dir: Path | None = None) -> dict:
+    """One episode in the twin; returns its log record."""
+    t0 = time.perf_counter()
+    obj = resolve_object(spec)
+    instruction = spec.instruction or obj.instruction
+    world = TwinWorld(obj, NOMINAL, seed=1000 * spec.seed + episode)
+    for dev in world.devices():
+        dev.connect()
+    world.gripper.activate()
+    limits = MotionLimits()
+    rec = {"method": spec.method, "object": obj.name, "episode": episode, "seed": spec.seed,
+           "instruction": instruction}
+    cap = capture(world.cameras, instruction, twin_grounder(obj, NOMINAL, world.sim.cfg.table_z),
+                  workspace=limits.workspace[:4], seed=spec.seed)
+    memory = cap.memory
+    rec["capture"] = cap.summary()
+    if memory_dir is not None:
+        memory.save(memory_dir / f"{obj.name}-{spec.method}-{episode:04d}.npz", cameras=cap.cameras,
+                    instruction=instruction, part=cap.region.part)
+    if spec.perturbation == "random":
+        d = sample_perturbation(np.random.default_rng([spec.seed, episode, 3]))
+    else:
+        d = (0.0, 0.0, 0.0)
+    body0 = world.evaluator.object_pose()
+    world.perturb(*d, pivot_xy=memory.origin_xy)
+    rec["perturbation"] = {"dx_m": d[0], "dy_m": d[1], "dyaw_rad": d[2]}
+    # O in the body frame, fixed at capture: the true O pose is the body's pose composed with it.
+    o_in_body = _compose(_inverse(body0), tuple(memory.nominal_pose))
+    heights = [world.evaluator.object_height()]
+    world.sim.every(0.05, lambda: heights.append(world.evaluator.object_height()))
+    inner = DeviceExecutor(world.arm, world.gripper, world.fsr, world.wrench, finger=memory.finger,
+                           table_z=world.sim.cfg.table_z, limits=limits, contact_position=spec.contact_position)
+    ex = _ScoringExecutor(inner, world)
+    policy = make_policy(spec.method, planner_config(spec, limits), np.random.default_rng([spec.seed, episode, 5]))
+    sim0 = world.sim.t
+    try:
+        result = run_recovery(policy, ex, memory)
+    except DeviceError as e:
+        rec.update(outcome="aborted", lift_success=False, task_success=False, probes=None,
+                   executed_grasp=None, steps=[], abort_reason=str(e), safety=world.arm.safety_state().value)
+    else:
+        rise = max(heights) - world.rest_height
+        lift = bool(result.lifted and rise >= LIFT_RISE_M)
+        true_o = _compose(ex.pose_before_grasp, o_in_body)
+        tg = memory.task_grasp.in_world(true_o, memory.table_z)
+        g = result.final_grasp
+        pos_err = math.hypot(g.x - tg.x, g.y - tg.y)
+        yaw_err = abs(float(wrap_half_turn(g.yaw - tg.yaw)))
+        task = lift and pos_err <= TASK_POS_TOL and yaw_err <= TASK_YAW_TOL
+        d_res = result.to_dict()
+        rec.update(outcome="task_success" if task else "lift_only" if lift else "failure", lift_success=lift,
+                   task_success=task, probes=result.probes, executed_grasp=d_res["executed_grasp"],
+                   true_task_grasp=tg.to_dict(), grasp_error={"pos_m": pos_err, "yaw_rad": yaw_err},
+                   lift_rise_m=rise, steps=d_res["steps"])
+    rec["sim_s"] = round(world.sim.t - sim0, 3)
+    rec["wall_s"] = round(time.perf_counter() - t0, 3)
+    return rec
+
+
+class RunDirError(ValueError):
+    """The output directory cannot take this run (holds another, or is damaged)."""
+
+
+class EpisodeLog:
+    """DIR/episodes.jsonl: one JSON object per finished episode, appended and fsynced."""
+
+    def __init__(self, out: Path, run: dict, resume: bool):
+        self.out = out
+        self.path = out / "episodes.jsonl"
+        run_file = out / "run.json"
+        if self.path.exists() or run_file.exists():
+            if not resume:
+                raise RunDirError(f"{out}: holds a run's logs already; pass --resume to continue it, "
+                                  "or choose another --out")
+            if run_file.exists():
+                old = json.loads(run_file.read_text())
+                for k, v in run.items():
+                    if k in old and old[k] != v:
+                        raise RunDirError(f"{out}: --resume of a different run ({k} was {old[k]!r}, now {v!r})")
+        out.mkdir(parents=True, exist_ok=True)
+        run_file.write_text(json.dumps(run, indent=2) + "\n")
+        self.records = self._read_valid()
+
+    def _read_valid(self) -> list[dict]:
+        """Finished episodes; a last line cut off by a kill is dropped (that episode reruns)."""
+        if not self.path.exists():
+            return []
+        good, lines = [], self.path.read_text().splitlines()
+        for line in lines:
+            try:
+                good.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+        if len(good) != len([line for line in lines if line.strip()]):
+            tmp = self.path.with_suffix(".jsonl.tmp")
+            tmp.write_text("".join(json.dumps(r) + "\n" for r in good))
+            os.replace(tmp, self.path)
+        return good
+
+    def done(self) -> set[tuple[str, str, int]]:
+        return {(r["object"], r["method"], r["episode"]) for r in self.records}
+
+    def append(self, rec: dict) -> None:
+        with open(self.path, "a") as f:
+            f.write(json.dumps(rec) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+        self.records.append(rec)
+
+
+class Progress:
+    """One status line on stderr: episodes done, running lift and task rates, time left."""
+
+    def __init__(self, total: int, already: int = 0, stream=sys.stderr):
+        self.total, self.done, self.stream = total, already, stream
+        self.lift = self.task = self.n = 0
+        self.t0 = time.perf_counter()
+
+    def update(self, rec: dict) -> None:
+        self.done += 1
+        self.n += 1
+        self.lift += bool(rec["lift_success"])
+        self.task += bool(rec["task_success"])
+        el = time.perf_counter() - self.t0
+        eta = el / self.n * (self.total - self.done)
+        bar = "#" * int(30 * self.done / self.total)
+        self.stream.write(f"\r[{bar:<30}] {self.done}/{self.total} lift {100 * self.lift / self.n:3.0f}% "
+                          f"task {100 * self.task / self.n:3.0f}% eta {eta / 60:4.1f} min ")
+        self.stream.flush()
+
+    def close(self) -> None:
+        self.stream.write("\n")
+        self.stream.flush()
+
+
+def validate(spec: TrialSpec) -> None:
+    if spec.method not in POLICIES:
+        raise ValueError(f"--method: unknown method {spec.method!r}; choose one of {', '.join(POLICIES)}")
+    if spec.mesh is None and spec.object not in OBJECT_NAMES:
+        raise ValueError(f"--object: unknown object {spec.object!r}; choose one of {', '.join(OBJECT_NAMES)}")
+    if spec.perturbation not in ("random", "none"):
+        raise ValueError(f"--perturbation: {spec.perturbation!r} is not random or none")
+    if spec.episodes < 1:
+        raise ValueError("--episodes: must be at least 1")
+    obj = resolve_object(spec)
+    from dagrd.grounding import match_part
+
+    match_part(spec.instruction or obj.instruction, obj.part_names)
+
+
+@dataclass
+class RunResult:
+    records: list[dict] = field(default_factory=list)
+    ran: int = 0
+
+
+def run_trial(spec: TrialSpec, out: Path, *, resume: bool = False, progress: bool = True,
+              echo=print) -> RunResult:
+    """Run (or resume) a trial of ``spec.episodes`` episodes, appending each to the log."""
+    validate(spec)
+    log = EpisodeLog(out, {"kind": "trial", **spec.run_key()}, resume)
+    mem_dir = out / "memory"
+    mem_dir.mkdir(exist_ok=True)
+    name = resolve_object(spec).name
+    todo = [k for k in range(spec.episodes) if (name, spec.method, k) not in log.done()]
+    bar = Progress(spec.episodes, spec.episodes - len(todo)) if progress else None
+    res = RunResult(log.records)
+    for k in todo:
+        rec = run_episode(spec, k, mem_dir)
+        log.append(rec)
+        res.ran += 1
+        if bar:
+            bar.update(rec)
+        echo(episode_line(rec))
+    if bar:
+        bar.close()
+    return res
+
+
+def episode_line(rec: dict) -> str:
+    p = rec["perturbation"]
+    probes = "-" if rec["probes"] is None else rec["probes"]
+    err = rec.get("grasp_error")
+    err_s = f" grasp error {err['pos_m'] * 1000:5.1f} mm {math.degrees(err['yaw_rad']):4.1f} deg" if err else ""
+    return (f"  {rec['object']} {rec['method']} ep {rec['episode']:3d}: dx {p['dx_m'] * 1000:+6.1f} mm "
+            f"dy {p['dy_m'] * 1000:+6.1f} mm dyaw {math.degrees(p['dyaw_rad']):+6.1f} deg | probes {probes:>2} | "
+            f"{rec['outcome']}{err_s}" + (f" ({rec['abort_reason']})" if rec["outcome"] == "aborted" else ""))
