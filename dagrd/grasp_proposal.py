@@ -27,6 +27,7 @@ class ProposalConfig:
     samples: int = 300
     yaws: int = 12
     min_tip_height: float = 0.003  # fingertips never lower than this above the table
+    finger_margin: float = 0.002  # the collision test inflates each finger box by this much
     seed: int = 0
 
 
@@ -97,14 +98,15 @@ class AntipodalProposer(GraspProposer):
         # Finger boxes: nothing above the fingertip height under either footprint, and nothing
         # in the clearance between finger and contact.
         half = (0.5 * opening + 0.5 * f.thickness)[:, None]
-        au = np.linspace(-0.5, 1.0, 4) * f.thickness  # from the inner face outwards
-        av = np.linspace(-0.5, 0.5, 5) * f.pad_width
+        m = cfg.finger_margin
+        au = np.linspace(-1.0, 1.0, 5) * (0.5 * f.thickness + m)  # finger centre +- half + margin
+        av = np.linspace(-1.0, 1.0, 7) * (0.5 * f.pad_width + m)
         for sign in (1.0, -1.0):
             base = centre + sign * half * u
-            pts = (base[:, None, None, :] + sign * au[None, :, None, None] * u[:, None, None, :]
+            pts = (base[:, None, None, :] + au[None, :, None, None] * u[:, None, None, :]
                    + av[None, None, :, None] * v[:, None, None, :]).reshape(len(c), -1, 2)
             h, _ = hm.lookup(pts)
-            ok &= ~np.any(h > z[:, None] + 0.002, axis=1)
+            ok &= ~np.any(h > z[:, None], axis=1)
         # Friction cone at both contacts (outline normals at the fingertip height).
         cone = np.cos(np.arctan(cfg.mu))
         align = np.ones(len(c))

@@ -80,9 +80,13 @@ class TwinObject:
     instruction: str
     grasp: KnownGrasp
     friction: float = 0.9
+    # Annotated parts of a mesh object, for grounding: (name, centre, half extents, yaw) in O.
+    part_boxes: tuple = ()
 
     @property
     def part_names(self) -> tuple[str, ...]:
+        if self.part_boxes:
+            return tuple(b[0] for b in self.part_boxes)
         return tuple(p.name for p in self.parts)
 
     def xml(self, x: float, y: float, yaw: float, table_z: float) -> tuple[str, str, str]:
@@ -211,10 +215,45 @@ def get_object(name: str) -> TwinObject:
     return _catalogue_cached()[name]
 
 
+def load_part_annotation(path: pathlib.Path, scale: float, shift: np.ndarray) -> tuple:
+    """Parts from ``<mesh>.parts.toml`` beside a mesh: ``[[part]]`` tables with ``name``,
+    ``centre`` and ``half_extents`` (in the mesh file's own coordinates and units) and an
+    optional ``yaw`` (rad). They are scaled and shifted with the mesh."""
+    import tomllib
+
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{path}: not valid TOML ({e})") from e
+    parts = data.get("part")
+    if not isinstance(parts, list) or not parts:
+        raise ValueError(f"{path}: needs at least one [[part]] table")
+    out = []
+    for k, p in enumerate(parts):
+        where = f"{path}: part {k + 1}"
+        name = p.get("name")
+        if not isinstance(name, str) or not name.strip():
+            raise ValueError(f"{where}: field 'name' must be a non-empty string")
+        vec = {}
+        for field_name in ("centre", "half_extents"):
+            v = p.get(field_name)
+            if not (isinstance(v, list) and len(v) == 3 and all(isinstance(x, (int, float)) for x in v)):
+                raise ValueError(f"{where} ({name}): field '{field_name}' must be three numbers")
+            vec[field_name] = np.asarray(v, float) * scale
+        if np.any(vec["half_extents"] <= 0):
+            raise ValueError(f"{where} ({name}): field 'half_extents' must be positive")
+        yaw = p.get("yaw", 0.0)
+        if not isinstance(yaw, (int, float)):
+            raise ValueError(f"{where} ({name}): field 'yaw' must be a number (rad)")
+        out.append((name.strip(), tuple(vec["centre"] + shift), tuple(vec["half_extents"]), float(yaw)))
+    return tuple(out)
+
+
 def object_from_mesh(path, *, mass: float, scale: float = 1.0, name: str | None = None,
                      instruction: str | None = None) -> TwinObject:
     """A lab object from an STL/OBJ/PLY mesh: scaled, set on the table with O at its footprint
-    centroid, convex-decomposed for collision. One part, ``body``, until annotated."""
+    centroid, convex-decomposed for collision. Its parts come from ``<mesh>.parts.toml`` when
+    that file exists (else one part, ``body``)."""
     path = pathlib.Path(path)
     if path.suffix.lower() not in MESH_SUFFIXES:
         raise ValueError(f"{path}: not a mesh file (expected one of {', '.join(MESH_SUFFIXES)})")
@@ -235,10 +274,14 @@ def object_from_mesh(path, *, mass: float, scale: float = 1.0, name: str | None 
         raise ValueError(f"{path}: {np.max(hi - lo):.3f} m across after scale {scale}: too big for the "
                          "2F-140 workspace (is the file in mm? try --mesh-scale 0.001)")
     foot = mesh.vertices[mesh.vertices[:, 2] < lo[2] + 0.25 * (hi[2] - lo[2])][:, :2].mean(axis=0)
-    mesh.apply_translation([-foot[0], -foot[1], -lo[2]])
+    shift = np.array([-foot[0], -foot[1], -lo[2]])
+    mesh.apply_translation(shift)
     label = name or path.stem
+    annotation = path.with_name(path.stem + ".parts.toml")
+    boxes = load_part_annotation(annotation, scale, shift) if annotation.exists() else ()
     part = Part("body", "mesh", pieces=_decompose(mesh, str(path)))
     width = float(min(mesh.extents[0], mesh.extents[1]))
     yaw = 0.0 if mesh.extents[0] <= mesh.extents[1] else PI2
     grasp = KnownGrasp(0.0, 0.0, min(0.01, 0.4 * float(mesh.extents[2])), yaw, min(width + 0.03, 0.14))
-    return TwinObject(label, (part,), mass, instruction or f"grasp the {label} by the body", grasp)
+    default = f"grasp the {label} by the {boxes[0][0] if boxes else 'body'}"
+    return TwinObject(label, (part,), mass, instruction or default, grasp, part_boxes=boxes)

@@ -132,3 +132,24 @@ def test_lab_meshes_load_with_clear_errors(tmp_path):
     bad.write_text("nope")
     with pytest.raises(ValueError, match="not a mesh file"):
         object_from_mesh(bad, mass=0.3)
+
+
+def test_a_part_annotation_next_to_a_mesh_names_its_parts(tmp_path):
+    import trimesh
+
+    from trials.capture import twin_part_regions
+
+    mesh = trimesh.util.concatenate([trimesh.creation.box((200, 25, 25)),  # a hammer in mm
+                                     trimesh.creation.box((30, 100, 30)).apply_translation((100, 0, 2.5))])
+    path = tmp_path / "mallet.stl"
+    mesh.export(path)
+    (tmp_path / "mallet.parts.toml").write_text(
+        '[[part]]\nname = "handle"\ncentre = [-20, 0, 0]\nhalf_extents = [80, 12.5, 12.5]\n\n'
+        '[[part]]\nname = "head"\ncentre = [100, 0, 2.5]\nhalf_extents = [15, 50, 15]\n')
+    obj = object_from_mesh(path, mass=0.4, scale=0.001)
+    assert obj.part_names == ("handle", "head") and obj.instruction == "grasp the mallet by the handle"
+    head = [r for r in twin_part_regions(obj, (0.5, 0.0, 0.0), 0.0) if r.name == "head"][0]
+    assert head.half_extents == pytest.approx((0.015, 0.05, 0.015))
+    (tmp_path / "mallet.parts.toml").write_text('[[part]]\nname = "handle"\ncentre = [0, 0]\n')
+    with pytest.raises(ValueError, match="part 1 \\(handle\\): field 'centre' must be three numbers"):
+        object_from_mesh(path, mass=0.4, scale=0.001)

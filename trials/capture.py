@@ -36,6 +36,11 @@ def twin_part_regions(obj, pose, table_z: float) -> list[BoxPart]:
     x, y, yaw = pose
     c, s = math.cos(yaw), math.sin(yaw)
     out = []
+    if obj.part_boxes:  # an annotated mesh
+        for name, centre, half, part_yaw in obj.part_boxes:
+            w = (x + c * centre[0] - s * centre[1], y + s * centre[0] + c * centre[1], table_z + centre[2])
+            out.append(BoxPart(name, w, tuple(half), yaw + part_yaw))
+        return out
     for p in obj.parts:
         if p.kind == "box":
             half, centre, part_yaw = p.size, np.asarray(p.pos), p.yaw

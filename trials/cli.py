@@ -69,7 +69,8 @@ def _trial(args) -> int:
         print("--viewer: dagrd trial builds a fresh twin per episode; use dagrd twin-demo --viewer to watch one",
               file=sys.stderr)
     spec = TrialSpec(args.object, args.method, args.episodes, args.seed, args.perturbation, args.contact_model,
-                     args.contact_position, args.instruction, args.object_mesh, args.mesh_mass, args.mesh_scale)
+                     args.contact_position, args.instruction, args.object_mesh, args.mesh_mass, args.mesh_scale,
+                     tuple(args.part_box or ()))
     out = Path(args.out)
     try:
         res = run_trial(spec, out, resume=args.resume, progress=not args.quiet, echo=print)
@@ -161,6 +162,9 @@ def build_parser() -> argparse.ArgumentParser:
     trial.add_argument("--mesh-mass", type=float, default=0.2, help="kg, with --object-mesh")
     trial.add_argument("--mesh-scale", type=float, default=1.0, help="mesh units to metres, with --object-mesh")
     trial.add_argument("--instruction", help="default: the object's own instruction")
+    trial.add_argument("--part-box", action="append", metavar="NAME:CAM:u0,v0,u1,v1",
+                       help="ground parts from boxes drawn on captured image CAM instead of annotations "
+                            "(repeatable; stored with each episode)")
     trial.add_argument("--method", default="da-grd-pi", choices=list(POLICIES))
     trial.add_argument("--episodes", type=int, default=10)
     trial.add_argument("--config", help="lab.toml (the real backend's; not read by --backend sim yet)")

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from dagrd.config import PlannerConfig
+from dagrd.grounding import ImageBoxPart, PartNameGrounder, match_part
 from dagrd.policies import POLICIES, make_policy
 from dagrd.recovery import run_recovery
 from dagrd.se2 import wrap_half_turn
@@ -46,10 +47,24 @@ class TrialSpec:
     mesh: str | None = None
     mesh_mass: float = 0.2
     mesh_scale: float = 1.0
+    part_boxes: tuple[str, ...] = ()  # "NAME:CAMERA:u0,v0,u1,v1" boxes drawn on the captured images
 
     def run_key(self) -> dict:
         """What must match for a resumed run to be the same run."""
         return {k: v for k, v in asdict(self).items() if k != "episodes"}
+
+
+def parse_part_box(text: str) -> ImageBoxPart:
+    """``NAME:CAMERA:u0,v0,u1,v1`` -> a part drawn on captured image CAMERA (0 or 1)."""
+    try:
+        name, cam, box = text.rsplit(":", 2)
+        u0, v0, u1, v1 = (int(b) for b in box.split(","))
+        cam_i = int(cam)
+    except ValueError:
+        raise ValueError(f"--part-box: {text!r} is not NAME:CAMERA:u0,v0,u1,v1") from None
+    if not name or u1 < u0 or v1 < v0 or cam_i < 0:
+        raise ValueError(f"--part-box: {text!r} needs a name, a camera index >= 0 and u0 <= u1, v0 <= v1")
+    return ImageBoxPart(name, cam_i, (u0, v0, u1, v1))
 
 
 def resolve_object(spec: TrialSpec):
@@ -103,10 +118,13 @@ def run_episode(spec: TrialSpec, episode: int, memory_dir: Path | None = None) -
     limits = MotionLimits()
     rec = {"method": spec.method, "object": obj.name, "episode": episode, "seed": spec.seed,
            "instruction": instruction}
-    cap = capture(world.cameras, instruction, twin_grounder(obj, NOMINAL, world.sim.cfg.table_z),
-                  workspace=limits.workspace[:4], seed=spec.seed)
+    if spec.part_boxes:
+        grounder = PartNameGrounder([parse_part_box(b) for b in spec.part_boxes])
+    else:
+        grounder = twin_grounder(obj, NOMINAL, world.sim.cfg.table_z)
+    cap = capture(world.cameras, instruction, grounder, workspace=limits.workspace[:4], seed=spec.seed)
     memory = cap.memory
-    rec["capture"] = cap.summary()
+    rec["capture"] = {**cap.summary(), "part_boxes": list(spec.part_boxes)}
     if memory_dir is not None:
         memory.save(memory_dir / f"{obj.name}-{spec.method}-{episode:04d}.npz", cameras=cap.cameras,
                     instruction=instruction, part=cap.region.part)
@@ -236,9 +254,8 @@ def validate(spec: TrialSpec) -> None:
     if spec.episodes < 1:
         raise ValueError("--episodes: must be at least 1")
     obj = resolve_object(spec)
-    from dagrd.grounding import match_part
-
-    match_part(spec.instruction or obj.instruction, obj.part_names)
+    names = [parse_part_box(b).name for b in spec.part_boxes] if spec.part_boxes else obj.part_names
+    match_part(spec.instruction or obj.instruction, names)
 
 
 @dataclass

@@ -1,0 +1,122 @@
+"""Trial protocol, episode logs, resume, reports and the CLI's errors (the twin backend)."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dagrd.memory import VisualMemory
+from trials.cli import main
+from trials.protocol import TrialSpec, run_trial
+from trials.report import read_log, summarize
+
+REPO = Path(__file__).resolve().parents[1]
+FIELDS = {"method", "object", "episode", "seed", "perturbation", "outcome", "lift_success", "task_success",
+          "probes", "executed_grasp", "steps", "wall_s", "sim_s"}
+
+
+def test_a_trial_logs_every_episode_and_writes_its_report(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["trial", "--backend", "sim", "--object", "cube", "--method", "ag", "--episodes", "2",
+                 "--seed", "1", "--out", str(out), "--quiet"]) == 0
+    text = capsys.readouterr().out
+    assert text.count("cube ag ep") == 2 and "OVERALL" in text
+    recs = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    assert [r["episode"] for r in recs] == [0, 1]
+    for r in recs:
+        assert FIELDS <= set(r)
+        assert set(r["perturbation"]) == {"dx_m", "dy_m", "dyaw_rad"}
+        assert r["outcome"] in ("task_success", "lift_only", "failure", "aborted")
+        assert r["steps"][0]["kind"] == "nominal"
+    summary = json.loads((out / "summary.json").read_text())
+    row = summary["results"][0]
+    assert {"method", "object", "episodes", "lift_rate", "task_rate", "mean_probes"} <= set(row)
+    assert row["episodes"] == 2 and 0 <= row["lift_rate"] <= 1
+    assert {"method", "lift_rate", "task_rate", "mean_probes"} <= set(summary["overall"][0])
+    assert "## Lift success" in (out / "tables.md").read_text()
+    assert (out / "results.png").stat().st_size > 1000
+    assert json.loads((out / "run.json").read_text())["object"] == "cube"
+    # Each episode's visual memory is saved and loads back.
+    mem, meta = VisualMemory.load(sorted((out / "memory").glob("*.npz"))[0])
+    assert meta["part"] == "body" and len(meta["cameras"]) == 2
+    assert len(mem.geometry.points) > 100
+
+
+def test_the_same_perturbations_for_every_method(tmp_path):
+    a = run_trial(TrialSpec("cube", "ag", 2, 5), tmp_path / "a", progress=False, echo=lambda s: None).records
+    b = run_trial(TrialSpec("cube", "lgws", 1, 5), tmp_path / "b", progress=False, echo=lambda s: None).records
+    assert a[0]["perturbation"] == b[0]["perturbation"]
+    assert a[0]["capture"]["stale_grasp"] == b[0]["capture"]["stale_grasp"]
+
+
+def test_resume_reruns_a_killed_episode_and_never_duplicates(tmp_path):
+    out = tmp_path / "run"
+    spec = TrialSpec("cube", "ag", 2, 2)
+    run_trial(spec, out, progress=False, echo=lambda s: None)
+    log = out / "episodes.jsonl"
+    first, second = log.read_text().splitlines()
+    log.write_text(first + "\n" + second[: len(second) // 2])  # killed while writing episode 1
+    with pytest.raises(ValueError, match="--resume"):
+        run_trial(spec, out, progress=False, echo=lambda s: None)
+    assert log.read_text().startswith(first)  # nothing overwritten
+    res = run_trial(TrialSpec("cube", "ag", 3, 2), out, resume=True, progress=False, echo=lambda s: None)
+    assert res.ran == 2
+    recs = read_log(out)
+    assert [r["episode"] for r in recs] == [0, 1, 2] and recs[0] == json.loads(first)
+    with pytest.raises(ValueError, match="different run .*seed"):
+        run_trial(TrialSpec("cube", "ag", 3, 9), out, resume=True, progress=False, echo=lambda s: None)
+
+
+def test_summary_means_probes_over_lifts_and_overall_over_objects():
+    recs = [
+        {"method": "m", "object": "a", "lift_success": True, "task_success": True, "probes": 4, "outcome": "task_success"},
+        {"method": "m", "object": "a", "lift_success": True, "task_success": False, "probes": 0, "outcome": "lift_only"},
+        {"method": "m", "object": "a", "lift_success": False, "task_success": False, "probes": 9, "outcome": "failure"},
+        {"method": "m", "object": "b", "lift_success": True, "task_success": True, "probes": 2, "outcome": "task_success"},
+    ]
+    s = summarize(recs)
+    a = [r for r in s["results"] if r["object"] == "a"][0]
+    assert a["lift_rate"] == pytest.approx(2 / 3) and a["mean_probes"] == pytest.approx(2.0)
+    o = s["overall"][0]
+    assert o["lift_rate"] == pytest.approx((2 / 3 + 1) / 2) and o["mean_probes"] == pytest.approx(2.0)
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["trial", "--object", "teapot", "--out", "X"], "--object"),
+    (["trial", "--method", "pi", "--out", "X"], "--method"),
+    (["trial", "--object", "hammer", "--instruction", "grasp it by the claw", "--out", "X"], "known parts: handle, head"),
+    (["trial", "--object-mesh", "missing.stl", "--out", "X"], "no such mesh file"),
+    (["report", "nowhere"], "no episodes.jsonl"),
+    (["bench", "--objects", "cube,teapot", "--episodes", "1", "--out", "X"], "--objects"),
+    (["trial", "--backend", "real", "--out", "X"], "not built yet"),
+])
+def test_bad_input_is_a_one_line_error(tmp_path, args, needle):
+    args = [str(tmp_path / a) if a == "X" else a for a in args]
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    r = subprocess.run([sys.executable, "-m", "trials.cli", *args], capture_output=True, text=True, cwd=tmp_path,
+                       env=env)
+    assert r.returncode == 2
+    assert needle in r.stderr.strip().splitlines()[-1], r.stderr  # the last line names the problem
+
+
+def test_report_regenerates_from_logs(tmp_path, capsys):
+    out = tmp_path / "run"
+    run_trial(TrialSpec("cube", "ag", 1, 0), out, progress=False, echo=lambda s: None)
+    assert not (out / "summary.json").exists()  # run_trial logs; reports come from the logs
+    assert main(["report", str(out)]) == 0
+    assert (out / "summary.json").exists() and (out / "tables.md").exists()
+    assert np.isfinite(json.loads((out / "summary.json").read_text())["overall"][0]["lift_rate"])
+
+
+def test_a_box_drawn_on_the_image_grounds_the_trial(tmp_path):
+    spec = TrialSpec("cube", "ag", 1, 0, perturbation="none", instruction="grasp the cube by the top",
+                     part_boxes=("top:0:0,0,319,239",))
+    rec = run_trial(spec, tmp_path / "run", progress=False, echo=lambda s: None).records[0]
+    assert rec["capture"]["region"]["part"] == "top" and rec["capture"]["part_boxes"] == ["top:0:0,0,319,239"]
+    assert rec["lift_success"]
+    with pytest.raises(ValueError, match="--part-box"):
+        run_trial(TrialSpec("cube", "ag", 1, 0, part_boxes=("top:0:1,2",)), tmp_path / "bad", progress=False)
