@@ -6,7 +6,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from dagrd.grounding import BoxPart, ImageBoxPart, PartNameGrounder, VLMGrounder, match_part
+from dagrd.grounding import ImageBoxPart, PartNameGrounder, VLMGrounder, match_part
 from dagrd.perception import fit_table_plane, largest_cluster, segment_object
 from sim_twin.objects import OBJECT_NAMES, get_object
 from sim_twin.world import TwinWorld

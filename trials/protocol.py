@@ -21,7 +21,6 @@ from dagrd.grounding import ImageBoxPart, PartNameGrounder, match_part
 from dagrd.policies import POLICIES, make_policy
 from dagrd.recovery import run_recovery
 from dagrd.se2 import wrap_half_turn
-from dagrd.types import Grasp
 from drivers.interfaces import DeviceError
 from sim_twin.objects import OBJECT_NAMES, get_object, object_from_mesh
 from sim_twin.world import TwinWorld, sample_perturbation
