@@ -219,18 +219,25 @@ class EpisodeLog:
 
 
 class Progress:
-    """One status line on stderr: episodes done, running lift and task rates, time left."""
+    """One status line on stderr (a terminal only): episodes done, running lift and task
+    rates, time left. Output lines go above it."""
 
     def __init__(self, total: int, already: int = 0, stream=sys.stderr):
         self.total, self.done, self.stream = total, already, stream
         self.lift = self.task = self.n = 0
         self.t0 = time.perf_counter()
+        self.live = bool(getattr(stream, "isatty", lambda: False)())
 
     def update(self, rec: dict) -> None:
         self.done += 1
         self.n += 1
         self.lift += bool(rec["lift_success"])
         self.task += bool(rec["task_success"])
+        self.draw()
+
+    def draw(self) -> None:
+        if not self.live or self.n == 0:
+            return
         el = time.perf_counter() - self.t0
         eta = el / self.n * (self.total - self.done)
         bar = "#" * int(30 * self.done / self.total)
@@ -238,9 +245,13 @@ class Progress:
                           f"task {100 * self.task / self.n:3.0f}% eta {eta / 60:4.1f} min ")
         self.stream.flush()
 
+    def clear(self) -> None:
+        if self.live:
+            self.stream.write("\r\033[K")
+            self.stream.flush()
+
     def close(self) -> None:
-        self.stream.write("\n")
-        self.stream.flush()
+        self.clear()
 
 
 def validate(spec: TrialSpec) -> None:
@@ -279,8 +290,10 @@ def run_trial(spec: TrialSpec, out: Path, *, resume: bool = False, progress: boo
         log.append(rec)
         res.ran += 1
         if bar:
-            bar.update(rec)
+            bar.clear()
         echo(episode_line(rec))
+        if bar:
+            bar.update(rec)
     if bar:
         bar.close()
     return res
