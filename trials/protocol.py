@@ -175,6 +175,7 @@ class EpisodeLog:
     """DIR/episodes.jsonl: one JSON object per finished episode, appended and fsynced."""
 
     def __init__(self, out: Path, run: dict, resume: bool):
+        run = json.loads(json.dumps(run))  # compare as stored (tuples become lists)
         self.out = out
         self.path = out / "episodes.jsonl"
         run_file = out / "run.json"
