@@ -67,6 +67,10 @@ class Arm(Device):
         """Current TCP pose ``[x, y, z, rx, ry, rz]``."""
 
     @abstractmethod
+    def joint_positions(self) -> list[float]:
+        """Actual joint angles (rad), base to wrist 3 (ur_rtde's getActualQ)."""
+
+    @abstractmethod
     def move_linear(self, pose, speed: float, accel: float, *, wait: bool = True) -> None:
         """A straight-line Cartesian move; with ``wait=False`` it returns at once and
         ``stop()`` can interrupt it (the only kind of move a CB3 can stop)."""

@@ -132,6 +132,10 @@ class TwinArm(Arm):
         p, r = self.sim.site_pose("tcp")
         return [*map(float, p), *map(float, Rotation.from_matrix(r).as_rotvec())]
 
+    def joint_positions(self) -> list[float]:
+        self._require_connected()
+        return [float(q) for q in self.sim.data.qpos[:6]]
+
     def move_linear(self, pose, speed: float, accel: float, *, wait: bool = True) -> None:
         self._require_connected()
         self._check_safety()

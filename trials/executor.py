@@ -116,12 +116,20 @@ class DeviceExecutor:
         return sample
 
     def _closing_yaw(self, yaw: float) -> float:
-        """Of ``yaw`` and ``yaw + pi`` (the same for a symmetric gripper), the one nearer the
-        current tool yaw, so the wrist never turns more than 90 degrees between motions."""
+        """Of ``yaw`` and ``yaw + pi`` (the same for a symmetric gripper, and for a sweep either
+        finger can lead), the one that leaves the last wrist joint nearest its centre: a Cartesian
+        move turns the tool the short way, and always turning the same way would run the wrist
+        into its joint limit after a few probes."""
         r = Rotation.from_rotvec(self.arm.tcp_pose()[3:]).as_matrix()
         now = math.atan2(r[1, 1], r[0, 1])
-        d = (yaw - now + math.pi) % (2 * math.pi) - math.pi
-        return yaw if abs(d) <= math.pi / 2 else yaw + math.pi
+        q6 = self.arm.joint_positions()[5]
+        best, best_cost = yaw, math.inf
+        for cand in (yaw, yaw + math.pi):
+            d = (cand - now + math.pi) % (2 * math.pi) - math.pi
+            cost = abs(q6 - d) + 0.1 * abs(d)  # the tool turning +d about world z turns q6 by about -d
+            if cost < best_cost:
+                best, best_cost = cand, cost
+        return best
 
     def _clear_z(self) -> float:
         return self.table_z + self.limits.clear_height
