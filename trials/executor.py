@@ -186,12 +186,12 @@ class DeviceExecutor:
         self._retreat()
         return outcome
 
-    def _descent(self, g: Grasp, z_start: float) -> ProbeOutcome:
+    def _descent(self, g: Grasp, z_start: float, yaw: float | None = None) -> ProbeOutcome:
         """Open to the grasp's width above it, then descend to its height until the wrist feels
         a contact."""
         lim = self.limits
         width = self.gripper.move(min(g.width, self.finger.max_opening), 0.15, 20.0).width_m
-        yaw = self._closing_yaw(g.yaw)
+        yaw = self._closing_yaw(g.yaw) if yaw is None else yaw
         self._move(tcp_pose_for(g.x, g.y, max(z_start, self._clear_z()), yaw), lim.transit_speed)
         self._move(tcp_pose_for(g.x, g.y, z_start, yaw), lim.transit_speed)
         event, at, _ = self._monitored(tcp_pose_for(g.x, g.y, g.z, yaw), lim.descend_speed, vertical=True)
@@ -211,13 +211,13 @@ class DeviceExecutor:
     def execute_grasp(self, grasp: Grasp) -> GraspOutcome:
         """Pre-grasp, descend (a vertical probe), close, lift 5 cm, judge the hold, set down, release."""
         lim = self.limits
-        descent = self._descent(grasp, grasp.z + self.finger.approach_height)
+        yaw = self._closing_yaw(grasp.yaw)  # kept through descent, lift and set-down
+        descent = self._descent(grasp, grasp.z + self.finger.approach_height, yaw)
         if descent.hit:
             self._retreat()
             return GraspOutcome(descent, False, False, descent.duration_s)
         closed = self.gripper.move(0.0, lim.grasp_speed, lim.grasp_force)
         held = False
-        yaw = self._closing_yaw(grasp.yaw)
         if closed.object_detected:
             self._move(tcp_pose_for(grasp.x, grasp.y, grasp.z + lim.lift_height, yaw), lim.descend_speed)
             self._wait(lim.hold_s)
