@@ -15,7 +15,7 @@ import numpy as np
 
 from drivers.interfaces import Camera, RGBDFrame
 
-from .sim import TwinSim
+from .sim import SimulatedDevice, TwinSim
 
 
 def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
@@ -56,7 +56,7 @@ DEFAULT_CAMERAS = (
 SCENE_GROUP = 0  # table and objects; the robot's geoms live in group 1
 
 
-class TwinCamera(Camera):
+class TwinCamera(SimulatedDevice, Camera):
     def __init__(self, sim: TwinSim, spec: CameraSpec, seed: int = 0):
         self.sim, self.spec = sim, spec
         self.name = f"twin camera {spec.name}"
@@ -70,17 +70,6 @@ class TwinCamera(Camera):
         self._dirs = (rays_cam * self._z_per_len[:, None]) @ self.T[:3, :3].T
         self._group = np.zeros(6, np.uint8)
         self._group[SCENE_GROUP] = 1
-        self._connected = False
-
-    def connect(self) -> None:
-        self._connected = True
-
-    def close(self) -> None:
-        self._connected = False
-
-    @property
-    def connected(self) -> bool:
-        return self._connected
 
     def capture(self) -> RGBDFrame:
         self._require_connected()

@@ -7,14 +7,14 @@ import numpy as np
 
 from drivers.interfaces import DeviceError, Gripper, GripperState
 
-from .sim import TwinSim
+from .sim import SimulatedDevice, TwinSim
 
 CONTROL_DT = 0.008
 STALL_SPEED = 0.002  # m/s: slower than this counts as stopped
 DETECT_GAP = 0.002  # stopped this far short of the target means an object is held
 
 
-class TwinGripper(Gripper):
+class TwinGripper(SimulatedDevice, Gripper):
     name = "twin gripper"
 
     def __init__(self, sim: TwinSim, *, max_speed: float = 0.15, max_force: float = 125.0,
@@ -26,20 +26,10 @@ class TwinGripper(Gripper):
         self._act = [m.actuator(f"finger_{s}").id for s in "ab"]
         self._qadr = [m.joint(f"finger_{s}").qposadr[0] for s in "ab"]
         self._vadr = [m.joint(f"finger_{s}").dofadr[0] for s in "ab"]
-        self._connected = self._active = False
+        self._active = False
         self._target = 0.0  # per-finger closing travel
         self._speed = max_speed
         sim.every(CONTROL_DT, self._tick)
-
-    def connect(self) -> None:
-        self._connected = True
-
-    def close(self) -> None:
-        self._connected = False
-
-    @property
-    def connected(self) -> bool:
-        return self._connected
 
     def activate(self) -> None:
         self._require_connected()

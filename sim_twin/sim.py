@@ -24,6 +24,22 @@ class _Periodic:
     next_t: float = 0.0
 
 
+class SimulatedDevice:
+    """connect/close for a twin device: there is no link to open, only the state to keep."""
+
+    _connected = False
+
+    def connect(self) -> None:
+        self._connected = True
+
+    def close(self) -> None:
+        self._connected = False
+
+    @property
+    def connected(self) -> bool:
+        return self._connected
+
+
 class TwinSim:
     def __init__(self, cfg: SceneConfig | None = None, objects=()):
         """``objects``: ``(TwinObject, (x, y, yaw))`` pairs placed on the table."""

@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from dagrd.perception import frame_points
 from dagrd.types import Grasp, HorizontalProbe, VerticalProbe
 from sim_twin.objects import OBJECT_NAMES, get_object, object_from_mesh
 from sim_twin.world import TwinWorld, sample_perturbation
@@ -104,10 +105,7 @@ def test_cameras_see_the_object_where_it_is():
     w, _ = world_and_executor("cube")
     for cam in w.cameras:
         f = cam.capture()
-        v, u = np.nonzero(f.depth_m > 0)
-        z = f.depth_m[v, u].astype(float)
-        pc = np.stack(((u - f.K[0, 2]) / f.K[0, 0] * z, (v - f.K[1, 2]) / f.K[1, 1] * z, z), 1)
-        pw = pc @ f.T_world_camera[:3, :3].T + f.T_world_camera[:3, 3]
+        pw, _ = frame_points(f)
         top = pw[pw[:, 2] > 0.045]
         assert len(top) > 50
         assert np.all(np.abs(top[:, 0] - 0.5) < 0.03) and np.all(np.abs(top[:, 1]) < 0.03)

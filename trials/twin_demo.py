@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 
+from dagrd.perception import frame_points
 from dagrd.types import Grasp, HorizontalProbe
 from sim_twin.objects import get_object
 from sim_twin.viewer import attach_viewer
@@ -34,10 +35,7 @@ def run_twin_demo(object_name: str, *, seed: int = 0, perturbation: str = "rando
     out(f"twin demo: {obj.name} (parts: {', '.join(obj.part_names)}), instruction {obj.instruction!r}")
     for cam in world.cameras:
         f = cam.capture()
-        v, u = np.nonzero(f.depth_m > 0)
-        z = f.depth_m[v, u].astype(float)
-        pc = np.stack(((u - f.K[0, 2]) / f.K[0, 0] * z, (v - f.K[1, 2]) / f.K[1, 1] * z, z), 1)
-        pw = pc @ f.T_world_camera[:3, :3].T + f.T_world_camera[:3, 3]
+        pw, _ = frame_points(f)
         out(f"  camera {cam.spec.name}: {f.depth_m.shape[1]}x{f.depth_m.shape[0]} depth, "
             f"{int((pw[:, 2] > world.sim.cfg.table_z + 0.004).sum())} pixels above the table")
     d = sample_perturbation(np.random.default_rng(seed)) if perturbation == "random" else (0.0, 0.0, 0.0)
