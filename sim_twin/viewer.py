@@ -11,14 +11,17 @@ def display_available() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
+NO_DISPLAY = ("--viewer: no display found (neither DISPLAY nor WAYLAND_DISPLAY is set); "
+              "running without the viewer")
+
+
 def attach_viewer(sim: TwinSim, fps: float = 30.0):
     """Open the passive viewer and keep it in sync with simulated time; returns it, or None
     with the reason on stderr when there is no display."""
     import sys
 
     if not display_available():
-        print("--viewer: no display found (neither DISPLAY nor WAYLAND_DISPLAY is set); "
-              "running without the viewer", file=sys.stderr)
+        print(NO_DISPLAY, file=sys.stderr)
         return None
     import mujoco.viewer
 

@@ -120,3 +120,12 @@ def test_a_box_drawn_on_the_image_grounds_the_trial(tmp_path):
     assert rec["lift_success"]
     with pytest.raises(ValueError, match="--part-box"):
         run_trial(TrialSpec("cube", "ag", 1, 0, part_boxes=("top:0:1,2",)), tmp_path / "bad", progress=False)
+
+
+def test_trial_viewer_without_a_display_says_so(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    env["PYTHONPATH"] = str(REPO)
+    r = subprocess.run([sys.executable, "-m", "trials.cli", "trial", "--object", "cube", "--method", "ag",
+                        "--episodes", "1", "--out", str(tmp_path / "r"), "--viewer", "--quiet"],
+                       capture_output=True, text=True, env=env)
+    assert r.returncode == 0 and "--viewer: no display found" in r.stderr and "cube ag ep" in r.stdout

@@ -65,15 +65,12 @@ def _trial(args) -> int:
         print("dagrd trial: --backend real needs the real drivers (UR5, 2F-140, FT300, FSR, RealSense), "
               "which are not built yet; use --backend sim", file=sys.stderr)
         return 2
-    if args.viewer:
-        print("--viewer: dagrd trial builds a fresh twin per episode; use dagrd twin-demo --viewer to watch one",
-              file=sys.stderr)
     spec = TrialSpec(args.object, args.method, args.episodes, args.seed, args.perturbation, args.contact_model,
                      args.contact_position, args.instruction, args.object_mesh, args.mesh_mass, args.mesh_scale,
                      tuple(args.part_box or ()))
     out = Path(args.out)
     try:
-        res = run_trial(spec, out, resume=args.resume, progress=not args.quiet, echo=print)
+        res = run_trial(spec, out, resume=args.resume, progress=not args.quiet, echo=print, viewer=args.viewer)
     except (ValueError, RunDirError) as e:
         print(f"dagrd trial: {e}", file=sys.stderr)
         return 2
@@ -169,7 +166,8 @@ def build_parser() -> argparse.ArgumentParser:
     trial.add_argument("--episodes", type=int, default=10)
     trial.add_argument("--config", help="lab.toml (the real backend's; not read by --backend sim yet)")
     trial.add_argument("--out", required=True, metavar="DIR")
-    trial.add_argument("--viewer", action="store_true")
+    trial.add_argument("--viewer", action="store_true", help="watch each episode in MuJoCo's passive viewer "
+                                                              "(needs a display)")
     _add_run_options(trial)
     trial.set_defaults(func=_trial)
     bench = sub.add_parser("bench", help="the paper's benchmark: objects x methods x episodes in the twin")

@@ -23,6 +23,7 @@ from dagrd.recovery import run_recovery
 from dagrd.se2 import wrap_half_turn
 from drivers.interfaces import DeviceError
 from sim_twin.objects import OBJECT_NAMES, get_object, object_from_mesh
+from sim_twin.viewer import NO_DISPLAY, attach_viewer, display_available
 from sim_twin.world import TwinWorld, sample_perturbation
 
 from .capture import capture, twin_grounder
@@ -105,12 +106,13 @@ def _inverse(a):
     return (-(c * a[0] + s * a[1]), s * a[0] - c * a[1], -a[2])
 
 
-def run_episode(spec: TrialSpec, episode: int, memory_dir: Path | None = None) -> dict:
+def run_episode(spec: TrialSpec, episode: int, memory_dir: Path | None = None, viewer: bool = False) -> dict:
     """One episode in the twin; returns its log record."""
     t0 = time.perf_counter()
     obj = resolve_object(spec)
     instruction = spec.instruction or obj.instruction
     world = TwinWorld(obj, NOMINAL, seed=1000 * spec.seed + episode)
+    window = attach_viewer(world.sim) if viewer else None
     for dev in world.devices():
         dev.connect()
     world.gripper.activate()
@@ -164,6 +166,8 @@ def run_episode(spec: TrialSpec, episode: int, memory_dir: Path | None = None) -
                    lift_rise_m=rise, steps=d_res["steps"])
     rec["sim_s"] = round(world.sim.t - sim0, 3)
     rec["wall_s"] = round(time.perf_counter() - t0, 3)
+    if window is not None:
+        window.close()
     return rec
 
 
@@ -276,7 +280,7 @@ class RunResult:
 
 
 def run_trial(spec: TrialSpec, out: Path, *, resume: bool = False, progress: bool = True,
-              echo=print) -> RunResult:
+              echo=print, viewer: bool = False) -> RunResult:
     """Run (or resume) a trial of ``spec.episodes`` episodes, appending each to the log."""
     validate(spec)
     log = EpisodeLog(out, {"kind": "trial", **spec.run_key()}, resume)
@@ -284,10 +288,12 @@ def run_trial(spec: TrialSpec, out: Path, *, resume: bool = False, progress: boo
     mem_dir.mkdir(exist_ok=True)
     name = resolve_object(spec).name
     todo = [k for k in range(spec.episodes) if (name, spec.method, k) not in log.done()]
+    if viewer and not display_available():
+        print(NO_DISPLAY, file=sys.stderr)
     bar = Progress(spec.episodes, spec.episodes - len(todo)) if progress else None
     res = RunResult(log.records)
     for k in todo:
-        rec = run_episode(spec, k, mem_dir)
+        rec = run_episode(spec, k, mem_dir, viewer=viewer and display_available())
         log.append(rec)
         res.ran += 1
         if bar:
