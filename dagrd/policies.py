@@ -63,6 +63,10 @@ class Policy(ABC):
     def belief_summary(self) -> dict | None:
         return None
 
+    def particles(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The current hypotheses (poses of O) and weights, for logs and plots."""
+        return None
+
     @property
     def budget(self) -> int:
         return self.cfg.probe_budget
@@ -92,6 +96,9 @@ class _SE2Policy(Policy):
 
     def belief_summary(self) -> dict | None:
         return {**self.belief.summary().to_dict(), "unexplained_contacts": self.belief.unexplained}
+
+    def particles(self):
+        return self.belief.poses, self.belief.weights
 
     def _choice(self) -> GraspChoice:
         return best_grasp(self.belief.poses, self.belief.weights, self.memory.task_grasp,
@@ -239,6 +246,9 @@ class LGWS(_FixedScans):
         dx, dy = self.w @ self.xy - np.asarray(self.memory.origin_xy)
         g = self.memory.stale_grasp
         return Grasp(g.x + float(dx), g.y + float(dy), g.z, g.yaw, g.width)
+
+    def particles(self):
+        return self._poses(), self.w
 
     def belief_summary(self) -> dict | None:
         m = self.w @ self.xy

@@ -129,3 +129,16 @@ def test_trial_viewer_without_a_display_says_so(tmp_path):
                         "--episodes", "1", "--out", str(tmp_path / "r"), "--viewer", "--quiet"],
                        capture_output=True, text=True, env=env)
     assert r.returncode == 0 and "--viewer: no display found" in r.stderr and "cube ag ep" in r.stdout
+
+
+def test_report_draws_one_episode_on_request(tmp_path, capsys):
+    out = tmp_path / "run"
+    run_trial(TrialSpec("cube", "da-grd-pi", 1, 3), out, progress=False, echo=lambda s: None)
+    rec = read_log(out)[0]
+    assert main(["report", str(out), "--episode", "cube:da-grd-pi:0"]) == 0
+    png = out / "episode-cube-da-grd-pi-0.png"
+    assert png.exists() and png.stat().st_size > 5000
+    if rec["probes"]:
+        assert len(rec["final_belief"]["poses"]) == 256
+    assert main(["report", str(out), "--episode", "cube:da-grd-pi:7"]) == 2
+    assert "no logged episode" in capsys.readouterr().err

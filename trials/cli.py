@@ -109,13 +109,26 @@ def _report(args) -> int:
 
     from .report import summary_table, write_report
 
+    from .report import episode_figure
+
     try:
         summary = write_report(Path(args.dir))
+        for spec in args.episode or ():
+            obj, method, k = _parse_episode(spec)
+            print(f"episode figure: {episode_figure(Path(args.dir), obj, method, k)}")
     except ValueError as e:
         print(f"dagrd report: {e}", file=sys.stderr)
         return 2
     print(summary_table(summary))
     return 0
+
+
+def _parse_episode(text: str) -> tuple[str, str, int]:
+    try:
+        obj, method, k = text.rsplit(":", 2)
+        return obj, method, int(k)
+    except ValueError:
+        raise ValueError(f"--episode: {text!r} is not OBJECT:METHOD:EPISODE") from None
 
 
 def _add_run_options(p) -> None:
@@ -180,6 +193,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.set_defaults(func=_bench)
     report = sub.add_parser("report", help="regenerate summary.json, tables.md and plots from a run's logs")
     report.add_argument("dir", metavar="DIR")
+    report.add_argument("--episode", action="append", metavar="OBJECT:METHOD:K",
+                        help="also draw that episode: particles, probes, contacts, committed grasp (repeatable)")
     report.set_defaults(func=_report)
     return ap
 

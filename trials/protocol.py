@@ -160,10 +160,13 @@ def run_episode(spec: TrialSpec, episode: int, memory_dir: Path | None = None, v
         yaw_err = abs(float(wrap_half_turn(g.yaw - tg.yaw)))
         task = lift and pos_err <= TASK_POS_TOL and yaw_err <= TASK_YAW_TOL
         d_res = result.to_dict()
+        parts = policy.particles() if policy.recovers and len(result.steps) > 1 else None
+        if parts is not None and len(parts[0]):
+            rec["final_belief"] = {"poses": np.round(parts[0], 5).tolist(), "weights": np.round(parts[1], 6).tolist()}
         rec.update(outcome="task_success" if task else "lift_only" if lift else "failure", lift_success=lift,
                    task_success=task, probes=result.probes, executed_grasp=d_res["executed_grasp"],
                    true_task_grasp=tg.to_dict(), grasp_error={"pos_m": pos_err, "yaw_rad": yaw_err},
-                   lift_rise_m=rise, steps=d_res["steps"])
+                   lift_rise_m=rise, true_pose=list(true_o), steps=d_res["steps"])
     rec["sim_s"] = round(world.sim.t - sim0, 3)
     rec["wall_s"] = round(time.perf_counter() - t0, 3)
     if window is not None:

@@ -148,3 +148,78 @@ def summary_table(summary: dict) -> str:
         p = "-" if o["mean_probes"] is None else f"{o['mean_probes']:.2f}"
         lines.append(f"{o['method']:<10} {'OVERALL':<16} {'':>8} {_pct(o['lift_rate']):>7} {_pct(o['task_rate']):>7} {p:>7}")
     return "\n".join(lines)
+
+
+def _finger_boxes(g: dict, thickness: float = 0.012, pad: float = 0.027):
+    """The two fingertip rectangles of a grasp (world xy corners)."""
+    u = np.array([np.cos(g["yaw"]), np.sin(g["yaw"])])
+    v = np.array([-u[1], u[0]])
+    out = []
+    for sign in (1, -1):
+        c = np.array([g["x"], g["y"]]) + sign * (g["width"] / 2 + thickness / 2) * u
+        corners = [c + a * thickness / 2 * u + b * pad / 2 * v for a, b in ((-1, -1), (1, -1), (1, 1), (-1, 1), (-1, -1))]
+        out.append(np.array(corners))
+    return out
+
+
+def episode_figure(out: Path, object_name: str, method: str, episode: int) -> Path:
+    """Particles, probes, contacts and the committed grasp over the object outline (true pose,
+    and where the memory saw it), for one logged episode."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from dagrd.memory import VisualMemory
+    from dagrd.se2 import to_world_frame
+
+    recs = [r for r in read_log(out) if (r["object"], r["method"], r["episode"]) == (object_name, method, episode)]
+    if not recs:
+        raise ValueError(f"{out}: no logged episode {object_name}:{method}:{episode}")
+    rec = recs[-1]
+    mem_path = out / "memory" / f"{object_name}-{method}-{episode:04d}.npz"
+    memory, _ = VisualMemory.load(mem_path)
+    pts, _ = memory.geometry.outline(0.003)
+    fig, ax = plt.subplots(figsize=(7, 7))
+    seen = to_world_frame(memory.nominal_pose[None], pts)[0]
+    ax.scatter(seen[:, 0], seen[:, 1], s=2, c="0.75", label="object as captured")
+    if "true_pose" in rec:
+        true = to_world_frame(np.asarray(rec["true_pose"])[None], pts)[0]
+        ax.scatter(true[:, 0], true[:, 1], s=3, c="tab:red", label="object, true pose")
+    if "final_belief" in rec:
+        poses = np.asarray(rec["final_belief"]["poses"])
+        w = np.asarray(rec["final_belief"]["weights"])
+        ax.scatter(poses[:, 0], poses[:, 1], s=8, c=w, cmap="viridis", label="hypotheses (O origin)")
+        ax.quiver(poses[:, 0], poses[:, 1], np.cos(poses[:, 2]), np.sin(poses[:, 2]), w, cmap="viridis",
+                  scale=40, width=0.002)
+    for k, s in enumerate(st for st in rec["steps"] if st["kind"] == "probe"):
+        a, o = s["action"], s["outcome"]
+        if a["kind"] == "horizontal":
+            d = np.array([np.cos(a["heading"]), np.sin(a["heading"])])
+            p0 = np.asarray(a["start"])
+            p1 = p0 + o["travel"] * d
+            ax.plot(*np.c_[p0, p1], "-" if o["hit"] else "--", c="tab:blue", lw=1)
+            ax.annotate(str(k + 1), p0, fontsize=7, color="tab:blue")
+        else:
+            for box in _finger_boxes(a["grasp"]):
+                ax.plot(box[:, 0], box[:, 1], c="tab:purple", lw=0.8)
+        if o.get("contact"):
+            c = np.asarray(o["contact"]["points"])
+            ax.scatter(c[:, 0], c[:, 1], marker="x", c="k", s=30, zorder=5)
+    final = rec["steps"][-1]
+    if final["kind"] == "grasp" or rec.get("executed_grasp"):
+        for box in _finger_boxes(rec["executed_grasp"]):
+            ax.plot(box[:, 0], box[:, 1], c="tab:green", lw=2)
+    if "true_task_grasp" in rec:
+        for box in _finger_boxes(rec["true_task_grasp"]):
+            ax.plot(box[:, 0], box[:, 1], c="k", lw=1, ls=":")
+    ax.set_aspect("equal")
+    ax.set_title(f"{object_name} / {method} / episode {episode}: {rec['outcome']}, {rec['probes']} probes\n"
+                 "probes blue (dashed: miss), contacts x,\ncommitted grasp green, true task grasp dotted", fontsize=9)
+    ax.legend(fontsize=7, loc="upper right")
+    ax.grid(alpha=0.3)
+    path = out / f"episode-{object_name}-{method}-{episode}.png"
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
