@@ -1,0 +1,158 @@
+"""The Arduino FSR stream (``drivers/firmware/fsr_stream``): a line parser and a serial reader
+with its own thread, a time-stamped buffer, and counters for bad lines, sequence gaps and
+buffer overruns (nothing is dropped silently)."""
+
+from __future__ import annotations
+
+import collections
+import threading
+import time
+from dataclasses import dataclass
+
+from .interfaces import Device, DeviceError, FSRSample
+
+MAX_COUNT = 1023
+_SEQ_MOD = 2 ** 32  # the firmware's unsigned long sequence counter
+
+
+@dataclass(frozen=True)
+class FSRLine:
+    seq: int
+    millis: int
+    counts: tuple[int, ...]
+
+
+def checksum(body: bytes) -> int:
+    x = 0
+    for b in body:
+        x ^= b
+    return x
+
+
+def format_line(seq: int, millis: int, counts) -> bytes:
+    """A line exactly as the firmware writes it (used by the emulator and the tests)."""
+    body = f"FSR,{seq},{millis}," + ",".join(str(c) for c in counts)
+    return f"${body}*{checksum(body.encode()):02X}\r\n".encode()
+
+
+def parse_line(raw: bytes) -> FSRLine:
+    """Parse one line (with or without its CR LF); ValueError names what is wrong."""
+    line = raw.rstrip(b"\r\n")
+    if not line.startswith(b"$FSR,"):
+        raise ValueError("does not start with $FSR,")
+    star = line.rfind(b"*")
+    if star < 0 or len(line) - star != 3:
+        raise ValueError("no *XX checksum at the end")
+    body = line[1:star]
+    try:
+        want = int(line[star + 1:], 16)
+    except ValueError:
+        raise ValueError("checksum is not two hex digits") from None
+    if checksum(body) != want:
+        raise ValueError(f"checksum mismatch (line says {want:02X}, bytes give {checksum(body):02X})")
+    fields = body.split(b",")[1:]
+    if len(fields) < 3:
+        raise ValueError("needs seq, millis and at least one channel")
+    if not all(f.isdigit() for f in fields):
+        raise ValueError("a field is not a non-negative integer")
+    seq, millis, *counts = (int(f) for f in fields)
+    if seq >= _SEQ_MOD or any(c > MAX_COUNT for c in counts):
+        raise ValueError(f"seq or a count out of range (counts 0..{MAX_COUNT})")
+    return FSRLine(seq, millis, tuple(counts))
+
+
+class ArduinoFSR(Device):
+    """``read(timeout_s)`` returns the oldest buffered sample, or None after the timeout."""
+
+    def __init__(self, port: str, *, baudrate: int = 115200, channels: int = 2, buffer: int = 4096):
+        self.port, self.baudrate, self.channels = port, baudrate, channels
+        self.name = f"Arduino FSR on {port}"
+        self._buf: collections.deque[FSRSample] = collections.deque()
+        self._cap = buffer
+        self._cond = threading.Condition()
+        self._serial = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self.lines_ok = self.lines_bad = self.seq_gaps = self.overruns = 0
+        self._last_seq: int | None = None
+        self._error: Exception | None = None
+
+    def connect(self) -> None:
+        import serial
+
+        try:
+            self._serial = serial.Serial(self.port, self.baudrate, timeout=0.02)
+        except serial.SerialException as e:
+            raise DeviceError(f"{self.name}: cannot open the port ({e})") from e
+        self._serial.reset_input_buffer()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name=self.name, daemon=True)
+        self._thread.start()
+
+    @property
+    def connected(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+            self._thread = None
+        if self._serial is not None:
+            self._serial.close()
+            self._serial = None
+
+    def _run(self) -> None:
+        pending = b""
+        try:
+            while not self._stop.is_set():
+                chunk = self._serial.read(self._serial.in_waiting or 1)
+                if not chunk:
+                    continue
+                t_host = time.monotonic()
+                pending += chunk
+                *lines, pending = pending.split(b"\n")
+                if len(pending) > 256:  # garbage without a newline: resynchronise
+                    self.lines_bad += 1
+                    pending = b""
+                for raw in lines:
+                    self._accept(raw, t_host)
+        except Exception as e:  # a lost port: report it from read()
+            self._error = e
+
+    def _accept(self, raw: bytes, t_host: float) -> None:
+        start = raw.rfind(b"$")  # garbage before a line's start is skipped
+        try:
+            if start < 0:
+                raise ValueError("no $")
+            line = parse_line(raw[start:])
+            if len(line.counts) != self.channels:
+                raise ValueError(f"{len(line.counts)} channels, expected {self.channels}")
+        except ValueError:
+            if raw.strip():
+                self.lines_bad += 1
+            return
+        if self._last_seq is not None:
+            gap = (line.seq - self._last_seq - 1) % _SEQ_MOD
+            self.seq_gaps += gap if gap < _SEQ_MOD // 2 else 0
+        self._last_seq = line.seq
+        self.lines_ok += 1
+        sample = FSRSample(line.seq, line.millis / 1000.0, t_host, line.counts)
+        with self._cond:
+            if len(self._buf) >= self._cap:
+                self._buf.popleft()
+                self.overruns += 1
+            self._buf.append(sample)
+            self._cond.notify()
+
+    def read(self, timeout_s: float = 0.1) -> FSRSample | None:
+        self._require_connected_or_error()
+        with self._cond:
+            if not self._buf:
+                self._cond.wait(timeout_s)
+            return self._buf.popleft() if self._buf else None
+
+    def _require_connected_or_error(self) -> None:
+        if self._error is not None:
+            raise DeviceError(f"{self.name}: the stream stopped ({self._error})")
+        self._require_connected()

@@ -1,0 +1,107 @@
+"""The Arduino FSR line protocol and reader, against an emulated Arduino on a pseudo-terminal."""
+
+import os
+import time
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from drivers.fsr import ArduinoFSR, format_line, parse_line
+from drivers.interfaces import DeviceError
+
+lines = st.builds(format_line, st.integers(0, 2 ** 32 - 1), st.integers(0, 2 ** 31),
+                  st.lists(st.integers(0, 1023), min_size=2, max_size=2))
+
+
+@given(st.integers(0, 2 ** 32 - 1), st.integers(0, 2 ** 31), st.lists(st.integers(0, 1023), min_size=1, max_size=4))
+def test_lines_round_trip(seq, ms, counts):
+    got = parse_line(format_line(seq, ms, counts))
+    assert (got.seq, got.millis, list(got.counts)) == (seq, ms, counts)
+
+
+@settings(max_examples=300)
+@given(lines, st.data())
+def test_a_changed_byte_is_rejected_or_harmless(line, data):
+    """No corrupted line is ever accepted with a different value."""
+    i = data.draw(st.integers(0, len(line) - 1))
+    b = data.draw(st.integers(0, 255).filter(lambda v: v != line[i]))
+    bad = line[:i] + bytes([b]) + line[i + 1:]
+    good = parse_line(line)
+    try:
+        got = parse_line(bad)
+    except ValueError:
+        return
+    assert got == good  # e.g. a hex digit's case, or a stripped line end
+
+
+@given(lines, st.data())
+def test_truncated_lines_are_rejected(line, data):
+    cut = data.draw(st.integers(1, len(line) - 3))  # keeps at most the '*X' part
+    with pytest.raises(ValueError):
+        parse_line(line[:cut])
+
+
+class ArduinoEmulator:
+    """The firmware's byte stream, written into the master side of a pty."""
+
+    def __init__(self):
+        self.master, self.slave = os.openpty()
+        self.port = os.ttyname(self.slave)
+
+    def send(self, data: bytes) -> None:
+        os.write(self.master, data)
+
+    def close(self) -> None:
+        os.close(self.master)
+        os.close(self.slave)
+
+
+@pytest.fixture
+def emu():
+    e = ArduinoEmulator()
+    yield e
+    e.close()
+
+
+def test_reader_keeps_order_counts_garbage_and_gaps(emu):
+    with ArduinoFSR(emu.port) as fsr:
+        time.sleep(0.05)
+        stream = b"".join(format_line(k, 2 * k, (100 + k, 200)) for k in range(5))
+        stream += b"\x00\xffnoise\r\n$FSR,5,10,1,2*00\r\n"  # garbage, then a bad checksum
+        stream += b"".join(format_line(k, 2 * k, (100 + k, 200)) for k in range(7, 10))  # 5 and 6 lost
+        stream += b"junk" + format_line(10, 20, (110, 200))  # garbage glued before a good line
+        emu.send(stream)
+        got = [fsr.read(1.0) for _ in range(9)]
+        assert [s.seq for s in got] == [0, 1, 2, 3, 4, 7, 8, 9, 10]
+        assert got[3].counts == (103, 200) and got[3].t_device_s == pytest.approx(0.006)
+        assert fsr.read(0.05) is None
+        assert fsr.lines_ok == 9 and fsr.lines_bad == 2 and fsr.seq_gaps == 2
+        assert all(a.t_host_s <= b.t_host_s for a, b in zip(got, got[1:]))
+
+
+def test_a_line_split_across_writes_is_one_sample(emu):
+    with ArduinoFSR(emu.port) as fsr:
+        time.sleep(0.05)
+        line = format_line(42, 84, (512, 7))
+        emu.send(line[:9])
+        time.sleep(0.05)
+        emu.send(line[9:])
+        s = fsr.read(1.0)
+        assert s is not None and s.seq == 42 and s.counts == (512, 7)
+
+
+def test_overruns_are_counted_not_silent(emu):
+    with ArduinoFSR(emu.port, buffer=10) as fsr:
+        time.sleep(0.05)
+        emu.send(b"".join(format_line(k, k, (1, 2)) for k in range(25)))
+        deadline = time.time() + 2
+        while fsr.lines_ok < 25 and time.time() < deadline:
+            time.sleep(0.01)
+        assert fsr.overruns == 15
+        assert fsr.read(0.1).seq == 15  # the oldest kept
+
+
+def test_missing_port_names_the_device():
+    with pytest.raises(DeviceError, match="Arduino FSR on /dev/does-not-exist"):
+        ArduinoFSR("/dev/does-not-exist").connect()
