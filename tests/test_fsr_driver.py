@@ -20,7 +20,7 @@ def test_lines_round_trip(seq, ms, counts):
     assert (got.seq, got.millis, list(got.counts)) == (seq, ms, counts)
 
 
-@settings(max_examples=300)
+@settings(max_examples=300)  # a single changed byte always changes the XOR: deterministic verdict
 @given(lines, st.data())
 def test_a_changed_byte_is_rejected_or_harmless(line, data):
     """No corrupted line is ever accepted with a different value."""

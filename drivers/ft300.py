@@ -1,0 +1,192 @@
+"""Robotiq FT300 over serial in stream mode: the start command, 16-byte frames (0x20 0x4E, six
+int16 little-endian, CRC16 over the first 14 bytes), resynchronisation after garbage, the 0xFF
+stop burst, a reader thread with counters, and software zeroing."""
+
+from __future__ import annotations
+
+import collections
+import struct
+import threading
+import time
+
+import numpy as np
+
+from .interfaces import Device, DeviceError, Wrench
+
+HEADER = b"\x20\x4e"
+FRAME_LEN = 16
+FORCE_SCALE, TORQUE_SCALE = 100.0, 1000.0  # counts per N and per N m
+
+
+def crc16(data: bytes) -> int:
+    """Modbus CRC16 (init 0xFFFF, poly 0xA001), written out: eight lines, and the stream frames
+    are not Modbus frames a Modbus library would parse."""
+    crc = 0xFFFF
+    for b in data:
+        crc ^= b
+        for _ in range(8):
+            crc = (crc >> 1) ^ 0xA001 if crc & 1 else crc >> 1
+    return crc
+
+
+def start_command(slave: int = 9) -> bytes:
+    """FC16: write 0x0200 to register 410, which starts the 100 Hz stream."""
+    pdu = bytes([slave, 0x10]) + struct.pack(">HHB", 410, 1, 2) + struct.pack(">H", 0x0200)
+    return pdu + struct.pack("<H", crc16(pdu))
+
+
+def encode_frame(force, torque) -> bytes:
+    vals = [int(round(f * FORCE_SCALE)) for f in force] + [int(round(t * TORQUE_SCALE)) for t in torque]
+    body = HEADER + struct.pack("<6h", *vals)
+    return body + struct.pack("<H", crc16(body))
+
+
+def decode_frame(frame: bytes) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    if len(frame) != FRAME_LEN or frame[:2] != HEADER:
+        raise ValueError("not a 16-byte 0x20 0x4E frame")
+    if struct.unpack("<H", frame[14:])[0] != crc16(frame[:14]):
+        raise ValueError("CRC mismatch")
+    v = struct.unpack("<6h", frame[2:14])
+    return tuple(x / FORCE_SCALE for x in v[:3]), tuple(x / TORQUE_SCALE for x in v[3:])
+
+
+class FrameParser:
+    """Feeds bytes, yields good frames; after garbage it slides to the next valid header."""
+
+    def __init__(self):
+        self.buf = bytearray()
+        self.frames_ok = self.frames_bad = 0
+
+    def feed(self, data: bytes):
+        self.buf += data
+        out = []
+        while True:
+            i = self.buf.find(HEADER)
+            if i < 0:
+                if len(self.buf) > 1:
+                    self.frames_bad += 1 if len(self.buf) >= FRAME_LEN else 0
+                    del self.buf[:-1]  # keep a possible half header
+                return out
+            if i > 0:
+                del self.buf[:i]
+            if len(self.buf) < FRAME_LEN:
+                return out
+            try:
+                out.append(decode_frame(bytes(self.buf[:FRAME_LEN])))
+                self.frames_ok += 1
+                del self.buf[:FRAME_LEN]
+            except ValueError:
+                self.frames_bad += 1
+                del self.buf[:1]  # a false header: resynchronise one byte on
+
+
+class FT300(Device):
+    def __init__(self, port: str, *, baudrate: int = 19200, slave: int = 9, buffer: int = 4096):
+        self.port, self.baudrate, self.slave = port, baudrate, slave
+        self.name = f"FT300 on {port}"
+        self.parser = FrameParser()
+        self._buf: collections.deque[Wrench] = collections.deque()
+        self._cap = buffer
+        self._cond = threading.Condition()
+        self._serial = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self.overruns = 0
+        self._zero = np.zeros(6)
+        self._error: Exception | None = None
+
+    @property
+    def frames_ok(self) -> int:
+        return self.parser.frames_ok
+
+    @property
+    def frames_bad(self) -> int:
+        return self.parser.frames_bad
+
+    def connect(self) -> None:
+        import serial
+
+        try:
+            self._serial = serial.Serial(self.port, self.baudrate, timeout=0.02)
+        except serial.SerialException as e:
+            raise DeviceError(f"{self.name}: cannot open the port ({e})") from e
+
+    @property
+    def connected(self) -> bool:
+        return self._serial is not None
+
+    def _stop_burst(self) -> None:
+        """About 0.5 s of 0xFF takes the sensor out of stream mode (so a restart is clean)."""
+        n = int(self.baudrate / 10 * 0.5)
+        self._serial.write(b"\xff" * n)
+        self._serial.flush()
+
+    def start(self) -> None:
+        self._require_connected()
+        self._stop_burst()
+        self._serial.reset_input_buffer()
+        self._serial.write(start_command(self.slave))
+        self._serial.flush()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name=self.name, daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+            self._thread = None
+        if self._serial is not None:
+            self._stop_burst()
+
+    def close(self) -> None:
+        if self._serial is not None:
+            self.stop()
+            self._serial.close()
+            self._serial = None
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                chunk = self._serial.read(self._serial.in_waiting or 1)
+                if not chunk:
+                    continue
+                t = time.monotonic()
+                for force, torque in self.parser.feed(chunk):
+                    w = Wrench(t, force, torque)
+                    with self._cond:
+                        if len(self._buf) >= self._cap:
+                            self._buf.popleft()
+                            self.overruns += 1
+                        self._buf.append(w)
+                        self._cond.notify()
+        except Exception as e:
+            self._error = e
+
+    def read(self, timeout_s: float = 0.1) -> Wrench | None:
+        """The oldest unread wrench less the software zero, or None after the timeout."""
+        if self._error is not None:
+            raise DeviceError(f"{self.name}: the stream stopped ({self._error})")
+        if self._thread is None:
+            raise DeviceError(f"{self.name}: not streaming (call start() first)")
+        with self._cond:
+            if not self._buf:
+                self._cond.wait(timeout_s)
+            if not self._buf:
+                return None
+            w = self._buf.popleft()
+        v = np.r_[w.force, w.torque] - self._zero
+        return Wrench(w.t, tuple(map(float, v[:3])), tuple(map(float, v[3:])))
+
+    def zero(self, samples: int = 20, timeout_s: float = 1.0) -> None:
+        """Take the mean of the next samples as the software zero."""
+        got = []
+        self._zero = np.zeros(6)
+        deadline = time.monotonic() + timeout_s
+        while len(got) < samples and time.monotonic() < deadline:
+            w = self.read(0.05)
+            if w is not None:
+                got.append(np.r_[w.force, w.torque])
+        if not got:
+            raise DeviceError(f"{self.name}: no samples to zero on within {timeout_s} s")
+        self._zero = np.mean(got, axis=0)
