@@ -24,7 +24,8 @@ def test_crc_and_start_command_match_the_manual():
 @given(forces, torques)
 def test_frames_round_trip_to_the_resolution(f, t):
     gf, gt = decode_frame(encode_frame(f, t))
-    assert all(abs(a - b) <= 0.005 for a, b in zip(gf, f)) and all(abs(a - b) <= 0.0005 for a, b in zip(gt, t))
+    assert all(abs(a - b) <= 0.005 + 1e-9 for a, b in zip(gf, f))  # 0.01 N and 0.001 N m steps
+    assert all(abs(a - b) <= 0.0005 + 1e-9 for a, b in zip(gt, t))
 
 
 @settings(max_examples=200, derandomize=True)  # a CRC16 misses 1 in 65536 corruptions: no flaky runs
