@@ -4,12 +4,12 @@ buffer overruns (nothing is dropped silently)."""
 
 from __future__ import annotations
 
-import collections
 import threading
 import time
 from dataclasses import dataclass
 
 from .interfaces import Device, DeviceError, FSRSample
+from .stream import SampleBuffer
 
 MAX_COUNT = 1023
 _SEQ_MOD = 2 ** 32  # the firmware's unsigned long sequence counter
@@ -67,13 +67,11 @@ class ArduinoFSR(Device):
     def __init__(self, port: str, *, baudrate: int = 115200, channels: int = 2, buffer: int = 4096):
         self.port, self.baudrate, self.channels = port, baudrate, channels
         self.name = f"Arduino FSR on {port}"
-        self._buf: collections.deque[FSRSample] = collections.deque()
-        self._cap = buffer
-        self._cond = threading.Condition()
+        self._buf = SampleBuffer(buffer)
         self._serial = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
-        self.lines_ok = self.lines_bad = self.seq_gaps = self.overruns = 0
+        self.lines_ok = self.lines_bad = self.seq_gaps = 0
         self._last_seq: int | None = None
         self._error: Exception | None = None
 
@@ -137,20 +135,15 @@ class ArduinoFSR(Device):
             self.seq_gaps += gap if gap < _SEQ_MOD // 2 else 0
         self._last_seq = line.seq
         self.lines_ok += 1
-        sample = FSRSample(line.seq, line.millis / 1000.0, t_host, line.counts)
-        with self._cond:
-            if len(self._buf) >= self._cap:
-                self._buf.popleft()
-                self.overruns += 1
-            self._buf.append(sample)
-            self._cond.notify()
+        self._buf.push(FSRSample(line.seq, line.millis / 1000.0, t_host, line.counts))
+
+    @property
+    def overruns(self) -> int:
+        return self._buf.overruns
 
     def read(self, timeout_s: float = 0.1) -> FSRSample | None:
         self._require_connected_or_error()
-        with self._cond:
-            if not self._buf:
-                self._cond.wait(timeout_s)
-            return self._buf.popleft() if self._buf else None
+        return self._buf.pop(timeout_s)
 
     def _require_connected_or_error(self) -> None:
         if self._error is not None:

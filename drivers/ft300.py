@@ -4,7 +4,6 @@ stop burst, a reader thread with counters, and software zeroing."""
 
 from __future__ import annotations
 
-import collections
 import struct
 import threading
 import time
@@ -12,6 +11,7 @@ import time
 import numpy as np
 
 from .interfaces import Device, DeviceError, Wrench
+from .stream import SampleBuffer
 
 HEADER = b"\x20\x4e"
 FRAME_LEN = 16
@@ -85,15 +85,16 @@ class FT300(Device):
         self.port, self.baudrate, self.slave = port, baudrate, slave
         self.name = f"FT300 on {port}"
         self.parser = FrameParser()
-        self._buf: collections.deque[Wrench] = collections.deque()
-        self._cap = buffer
-        self._cond = threading.Condition()
+        self._buf = SampleBuffer(buffer)
         self._serial = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
-        self.overruns = 0
         self._zero = np.zeros(6)
         self._error: Exception | None = None
+
+    @property
+    def overruns(self) -> int:
+        return self._buf.overruns
 
     @property
     def frames_ok(self) -> int:
@@ -153,13 +154,7 @@ class FT300(Device):
                     continue
                 t = time.monotonic()
                 for force, torque in self.parser.feed(chunk):
-                    w = Wrench(t, force, torque)
-                    with self._cond:
-                        if len(self._buf) >= self._cap:
-                            self._buf.popleft()
-                            self.overruns += 1
-                        self._buf.append(w)
-                        self._cond.notify()
+                    self._buf.push(Wrench(t, force, torque))
         except Exception as e:
             self._error = e
 
@@ -169,12 +164,9 @@ class FT300(Device):
             raise DeviceError(f"{self.name}: the stream stopped ({self._error})")
         if self._thread is None:
             raise DeviceError(f"{self.name}: not streaming (call start() first)")
-        with self._cond:
-            if not self._buf:
-                self._cond.wait(timeout_s)
-            if not self._buf:
-                return None
-            w = self._buf.popleft()
+        w = self._buf.pop(timeout_s)
+        if w is None:
+            return None
         v = np.r_[w.force, w.torque] - self._zero
         return Wrench(w.t, tuple(map(float, v[:3])), tuple(map(float, v[3:])))
 
