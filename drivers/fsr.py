@@ -4,12 +4,10 @@ buffer overruns (nothing is dropped silently)."""
 
 from __future__ import annotations
 
-import threading
-import time
 from dataclasses import dataclass
 
 from .interfaces import Device, DeviceError, FSRSample
-from .stream import SampleBuffer
+from .stream import SampleBuffer, SerialReader
 
 MAX_COUNT = 1023
 _SEQ_MOD = 2 ** 32  # the firmware's unsigned long sequence counter
@@ -69,11 +67,10 @@ class ArduinoFSR(Device):
         self.name = f"Arduino FSR on {port}"
         self._buf = SampleBuffer(buffer)
         self._serial = None
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
+        self._reader = SerialReader(self.name)
+        self._pending = b""
         self.lines_ok = self.lines_bad = self.seq_gaps = 0
         self._last_seq: int | None = None
-        self._error: Exception | None = None
 
     def connect(self) -> None:
         import serial
@@ -83,40 +80,26 @@ class ArduinoFSR(Device):
         except serial.SerialException as e:
             raise DeviceError(f"{self.name}: cannot open the port ({e})") from e
         self._serial.reset_input_buffer()
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name=self.name, daemon=True)
-        self._thread.start()
+        self._pending = b""
+        self._reader.start(self._serial, self._on_bytes)
 
     @property
     def connected(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
+        return self._reader.running
 
     def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=1.0)
-            self._thread = None
+        self._reader.stop()
         if self._serial is not None:
             self._serial.close()
             self._serial = None
 
-    def _run(self) -> None:
-        pending = b""
-        try:
-            while not self._stop.is_set():
-                chunk = self._serial.read(self._serial.in_waiting or 1)
-                if not chunk:
-                    continue
-                t_host = time.monotonic()
-                pending += chunk
-                *lines, pending = pending.split(b"\n")
-                if len(pending) > 256:  # garbage without a newline: resynchronise
-                    self.lines_bad += 1
-                    pending = b""
-                for raw in lines:
-                    self._accept(raw, t_host)
-        except Exception as e:  # a lost port: report it from read()
-            self._error = e
+    def _on_bytes(self, chunk: bytes, t_host: float) -> None:
+        *lines, self._pending = (self._pending + chunk).split(b"\n")
+        if len(self._pending) > 256:  # garbage without a newline: resynchronise
+            self.lines_bad += 1
+            self._pending = b""
+        for raw in lines:
+            self._accept(raw, t_host)
 
     def _accept(self, raw: bytes, t_host: float) -> None:
         start = raw.rfind(b"$")  # garbage before a line's start is skipped
@@ -146,6 +129,6 @@ class ArduinoFSR(Device):
         return self._buf.pop(timeout_s)
 
     def _require_connected_or_error(self) -> None:
-        if self._error is not None:
-            raise DeviceError(f"{self.name}: the stream stopped ({self._error})")
+        if self._reader.error is not None:
+            raise DeviceError(f"{self.name}: the stream stopped ({self._reader.error})")
         self._require_connected()

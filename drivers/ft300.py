@@ -5,13 +5,12 @@ stop burst, a reader thread with counters, and software zeroing."""
 from __future__ import annotations
 
 import struct
-import threading
 import time
 
 import numpy as np
 
 from .interfaces import Device, DeviceError, Wrench
-from .stream import SampleBuffer
+from .stream import SampleBuffer, SerialReader
 
 HEADER = b"\x20\x4e"
 FRAME_LEN = 16
@@ -87,10 +86,8 @@ class FT300(Device):
         self.parser = FrameParser()
         self._buf = SampleBuffer(buffer)
         self._serial = None
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
+        self._reader = SerialReader(self.name)
         self._zero = np.zeros(6)
-        self._error: Exception | None = None
 
     @property
     def overruns(self) -> int:
@@ -128,15 +125,10 @@ class FT300(Device):
         self._serial.reset_input_buffer()
         self._serial.write(start_command(self.slave))
         self._serial.flush()
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name=self.name, daemon=True)
-        self._thread.start()
+        self._reader.start(self._serial, self._on_bytes)
 
     def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=1.0)
-            self._thread = None
+        self._reader.stop()
         if self._serial is not None:
             self._stop_burst()
 
@@ -146,23 +138,15 @@ class FT300(Device):
             self._serial.close()
             self._serial = None
 
-    def _run(self) -> None:
-        try:
-            while not self._stop.is_set():
-                chunk = self._serial.read(self._serial.in_waiting or 1)
-                if not chunk:
-                    continue
-                t = time.monotonic()
-                for force, torque in self.parser.feed(chunk):
-                    self._buf.push(Wrench(t, force, torque))
-        except Exception as e:
-            self._error = e
+    def _on_bytes(self, chunk: bytes, t_host: float) -> None:
+        for force, torque in self.parser.feed(chunk):
+            self._buf.push(Wrench(t_host, force, torque))
 
     def read(self, timeout_s: float = 0.1) -> Wrench | None:
         """The oldest unread wrench less the software zero, or None after the timeout."""
-        if self._error is not None:
-            raise DeviceError(f"{self.name}: the stream stopped ({self._error})")
-        if self._thread is None:
+        if self._reader.error is not None:
+            raise DeviceError(f"{self.name}: the stream stopped ({self._reader.error})")
+        if not self._reader.running:
             raise DeviceError(f"{self.name}: not streaming (call start() first)")
         w = self._buf.pop(timeout_s)
         if w is None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import collections
 import threading
+import time
 
 
 class SampleBuffer:
@@ -28,3 +29,40 @@ class SampleBuffer:
             if not self._buf:
                 self._cond.wait(timeout_s)
             return self._buf.popleft() if self._buf else None
+
+
+class SerialReader:
+    """The background thread of a serial stream: reads whatever bytes have arrived, stamps them
+    with the host's monotonic clock and hands them to ``on_bytes``; a lost port ends the thread
+    and is kept in ``error`` for the consumer to report."""
+
+    def __init__(self, name: str):
+        self.name = name
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self.error: Exception | None = None
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def start(self, port, on_bytes) -> None:
+        self._stop.clear()
+        self.error = None
+        self._thread = threading.Thread(target=self._run, args=(port, on_bytes), name=self.name, daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+            self._thread = None
+
+    def _run(self, port, on_bytes) -> None:
+        try:
+            while not self._stop.is_set():
+                chunk = port.read(port.in_waiting or 1)
+                if chunk:
+                    on_bytes(chunk, time.monotonic())
+        except Exception as e:  # a lost port: the consumer raises it from read()
+            self.error = e
