@@ -154,7 +154,15 @@ PI2 = math.pi / 2
 RED, GREY, DARK, YELLOW = (0.8, 0.2, 0.2, 1), (0.6, 0.6, 0.62, 1), (0.15, 0.15, 0.18, 1), (0.9, 0.75, 0.2, 1)
 
 
-def _catalogue() -> dict[str, TwinObject]:
+@functools.cache
+def _torus() -> TwinObject:
+    """Built only when asked for: its convex decomposition takes about a second."""
+    return TwinObject("torus", (_torus_part(),), 0.12, "grasp the torus by the ring",
+                      KnownGrasp(0.048, 0.0, 0.008, 0.0, 0.07))
+
+
+@functools.cache
+def _primitive_objects() -> dict[str, TwinObject]:
     objs = [
         TwinObject("airplane", (
             _box("fuselage", 0.085, 0.014, 0.014),
@@ -188,8 +196,6 @@ def _catalogue() -> dict[str, TwinObject]:
             _box("base", 0.08, 0.019, 0.008, rgba=DARK),
             _box("arm", 0.075, 0.017, 0.01, x=0.003, z=0.026, rgba=RED),
         ), 0.3, "grasp the stapler by the arm", KnownGrasp(0.0, 0.0, 0.02, PI2, 0.075)),
-        TwinObject("torus", (_torus_part(),), 0.12, "grasp the torus by the ring",
-                   KnownGrasp(0.048, 0.0, 0.008, 0.0, 0.07)),
         TwinObject("train", (
             _box("body", 0.07, 0.025, 0.02, rgba=RED),
             _box("cabin", 0.02, 0.025, 0.015, x=-0.05, z=0.055, rgba=RED),
@@ -203,16 +209,11 @@ OBJECT_NAMES = ("airplane", "binoculars", "cube", "game-controller", "hammer", "
                 "torus", "train")
 
 
-@functools.cache
-def _catalogue_cached() -> dict[str, TwinObject]:
-    return _catalogue()
-
-
 def get_object(name: str) -> TwinObject:
-    """One of the paper's ten objects (built on first use: the torus needs a decomposition)."""
+    """One of the paper's ten objects."""
     if name not in OBJECT_NAMES:
         raise ValueError(f"object: unknown object {name!r}; choose one of {', '.join(OBJECT_NAMES)}")
-    return _catalogue_cached()[name]
+    return _torus() if name == "torus" else _primitive_objects()[name]
 
 
 def load_part_annotation(path: pathlib.Path, scale: float, shift: np.ndarray) -> tuple:
