@@ -25,6 +25,18 @@ class ProtectiveStop(DeviceError):
     """The arm is in a protective stop: motion is blocked until it is cleared."""
 
 
+class EmergencyStop(DeviceError):
+    """The arm is emergency-stopped: an operator must release the e-stop."""
+
+
+class ConnectionLost(DeviceError):
+    """The link to a device dropped and could not be re-established."""
+
+
+class MotionOutsideLimits(DeviceError):
+    """A commanded motion left the configured workspace or exceeded a speed limit."""
+
+
 class SafetyState(enum.Enum):
     NORMAL = "normal"
     PROTECTIVE_STOP = "protective_stop"

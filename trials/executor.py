@@ -15,13 +15,9 @@ from scipy.spatial.transform import Rotation
 
 from dagrd.types import ContactObservation, FingerGeometry, Grasp, GraspOutcome, HorizontalProbe, ProbeOutcome, VerticalProbe
 from drivers.contact import ContactDetector
-from drivers.interfaces import Arm, DeviceError, Gripper
+from drivers.interfaces import Arm, DeviceError, Gripper, MotionOutsideLimits
 
 CONTACT_POSITIONS = ("pad", "exact")
-
-
-class MotionOutsideLimits(DeviceError):
-    """A commanded motion left the configured workspace or exceeded a speed limit."""
 
 
 @dataclass(frozen=True)
