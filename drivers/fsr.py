@@ -7,7 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from .interfaces import Device, DeviceError, FSRSample
-from .stream import SampleBuffer, SerialReader
+from .stream import SampleBuffer, StreamReader, serial_chunks
 
 MAX_COUNT = 1023
 _SEQ_MOD = 2 ** 32  # the firmware's unsigned long sequence counter
@@ -67,7 +67,7 @@ class ArduinoFSR(Device):
         self.name = f"Arduino FSR on {port}"
         self._buf = SampleBuffer(buffer)
         self._serial = None
-        self._reader = SerialReader(self.name)
+        self._reader = StreamReader(self.name)
         self._pending = b""
         self.lines_ok = self.lines_bad = self.seq_gaps = 0
         self._last_seq: int | None = None
@@ -81,7 +81,7 @@ class ArduinoFSR(Device):
             raise DeviceError(f"{self.name}: cannot open the port ({e})") from e
         self._serial.reset_input_buffer()
         self._pending = b""
-        self._reader.start(self._serial, self._on_bytes)
+        self._reader.start(serial_chunks(self._serial), self._on_bytes)
 
     @property
     def connected(self) -> bool:

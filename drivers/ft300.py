@@ -1,16 +1,20 @@
 """Robotiq FT300 over serial in stream mode: the start command, 16-byte frames (0x20 0x4E, six
 int16 little-endian, CRC16 over the first 14 bytes), resynchronisation after garbage, the 0xFF
-stop burst, a reader thread with counters, and software zeroing."""
+stop burst, a reader thread with counters, and software zeroing; and the URCap variant that
+reads the controller's ASCII stream on TCP 63351."""
 
 from __future__ import annotations
 
+import math
+import re
+import socket
 import struct
 import time
 
 import numpy as np
 
 from .interfaces import Device, DeviceError, Wrench
-from .stream import SampleBuffer, SerialReader
+from .stream import SampleBuffer, StreamReader, serial_chunks, socket_chunks
 
 HEADER = b"\x20\x4e"
 FRAME_LEN = 16
@@ -79,14 +83,14 @@ class FrameParser:
                 del self.buf[:1]  # a false header: resynchronise one byte on
 
 
-class FT300(Device):
-    def __init__(self, port: str, *, baudrate: int = 19200, slave: int = 9, buffer: int = 4096):
-        self.port, self.baudrate, self.slave = port, baudrate, slave
-        self.name = f"FT300 on {port}"
-        self.parser = FrameParser()
+class _WrenchStream(Device):
+    """The buffer, reader thread, software zero and ``read`` shared by the serial and socket variants."""
+
+    def __init__(self, name: str, parser, buffer: int):
+        self.name = name
+        self.parser = parser
         self._buf = SampleBuffer(buffer)
-        self._serial = None
-        self._reader = SerialReader(self.name)
+        self._reader = StreamReader(name)
         self._zero = np.zeros(6)
 
     @property
@@ -100,43 +104,6 @@ class FT300(Device):
     @property
     def frames_bad(self) -> int:
         return self.parser.frames_bad
-
-    def connect(self) -> None:
-        import serial
-
-        try:
-            self._serial = serial.Serial(self.port, self.baudrate, timeout=0.02)
-        except serial.SerialException as e:
-            raise DeviceError(f"{self.name}: cannot open the port ({e})") from e
-
-    @property
-    def connected(self) -> bool:
-        return self._serial is not None
-
-    def _stop_burst(self) -> None:
-        """About 0.5 s of 0xFF takes the sensor out of stream mode (so a restart is clean)."""
-        n = int(self.baudrate / 10 * 0.5)
-        self._serial.write(b"\xff" * n)
-        self._serial.flush()
-
-    def start(self) -> None:
-        self._require_connected()
-        self._stop_burst()
-        self._serial.reset_input_buffer()
-        self._serial.write(start_command(self.slave))
-        self._serial.flush()
-        self._reader.start(self._serial, self._on_bytes)
-
-    def stop(self) -> None:
-        self._reader.stop()
-        if self._serial is not None:
-            self._stop_burst()
-
-    def close(self) -> None:
-        if self._serial is not None:
-            self.stop()
-            self._serial.close()
-            self._serial = None
 
     def _on_bytes(self, chunk: bytes, t_host: float) -> None:
         for force, torque in self.parser.feed(chunk):
@@ -166,3 +133,115 @@ class FT300(Device):
         if not got:
             raise DeviceError(f"{self.name}: no samples to zero on within {timeout_s} s")
         self._zero = np.mean(got, axis=0)
+
+
+class FT300(_WrenchStream):
+    def __init__(self, port: str, *, baudrate: int = 19200, slave: int = 9, buffer: int = 4096):
+        super().__init__(f"FT300 on {port}", FrameParser(), buffer)
+        self.port, self.baudrate, self.slave = port, baudrate, slave
+        self._serial = None
+
+    def connect(self) -> None:
+        import serial
+
+        try:
+            self._serial = serial.Serial(self.port, self.baudrate, timeout=0.02)
+        except serial.SerialException as e:
+            raise DeviceError(f"{self.name}: cannot open the port ({e})") from e
+
+    @property
+    def connected(self) -> bool:
+        return self._serial is not None
+
+    def _stop_burst(self) -> None:
+        """About 0.5 s of 0xFF takes the sensor out of stream mode (so a restart is clean)."""
+        n = int(self.baudrate / 10 * 0.5)
+        self._serial.write(b"\xff" * n)
+        self._serial.flush()
+
+    def start(self) -> None:
+        self._require_connected()
+        self._stop_burst()
+        self._serial.reset_input_buffer()
+        self._serial.write(start_command(self.slave))
+        self._serial.flush()
+        self._reader.start(serial_chunks(self._serial), self._on_bytes)
+
+    def stop(self) -> None:
+        self._reader.stop()
+        if self._serial is not None:
+            self._stop_burst()
+
+    def close(self) -> None:
+        if self._serial is not None:
+            self.stop()
+            self._serial.close()
+            self._serial = None
+
+
+_ASCII_FRAME = re.compile(rb"\(([^()]*)\)")
+
+
+class AsciiFrameParser:
+    """The URCap's ``( Fx , Fy , Fz , Mx , My , Mz )`` frames (N, N m); anything else is counted bad."""
+
+    def __init__(self):
+        self.buf = b""
+        self.frames_ok = self.frames_bad = 0
+
+    def feed(self, data: bytes):
+        self.buf += data
+        out = []
+        end = 0
+        for m in _ASCII_FRAME.finditer(self.buf):
+            if self.buf[end:m.start()].strip(b" \r\n"):
+                self.frames_bad += 1  # bytes between frames
+            end = m.end()
+            try:
+                v = [float(x) for x in m.group(1).split(b",")]
+                if len(v) != 6 or not all(math.isfinite(x) for x in v):
+                    raise ValueError
+            except ValueError:
+                self.frames_bad += 1
+                continue
+            self.frames_ok += 1
+            out.append((tuple(v[:3]), tuple(v[3:])))
+        self.buf = self.buf[end:]
+        if len(self.buf) > 256:  # no closing parenthesis in sight: keep only a frame that may be starting
+            self.frames_bad += 1
+            k = self.buf.rfind(b"(")
+            self.buf = self.buf[k:] if k > 0 else b""
+        return out
+
+
+class FT300Socket(_WrenchStream):
+    """The FT300 through Robotiq's URCap on the UR controller, which streams ASCII frames on TCP 63351."""
+
+    def __init__(self, host: str, port: int = 63351, *, buffer: int = 4096, timeout_s: float = 2.0):
+        super().__init__(f"FT300 (URCap) at {host}:{port}", AsciiFrameParser(), buffer)
+        self.host, self.port, self.timeout_s = host, port, timeout_s
+        self._sock = None
+
+    def connect(self) -> None:
+        try:
+            self._sock = socket.create_connection((self.host, self.port), timeout=self.timeout_s)
+        except OSError as e:
+            raise DeviceError(f"{self.name}: cannot connect ({e})") from e
+        self._sock.settimeout(0.05)
+
+    @property
+    def connected(self) -> bool:
+        return self._sock is not None
+
+    def start(self) -> None:
+        self._require_connected()
+        self._reader.start(socket_chunks(self._sock), self._on_bytes)
+
+    def stop(self) -> None:
+        self._reader.stop()
+
+    def close(self) -> None:
+        self.stop()
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None

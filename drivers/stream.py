@@ -31,10 +31,31 @@ class SampleBuffer:
             return self._buf.popleft() if self._buf else None
 
 
-class SerialReader:
-    """The background thread of a serial stream: reads whatever bytes have arrived, stamps them
-    with the host's monotonic clock and hands them to ``on_bytes``; a lost port ends the thread
-    and is kept in ``error`` for the consumer to report."""
+def serial_chunks(port):
+    """Whatever bytes a pyserial port has (at least one, or none after its read timeout)."""
+    return lambda: port.read(port.in_waiting or 1)
+
+
+def socket_chunks(sock):
+    """Whatever bytes a socket (with a timeout) has; a closed peer is an error."""
+    import socket
+
+    def read() -> bytes:
+        try:
+            data = sock.recv(4096)
+        except socket.timeout:
+            return b""
+        if not data:
+            raise ConnectionError("closed by the peer")
+        return data
+
+    return read
+
+
+class StreamReader:
+    """The background thread of a byte stream: reads whatever bytes have arrived, stamps them
+    with the host's monotonic clock and hands them to ``on_bytes``; a lost port or socket ends the
+    thread and is kept in ``error`` for the consumer to report."""
 
     def __init__(self, name: str):
         self.name = name
@@ -46,10 +67,10 @@ class SerialReader:
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
 
-    def start(self, port, on_bytes) -> None:
+    def start(self, read_chunk, on_bytes) -> None:
         self._stop.clear()
         self.error = None
-        self._thread = threading.Thread(target=self._run, args=(port, on_bytes), name=self.name, daemon=True)
+        self._thread = threading.Thread(target=self._run, args=(read_chunk, on_bytes), name=self.name, daemon=True)
         self._thread.start()
 
     def stop(self) -> None:
@@ -58,10 +79,10 @@ class SerialReader:
             self._thread.join(timeout=1.0)
             self._thread = None
 
-    def _run(self, port, on_bytes) -> None:
+    def _run(self, read_chunk, on_bytes) -> None:
         try:
             while not self._stop.is_set():
-                chunk = port.read(port.in_waiting or 1)
+                chunk = read_chunk()
                 if chunk:
                     on_bytes(chunk, time.monotonic())
         except Exception as e:  # a lost port: the consumer raises it from read()

@@ -1,12 +1,13 @@
 """The Arduino FSR line protocol and reader, against an emulated Arduino on a pseudo-terminal."""
 
-import os
 import time
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from drivers.emulated.pty import PtyDevice
+from drivers.emulated.sensors import ArduinoEmulator
 from drivers.fsr import ArduinoFSR, format_line, parse_line
 from drivers.interfaces import DeviceError
 
@@ -42,24 +43,9 @@ def test_truncated_lines_are_rejected(line, data):
         parse_line(line[:cut])
 
 
-class ArduinoEmulator:
-    """The firmware's byte stream, written into the master side of a pty."""
-
-    def __init__(self):
-        self.master, self.slave = os.openpty()
-        self.port = os.ttyname(self.slave)
-
-    def send(self, data: bytes) -> None:
-        os.write(self.master, data)
-
-    def close(self) -> None:
-        os.close(self.master)
-        os.close(self.slave)
-
-
 @pytest.fixture
 def emu():
-    e = ArduinoEmulator()
+    e = PtyDevice()  # scripted bytes on the device side of a pty
     yield e
     e.close()
 
@@ -71,7 +57,7 @@ def test_reader_keeps_order_counts_garbage_and_gaps(emu):
         stream += b"\x00\xffnoise\r\n$FSR,5,10,1,2*00\r\n"  # garbage, then a bad checksum
         stream += b"".join(format_line(k, 2 * k, (100 + k, 200)) for k in range(7, 10))  # 5 and 6 lost
         stream += b"junk" + format_line(10, 20, (110, 200))  # garbage glued before a good line
-        emu.send(stream)
+        emu.write(stream)
         got = [fsr.read(1.0) for _ in range(9)]
         assert [s.seq for s in got] == [0, 1, 2, 3, 4, 7, 8, 9, 10]
         assert got[3].counts == (103, 200) and got[3].t_device_s == pytest.approx(0.006)
@@ -84,9 +70,9 @@ def test_a_line_split_across_writes_is_one_sample(emu):
     with ArduinoFSR(emu.port) as fsr:
         time.sleep(0.05)
         line = format_line(42, 84, (512, 7))
-        emu.send(line[:9])
+        emu.write(line[:9])
         time.sleep(0.05)
-        emu.send(line[9:])
+        emu.write(line[9:])
         s = fsr.read(1.0)
         assert s is not None and s.seq == 42 and s.counts == (512, 7)
 
@@ -94,7 +80,7 @@ def test_a_line_split_across_writes_is_one_sample(emu):
 def test_overruns_are_counted_not_silent(emu):
     with ArduinoFSR(emu.port, buffer=10) as fsr:
         time.sleep(0.05)
-        emu.send(b"".join(format_line(k, k, (1, 2)) for k in range(25)))
+        emu.write(b"".join(format_line(k, k, (1, 2)) for k in range(25)))
         deadline = time.time() + 2
         while fsr.lines_ok < 25 and time.time() < deadline:
             time.sleep(0.01)
@@ -105,3 +91,18 @@ def test_overruns_are_counted_not_silent(emu):
 def test_missing_port_names_the_device():
     with pytest.raises(DeviceError, match="Arduino FSR on /dev/does-not-exist"):
         ArduinoFSR("/dev/does-not-exist").connect()
+
+
+def test_the_emulated_firmware_streams_at_its_rate_without_gaps():
+    counts = iter(range(10 ** 6))
+    emu = ArduinoEmulator(lambda: (next(counts) % 1024, 40), rate_hz=250.0)
+    try:
+        with ArduinoFSR(emu.port) as fsr:
+            got = [fsr.read(0.5) for _ in range(100)]
+            assert all(s is not None for s in got)
+            assert [s.seq for s in got] == list(range(got[0].seq, got[0].seq + 100))
+            span = got[-1].t_device_s - got[0].t_device_s
+            assert span == pytest.approx(99 / 250.0, abs=0.02)
+            assert fsr.lines_bad == 0 and fsr.seq_gaps == 0 and fsr.overruns == 0
+    finally:
+        emu.close()

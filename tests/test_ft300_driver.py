@@ -1,14 +1,16 @@
 """FT300 stream frames, the parser's resynchronisation, and the reader on a pty emulator."""
 
-import os
-import threading
+import socket
 import time
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drivers.ft300 import FT300, FrameParser, crc16, decode_frame, encode_frame, start_command
+from drivers.emulated.sensors import FT300Emulator, FT300SocketEmulator, ascii_frame
+from drivers.ft300 import (FT300, AsciiFrameParser, FT300Socket, FrameParser, crc16, decode_frame, encode_frame,
+                          start_command)
+from drivers.interfaces import DeviceError
 
 forces = st.tuples(*[st.floats(-300, 300)] * 3)
 torques = st.tuples(*[st.floats(-30, 30)] * 3)
@@ -47,47 +49,8 @@ def test_garbage_and_corruption_never_yield_a_wrong_wrench(frames, garbage, data
         assert out[-len(good):] == good  # and every intact frame comes through
 
 
-class FT300Emulator:
-    """Answers the start command with 100 Hz frames; goes quiet on the 0xFF stop burst."""
-
-    def __init__(self, wrench=((1.0, -2.0, 10.0), (0.1, 0.0, -0.05))):
-        self.master, self.slave = os.openpty()
-        self.port = os.ttyname(self.slave)
-        self.wrench = wrench
-        self.streaming = threading.Event()
-        self.garbage = b""
-        self._quit = threading.Event()
-        self._t = threading.Thread(target=self._run, daemon=True)
-        self._t.start()
-
-    def _run(self):
-        got = b""
-        os.set_blocking(self.master, False)
-        while not self._quit.is_set():
-            try:
-                got += os.read(self.master, 4096)
-            except BlockingIOError:
-                pass
-            if start_command(9) in got:
-                self.streaming.set()
-                got = b""
-            if b"\xff" * 16 in got:
-                self.streaming.clear()
-                got = b""
-            if self.streaming.is_set():
-                os.write(self.master, self.garbage + encode_frame(*self.wrench))
-                self.garbage = b""
-            time.sleep(0.01)
-
-    def close(self):
-        self._quit.set()
-        self._t.join(1)
-        os.close(self.master)
-        os.close(self.slave)
-
-
 def test_stream_start_read_zero_and_stop():
-    emu = FT300Emulator()
+    emu = FT300Emulator(lambda: ((1.0, -2.0, 10.0), (0.1, 0.0, -0.05)))
     try:
         with FT300(emu.port) as ft:
             ft.start()
@@ -104,3 +67,48 @@ def test_stream_start_read_zero_and_stop():
             assert not emu.streaming.is_set()
     finally:
         emu.close()
+
+
+def test_the_reader_keeps_up_with_100_hz_without_losing_frames():
+    emu = FT300Emulator(lambda: ((0.0, 0.0, 5.0), (0.0, 0.0, 0.0)))
+    try:
+        with FT300(emu.port) as ft:
+            ft.start()
+            got = [ft.read(0.5) for _ in range(50)]
+            assert all(w is not None for w in got)
+            emu.streaming.clear()  # the sensor goes quiet: everything sent must have arrived
+            time.sleep(0.1)
+            assert ft.frames_ok == emu.frames_sent and ft.frames_bad == 0 and ft.overruns == 0
+    finally:
+        emu.close()
+
+
+@given(forces, torques, st.binary(max_size=30), st.data())
+def test_urcap_ascii_frames_parse_and_garbage_is_never_a_wrench(f, t, garbage, data):
+    good = ascii_frame(f, t)
+    want = tuple(tuple(float(x) for x in part) for part in (f, t))
+    stream = garbage.replace(b"(", b"").replace(b")", b"") + good + b"( 1 , 2 , x , 4 , 5 , 6 )" + good
+    p = AsciiFrameParser()
+    cut = data.draw(st.integers(0, len(stream)))
+    out = p.feed(stream[:cut]) + p.feed(stream[cut:])
+    assert len(out) == 2 and p.frames_bad >= 1
+    for force, torque in out:
+        assert force == pytest.approx(want[0], abs=5e-4 + 1e-9) and torque == pytest.approx(want[1], abs=5e-4 + 1e-9)
+
+
+def test_the_urcap_socket_variant_streams_wrenches():
+    emu = FT300SocketEmulator(lambda: ((1.5, 0.0, -3.25), (0.0, 0.01, 0.0)))
+    try:
+        with FT300Socket(emu.host, emu.port) as ft:
+            ft.start()
+            w = ft.read(1.0)
+            assert w.force == pytest.approx((1.5, 0.0, -3.25)) and w.torque[1] == pytest.approx(0.01)
+            ft.zero(samples=5)
+            assert abs(ft.read(1.0).force[2]) < 1e-9 and ft.frames_ok >= 6
+    finally:
+        emu.close()
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        free = s.getsockname()[1]
+    with pytest.raises(DeviceError, match="FT300 \\(URCap\\) at 127.0.0.1"):
+        FT300Socket("127.0.0.1", free).connect()
