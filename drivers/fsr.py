@@ -69,7 +69,7 @@ class ArduinoFSR(Device):
         self._serial = None
         self._reader = StreamReader(self.name)
         self._pending = b""
-        self.lines_ok = self.lines_bad = self.seq_gaps = 0
+        self.lines_ok = self.lines_bad = self.seq_gaps = self.discarded = 0
         self._last_seq: int | None = None
 
     def connect(self) -> None:
@@ -123,6 +123,13 @@ class ArduinoFSR(Device):
     @property
     def overruns(self) -> int:
         return self._buf.overruns
+
+    def discard_pending(self) -> int:
+        """Drop the samples buffered so far (before a probe, whose baseline must be current);
+        they are counted in ``discarded``."""
+        n = self._buf.clear()
+        self.discarded += n
+        return n
 
     def read(self, timeout_s: float = 0.1) -> FSRSample | None:
         self._require_connected_or_error()

@@ -92,6 +92,7 @@ class _WrenchStream(Device):
         self._buf = SampleBuffer(buffer)
         self._reader = StreamReader(name)
         self._zero = np.zeros(6)
+        self.discarded = 0
 
     @property
     def overruns(self) -> int:
@@ -108,6 +109,13 @@ class _WrenchStream(Device):
     def _on_bytes(self, chunk: bytes, t_host: float) -> None:
         for force, torque in self.parser.feed(chunk):
             self._buf.push(Wrench(t_host, force, torque))
+
+    def discard_pending(self) -> int:
+        """Drop the wrenches buffered so far (before a probe, whose tare must be current);
+        they are counted in ``discarded``."""
+        n = self._buf.clear()
+        self.discarded += n
+        return n
 
     def read(self, timeout_s: float = 0.1) -> Wrench | None:
         """The oldest unread wrench less the software zero, or None after the timeout."""

@@ -23,6 +23,13 @@ class SampleBuffer:
             self._buf.append(sample)
             self._cond.notify()
 
+    def clear(self) -> int:
+        """Drop every buffered sample; returns how many (the caller counts them)."""
+        with self._cond:
+            n = len(self._buf)
+            self._buf.clear()
+            return n
+
     def pop(self, timeout_s: float):
         """The oldest sample, waiting up to ``timeout_s``; None if none came."""
         with self._cond:

@@ -36,6 +36,25 @@ class TwinGripper(SimulatedDevice, Gripper):
         self._active = True
         self.move(self.max_opening)
 
+    def command(self, width_m: float, speed: float, force: float) -> None:
+        """Set the target opening, speed and force limit and return at once (the emulated
+        gripper's Modbus server drives the twin through this); ``move`` waits as well."""
+        if not 0.0 <= width_m <= self.max_opening:
+            raise DeviceError(f"{self.name}: width {width_m} m outside [0, {self.max_opening}]")
+        if not (0 < speed <= self.max_speed and 0 < force <= self.max_force):
+            raise DeviceError(f"{self.name}: speed {speed} m/s or force {force} N outside "
+                              f"(0, {self.max_speed}] / (0, {self.max_force}]")
+        self._active = True
+        self._target = (self.max_opening - width_m) / 2
+        self._speed = speed
+        self.sim.model.actuator_forcerange[self._act] = [-force, force]
+
+    def settled(self) -> bool:
+        """The fingers have stopped: at the commanded opening, or stalled on something."""
+        ramped = all(abs(self.sim.data.ctrl[a] - self._target) < 1e-9 for a in self._act)
+        slow = bool(np.all(np.abs(self.sim.data.qvel[self._vadr]) < STALL_SPEED))
+        return slow and (ramped or self._stalled())
+
     def _travel(self) -> np.ndarray:
         return self.sim.data.qpos[self._qadr]
 
@@ -49,22 +68,14 @@ class TwinGripper(SimulatedDevice, Gripper):
         self._require_connected()
         if not self._active:
             raise DeviceError(f"{self.name}: not activated (call activate() first)")
-        if not 0.0 <= width_m <= self.max_opening:
-            raise DeviceError(f"{self.name}: width {width_m} m outside [0, {self.max_opening}]")
-        if not (0 < speed <= self.max_speed and 0 < force <= self.max_force):
-            raise DeviceError(f"{self.name}: speed {speed} m/s or force {force} N outside "
-                              f"(0, {self.max_speed}] / (0, {self.max_force}]")
-        self._target = (self.max_opening - width_m) / 2
-        self._speed = speed
-        self.sim.model.actuator_forcerange[self._act] = [-force, force]
+        self.command(width_m, speed, force)
         t_end = self.sim.t + self.timeout_s
         still = 0
         while self.sim.t < t_end:
             self.sim.advance(CONTROL_DT)
-            ramped = all(abs(self.sim.data.ctrl[a] - self._target) < 1e-9 for a in self._act)
             slow = np.all(np.abs(self.sim.data.qvel[self._vadr]) < STALL_SPEED)
             still = still + 1 if slow else 0
-            if still >= 5 and (ramped or self._stalled()):
+            if still >= 5 and self.settled():
                 break
         return self.state()
 

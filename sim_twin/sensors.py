@@ -44,6 +44,10 @@ class _Stream:
         self.rng = np.random.default_rng(seed)
         self._next = sim.t
 
+    def discard_pending(self) -> int:
+        """The twin samples on demand, so nothing is ever pending."""
+        return 0
+
     def _wait_sample(self, timeout_s: float) -> bool:
         """Advance to the next sample time, unless that lies beyond the timeout."""
         if self._next < self.sim.t:  # we were not read for a while: the next sample is now
@@ -95,15 +99,19 @@ class TwinFSR(_Stream):
             out.append((total, point / total if total > 0 else None))
         return out
 
-    def read(self, timeout_s: float = 0.1) -> FSRSample | None:
-        if not self._wait_sample(timeout_s):
-            return None
+    def counts_now(self) -> tuple[int, ...]:
+        """The counts the pads give in the current state (noise included), without advancing time."""
         r = self.response
         forces = np.array([f for f, _ in self.pad_contacts()])
         counts = r.rest_counts + (1023 - r.rest_counts) * (1 - np.exp(-forces / r.f_scale_n))
         counts = np.clip(np.rint(counts + self.rng.normal(0, r.noise_counts, 2)), 0, 1023).astype(int)
+        return tuple(int(c) for c in counts)
+
+    def read(self, timeout_s: float = 0.1) -> FSRSample | None:
+        if not self._wait_sample(timeout_s):
+            return None
         self._seq += 1
-        return FSRSample(self._seq, self.sim.t, self.sim.t, tuple(int(c) for c in counts))
+        return FSRSample(self._seq, self.sim.t, self.sim.t, self.counts_now())
 
     def exact_contact_point(self, channel: int) -> np.ndarray | None:
         """The force-weighted MuJoCo contact point on pad ``channel`` (world), if touched."""
@@ -121,10 +129,14 @@ class TwinWrench(_Stream):
         self._f = sim.model.sensor("wrist_force").adr[0]
         self._t = sim.model.sensor("wrist_torque").adr[0]
 
-    def read(self, timeout_s: float = 0.1) -> Wrench | None:
-        if not self._wait_sample(timeout_s):
-            return None
+    def wrench_now(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """Force and torque in the current state (bias and noise included), without advancing time."""
         d, n = self.sim.data, self.noise
         f = d.sensordata[self._f:self._f + 3] + n.bias_force + self.rng.normal(0, n.force_std, 3)
         t = d.sensordata[self._t:self._t + 3] + n.bias_torque + self.rng.normal(0, n.torque_std, 3)
-        return Wrench(self.sim.t, tuple(map(float, f)), tuple(map(float, t)))
+        return tuple(map(float, f)), tuple(map(float, t))
+
+    def read(self, timeout_s: float = 0.1) -> Wrench | None:
+        if not self._wait_sample(timeout_s):
+            return None
+        return Wrench(self.sim.t, *self.wrench_now())

@@ -72,6 +72,17 @@ class TwinWorld:
         self.evaluator = TwinEvaluator(self)
         self.sim.advance(self.cfg.settle_s)
         self.rest_height = self.evaluator.object_height()
+        adr = self._jnt.qposadr[0]
+        self._rest_qpos = self.sim.data.qpos[adr:adr + 7].copy()
+
+    def reset_object(self) -> None:
+        """Put the object back where it settled at the start (an operator placing it again)."""
+        d = self.sim.data
+        adr, vadr = self._jnt.qposadr[0], self._jnt.dofadr[0]
+        d.qpos[adr:adr + 7] = self._rest_qpos
+        d.qvel[vadr:vadr + 6] = 0.0
+        mujoco.mj_forward(self.sim.model, d)
+        self.sim.advance(self.cfg.settle_s)
 
     def devices(self):
         return [self.arm, self.gripper, *self.cameras]

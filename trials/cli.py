@@ -61,14 +61,16 @@ def _trial(args) -> int:
     from .protocol import RunDirError, TrialSpec, episode_line, run_trial
     from .report import summary_table, write_report
 
-    if args.backend == "real":
-        print("dagrd trial: --backend real needs the real drivers (UR5, 2F-140, FT300, FSR, RealSense), "
-              "which are not built yet; use --backend sim", file=sys.stderr)
-        return 2
     spec = TrialSpec(args.object, args.method, args.episodes, args.seed, args.perturbation, args.contact_model,
                      args.contact_position, args.instruction, args.object_mesh, args.mesh_mass, args.mesh_scale,
                      tuple(args.part_box or ()))
     out = Path(args.out)
+    if args.backend != "sim":
+        return _lab_trial(args, spec, out)
+    if args.dry_run or args.config:
+        print(f"dagrd trial: {'--dry-run' if args.dry_run else '--config'} is for --backend real or emulated",
+              file=sys.stderr)
+        return 2
     try:
         res = run_trial(spec, out, resume=args.resume, progress=not args.quiet, echo=print, viewer=args.viewer)
     except (ValueError, RunDirError) as e:
@@ -80,6 +82,55 @@ def _trial(args) -> int:
     summary = write_report(out, res.records)
     print(summary_table(summary))
     print(f"logs: {out / 'episodes.jsonl'}; tables: {out / 'tables.md'}; plot: {out / 'results.png'}")
+    return 0
+
+
+def _lab_trial(args, spec, out) -> int:
+    """The real backend, or its emulation: lab.toml, calibration files, real drivers, an operator."""
+    from calibration.files import CalibrationError
+    from drivers.interfaces import DeviceError
+
+    from .lab import LabConfigError, load_lab_config
+    from .protocol import RunDirError, validate
+    from .real import ConsoleOperator, run_lab_trial
+    from .report import summary_table, write_report
+
+    try:
+        validate(spec)
+        if args.backend == "real":
+            if not args.config:
+                raise ValueError("--config: --backend real needs the lab config (write one with `dagrd config init`)")
+            lab, devices, grounder = load_lab_config(args.config), None, None
+            operator = ConsoleOperator(assume_yes=args.yes)
+        else:
+            from .emulated import emulated_backend
+
+            if args.config:
+                raise ValueError("--config: --backend emulated writes its own lab.toml (under DIR/emulated-lab)")
+            out.mkdir(parents=True, exist_ok=True)
+            lab, devices, operator, grounder = emulated_backend(spec, out, speedup=args.speedup, dry_run=args.dry_run)
+        records = run_lab_trial(spec, lab, out, operator, backend=args.backend, resume=args.resume,
+                                dry_run=args.dry_run, progress=not args.quiet, devices=devices, grounder=grounder)
+    except (ValueError, RunDirError, LabConfigError, CalibrationError, DeviceError) as e:
+        print(f"dagrd trial: {e}", file=sys.stderr)
+        return 2
+    if not records:
+        return 1
+    summary = write_report(out, records)
+    print(summary_table(summary))
+    print(f"logs: {out / 'episodes.jsonl'}; tables: {out / 'tables.md'}; plot: {out / 'results.png'}")
+    return 0
+
+
+def _config_init(args) -> int:
+    from .lab import LabConfigError, write_template
+
+    try:
+        path = write_template(args.path)
+    except LabConfigError as e:
+        print(f"dagrd config init: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {path}: set the robot host, serial ports, unit ids and limits, then run dagrd calibrate")
     return 0
 
 
@@ -131,9 +182,11 @@ def _parse_episode(text: str) -> tuple[str, str, int]:
         raise ValueError(f"--episode: {text!r} is not OBJECT:METHOD:EPISODE") from None
 
 
-def _add_run_options(p) -> None:
+def _add_run_options(p, perturbations=("random", "none")) -> None:
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--perturbation", default="random", choices=("random", "none"))
+    p.add_argument("--perturbation", default="random", choices=perturbations,
+                   help="random: shown to the operator (real) or applied hidden (twin); free: the operator "
+                        "moves the object and enters the measured displacement afterwards (real/emulated)")
     p.add_argument("--contact-model", default=PlannerConfig().belief.contact_model, choices=CONTACT_MODELS)
     p.add_argument("--contact-position", default="pad", choices=CONTACT_POSITIONS,
                    help="what a lateral contact reports: the pad centre (as the hardware) or the exact point")
@@ -165,7 +218,9 @@ def build_parser() -> argparse.ArgumentParser:
     twin.add_argument("--viewer", action="store_true", help="open MuJoCo's passive viewer (needs a display)")
     twin.set_defaults(func=_twin_demo)
     trial = sub.add_parser("trial", help="run a trial protocol (episodes of capture, hidden perturbation, recovery)")
-    trial.add_argument("--backend", default="sim", choices=("sim", "real"))
+    trial.add_argument("--backend", default="sim", choices=("sim", "real", "emulated"),
+                       help="sim: the MuJoCo twin; real: the lab's robot from --config; emulated: the real "
+                            "drivers against byte-level device emulators with the twin as the plant")
     what = trial.add_mutually_exclusive_group()
     what.add_argument("--object", choices=OBJECT_NAMES, default="hammer")
     what.add_argument("--object-mesh", metavar="PATH", help="an STL/OBJ/PLY mesh of a lab object")
@@ -177,12 +232,22 @@ def build_parser() -> argparse.ArgumentParser:
                             "(repeatable; stored with each episode)")
     trial.add_argument("--method", default="da-grd-pi", choices=list(POLICIES))
     trial.add_argument("--episodes", type=int, default=10)
-    trial.add_argument("--config", help="lab.toml (the real backend's; not read by --backend sim yet)")
+    trial.add_argument("--config", metavar="lab.toml", help="the lab config (--backend real)")
+    trial.add_argument("--dry-run", action="store_true",
+                       help="real/emulated: print every arm and gripper motion instead of moving")
+    trial.add_argument("--yes", action="store_true", help="real: start without asking to confirm the plan")
+    trial.add_argument("--speedup", type=float, default=4.0,
+                       help="emulated: the twin runs this many times faster than the wall clock")
     trial.add_argument("--out", required=True, metavar="DIR")
     trial.add_argument("--viewer", action="store_true", help="watch each episode in MuJoCo's passive viewer "
                                                               "(needs a display)")
-    _add_run_options(trial)
+    _add_run_options(trial, perturbations=("random", "none", "free"))
     trial.set_defaults(func=_trial)
+    config = sub.add_parser("config", help="lab config files")
+    csub = config.add_subparsers(dest="config_cmd", required=True)
+    init = csub.add_parser("init", help="write a commented lab.toml template")
+    init.add_argument("path", nargs="?", default="lab.toml")
+    init.set_defaults(func=_config_init)
     bench = sub.add_parser("bench", help="the paper's benchmark: objects x methods x episodes in the twin")
     bench.add_argument("--objects", default="all")
     bench.add_argument("--methods", default="all")

@@ -81,6 +81,8 @@ class DeviceExecutor:
         """Move until the contact detector fires. Returns the event, the TCP pose at it, and
         (exact-contact model only) the exact contact point then."""
         self._check(pose, speed)
+        stream = self.wrench if vertical else self.fsr
+        stream.discard_pending()  # samples from the last moves would tare and trigger on the past
         if vertical:
             self.detector.tare(wrench=self._read(self.wrench))
         else:

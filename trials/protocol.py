@@ -267,8 +267,8 @@ def validate(spec: TrialSpec) -> None:
         raise ValueError(f"--method: unknown method {spec.method!r}; choose one of {', '.join(POLICIES)}")
     if spec.mesh is None and spec.object not in OBJECT_NAMES:
         raise ValueError(f"--object: unknown object {spec.object!r}; choose one of {', '.join(OBJECT_NAMES)}")
-    if spec.perturbation not in ("random", "none"):
-        raise ValueError(f"--perturbation: {spec.perturbation!r} is not random or none")
+    if spec.perturbation not in ("random", "none", "free"):
+        raise ValueError(f"--perturbation: {spec.perturbation!r} is not random, none or free")
     if spec.episodes < 1:
         raise ValueError("--episodes: must be at least 1")
     obj = resolve_object(spec)
@@ -286,6 +286,8 @@ def run_trial(spec: TrialSpec, out: Path, *, resume: bool = False, progress: boo
               echo=print, viewer: bool = False) -> RunResult:
     """Run (or resume) a trial of ``spec.episodes`` episodes, appending each to the log."""
     validate(spec)
+    if spec.perturbation == "free":
+        raise ValueError("--perturbation: free needs an operator (--backend real or emulated)")
     log = EpisodeLog(out, {"kind": "trial", **spec.run_key()}, resume)
     mem_dir = out / "memory"
     mem_dir.mkdir(exist_ok=True)

@@ -62,7 +62,11 @@ class LinearPlant:
         return [math.pi, -1.6, 1.6, -1.57, -1.57, float(-yaw)]
 
     def protective_stop_reason(self) -> str | None:
+        """This plant never stops itself (tests trigger stops on the controller)."""
         return None
+
+    def clear_protective_stop(self) -> None:
+        """Nothing latches in this plant; the controller's own flag is cleared by the unlock."""
 
 
 class FakeController:
@@ -319,6 +323,7 @@ class FakeDashboardClient:
             raise RuntimeError("dashboard: not connected")
         with ctl.lock:
             if ctl.protective and time.monotonic() - ctl._stopped_at >= ctl.unlock_delay_s:
+                ctl.plant.clear_protective_stop()
                 ctl.protective = False
 
 

@@ -1,0 +1,178 @@
+"""The twin as the plant behind byte-level emulations of the lab's devices.
+
+The twin runs on its own thread at ``speedup`` x real time. The FSR pads' counts become the
+emulated Arduino's lines on a pty, the wrist wrench the emulated FT300's frames on another, the
+gripper is pymodbus's RTU server driving the twin's fingers, and the arm is the fake UR
+controller moving the twin's arm. The real drivers (``ArduinoFSR``, ``FT300``,
+``RobotiqGripper``, ``UR5``) talk to these exactly as they talk to the lab, so a trial run here
+exercises the real code path from bytes to the episode log. The cameras are the twin's own
+(a RealSense cannot be emulated at the USB level).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from drivers.emulated.robotiq import ModbusGripperServer
+from drivers.emulated.rtde import FakeController
+from drivers.emulated.sensors import ArduinoEmulator, FT300Emulator
+from drivers.interfaces import Camera, RGBDFrame, SafetyState
+from drivers.robotiq import FORCE_RANGE, SPEED_RANGE, Command, GripperCalibration, Status
+
+from .world import TwinWorld
+
+EMULATED_GRIPPER_UNIT = GripperCalibration(3, 228)  # counts of the emulated 2F-140 at open and closed
+
+
+class TwinArmPlant:
+    """The fake controller's plant: the twin's arm, under the lab's lock."""
+
+    def __init__(self, lab: "EmulatedLab"):
+        self.lab, self.arm = lab, lab.world.arm
+
+    def move(self, pose, speed: float, accel: float) -> None:
+        with self.lab.lock:
+            self.arm.move_linear(pose, speed, accel, wait=False)
+
+    def stop(self, decel: float) -> None:
+        with self.lab.lock:
+            self.arm.stop(decel)
+
+    def moving(self) -> bool:
+        with self.lab.lock:
+            return self.arm.is_moving()
+
+    def pose(self) -> list[float]:
+        with self.lab.lock:
+            return self.arm.tcp_pose()
+
+    def q(self) -> list[float]:
+        with self.lab.lock:
+            return self.arm.joint_positions()
+
+    def protective_stop_reason(self) -> str | None:
+        with self.lab.lock:
+            return "force limit" if self.arm.safety_state() is SafetyState.PROTECTIVE_STOP else None
+
+    def clear_protective_stop(self) -> None:
+        with self.lab.lock:
+            self.arm.clear_protective_stop()
+
+
+class TwinGripperPlant:
+    """The emulated gripper's plant: the twin's fingers, reported in this unit's counts."""
+
+    def __init__(self, lab: "EmulatedLab", unit: GripperCalibration = EMULATED_GRIPPER_UNIT):
+        self.lab, self.g, self.unit = lab, lab.world.gripper, unit
+        self._cmd = Command(False, False, 0, 0, 0)
+        self._t_cmd = 0.0
+
+    def command(self, c: Command) -> None:
+        with self.lab.lock:
+            g = self.g
+            if c.act and c.go:
+                width = min(max(self.unit.width(c.position), 0.0), g.max_opening)
+                lo, hi = SPEED_RANGE
+                speed = min(lo + c.speed / 255 * (hi - lo), g.max_speed)
+                flo, fhi = FORCE_RANGE
+                g.command(width, speed, min(flo + c.force / 255 * (fhi - flo), g.max_force))
+            elif c.act and not self._cmd.act:  # activation: the fingers open fully
+                g.command(g.max_opening, g.max_speed, 20.0)
+            self._cmd, self._t_cmd = c, self.lab.world.sim.t
+
+    def status(self) -> Status:
+        with self.lab.lock:
+            c, g = self._cmd, self.g
+            started = self.lab.world.sim.t - self._t_cmd > 0.04
+            settled = started and g.settled()
+            s = g.state()
+            obj = 0 if not (c.go and settled) else (2 if s.object_detected else 3)
+            activation = 3 if c.act and (c.go or settled) else (1 if c.act else 0)
+            pos = self.unit.counts(min(max(s.width_m, 0.0), self.unit.max_width_m))
+            return Status(activation == 3, c.go, activation, obj, 0, c.position, pos, 0)
+
+
+class PausedCamera(Camera):
+    """A twin camera whose capture pauses the plant (the ray casts read the model's state)."""
+
+    def __init__(self, lab: "EmulatedLab", camera):
+        self.lab, self.camera = lab, camera
+        self.name = f"twin camera {camera.spec.name}"
+
+    def connect(self) -> None:
+        self.camera.connect()
+
+    def close(self) -> None:
+        self.camera.close()
+
+    @property
+    def connected(self) -> bool:
+        return self.camera.connected
+
+    def capture(self) -> RGBDFrame:
+        return self.lab.do(self.camera.capture)
+
+
+class EmulatedLab:
+    """Start with ``EmulatedLab(world)``; ``close()`` stops every emulator and the twin's thread."""
+
+    def __init__(self, world: TwinWorld, *, speedup: float = 4.0, host: str = "ur5-emulated",
+                 fsr_rate_hz: float = 250.0):
+        self.world, self.speedup = world, speedup
+        self.lock = threading.RLock()
+        for dev in (world.arm, world.gripper):
+            dev.connect()
+        self.fsr = ArduinoEmulator(self._fsr_counts, rate_hz=fsr_rate_hz)
+        self.ft300 = FT300Emulator(self._wrench)
+        self.gripper = ModbusGripperServer(TwinGripperPlant(self))
+        self.robot = FakeController(host, TwinArmPlant(self))
+        self.host = host
+        self._quit = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="twin plant", daemon=True)
+        self._thread.start()
+
+    def _fsr_counts(self):
+        with self.lock:
+            return self.world.fsr.counts_now()
+
+    def _wrench(self):
+        with self.lock:
+            return self.world.wrench.wrench_now()
+
+    def _run(self) -> None:
+        """Step the twin so that simulated time runs ``speedup`` x the wall clock; if it cannot
+        keep up it runs as fast as it can (and the reference is reset rather than caught up)."""
+        sim = self.world.sim
+        wall0, sim0 = time.monotonic(), sim.t
+        while not self._quit.is_set():
+            target = sim0 + (time.monotonic() - wall0) * self.speedup
+            with self.lock:
+                if target - sim.t > 0.2 * self.speedup or sim.t > target + 1.0:
+                    wall0, sim0 = time.monotonic(), sim.t  # behind, or jumped ahead (a settle)
+                for _ in range(10):
+                    if sim.t >= target:
+                        break
+                    sim.step()
+            time.sleep(0.0005 if sim.t >= target else 0)
+
+    def cameras(self) -> list[PausedCamera]:
+        return [PausedCamera(self, c) for c in self.world.cameras]
+
+    def do(self, fn, *args, **kw):
+        """Run ``fn`` on the twin with the plant paused (an operator's hand, a camera capture)."""
+        with self.lock:
+            return fn(*args, **kw)
+
+    def close(self) -> None:
+        self._quit.set()
+        self._thread.join(2.0)
+        for peer in (self.fsr, self.ft300, self.gripper, self.robot):
+            peer.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False

@@ -1,0 +1,145 @@
+"""The real backend end to end with every device emulated: lab.toml and calibration files ->
+the real drivers -> bytes on ptys and the fake UR controller -> the twin as the plant -> the
+episode log. Also the lab config, calibration files, dry run, operator prompts and safety stops."""
+
+import json
+import threading
+
+import pytest
+
+from calibration.files import Calibration, CalibrationError, file_name, load
+from trials.cli import main
+from trials.emulated import emulated_backend
+from trials.lab import TEMPLATE, LabConfigError, load_lab_config, write_template
+from trials.protocol import TrialSpec
+from trials.real import ConsoleOperator, build_devices, run_lab_trial
+
+
+def test_the_real_code_path_runs_episodes_against_emulated_devices(tmp_path):
+    spec = TrialSpec("hammer", "da-grd-pi", episodes=2, seed=0)
+    lab, devices, operator, grounder = emulated_backend(spec, tmp_path)
+    fsr, ft, gripper = devices.fsr, devices.wrench, devices.gripper
+    records = run_lab_trial(spec, lab, tmp_path, operator, backend="emulated", devices=devices, grounder=grounder,
+                            progress=False, echo=lambda *a: None)
+    assert [r["episode"] for r in records] == [0, 1]
+    assert all(r["outcome"] in ("task_success", "lift_only", "failure") for r in records), records[-1].get("abort_reason")
+    assert records[0]["lift_success"]  # seed 0's first perturbation is small: the nominal grasp holds
+    assert records[1]["probes"] >= 1 and any(s["kind"] == "probe" for s in records[1]["steps"])
+    # The bytes really went through the drivers' parsers, cleanly.
+    assert fsr.lines_ok > 1000 and fsr.lines_bad == 0 and fsr.overruns == 0
+    assert ft.frames_ok > 100 and ft.frames_bad == 0 and ft.overruns == 0
+    assert gripper.failed_requests == 0
+    logged = [json.loads(line) for line in (tmp_path / "episodes.jsonl").read_text().splitlines()]
+    assert [r["episode"] for r in logged] == [0, 1] and logged[1]["backend"] == "emulated"
+    assert (tmp_path / "lab.toml").read_text().startswith("# written by dagrd")
+    saved = sorted(p.name for p in (tmp_path / "calibration").iterdir())
+    assert saved == ["fsr-emulated-fsr.toml", "ft-emulated-ft300.toml", "gripper-emulated-2f140.toml"]
+
+
+def test_a_protective_stop_mid_episode_aborts_it_safely_and_is_logged(tmp_path):
+    spec = TrialSpec("hammer", "da-grd-pi", episodes=3, seed=0)
+    lab, devices, operator, grounder = emulated_backend(spec, tmp_path)
+    robot = devices._owned[-1].robot
+    perturb = operator.perturb
+
+    def perturb_then_stop(d, pivot):
+        perturb(d, pivot)
+        threading.Timer(0.5, robot.trigger_protective_stop).start()
+
+    operator.perturb = perturb_then_stop
+    lines = []
+    records = run_lab_trial(spec, lab, tmp_path, operator, backend="emulated", devices=devices, grounder=grounder,
+                            progress=False, echo=lines.append)
+    assert len(records) == 1 and records[0]["outcome"] == "aborted"
+    assert "protective stop" in records[0]["abort_reason"] and records[0]["safety"] == "protective_stop"
+    assert "--resume" in lines[-1]  # the trial stops and says how to go on
+    assert not robot.plant.moving()
+
+
+def test_dry_run_prints_motions_and_moves_nothing(tmp_path, capsys):
+    rc = main(["trial", "--backend", "emulated", "--dry-run", "--object", "hammer", "--episodes", "1",
+               "--perturbation", "none", "--out", str(tmp_path / "dry"), "--quiet"])
+    out = capsys.readouterr().out
+    assert rc == 0 and "DRY RUN" in out
+    assert out.count("[dry-run] moveL") >= 3 and "[dry-run] gripper" in out
+    rec = json.loads((tmp_path / "dry" / "episodes.jsonl").read_text())
+    assert not rec["lift_success"]  # nothing moved, so nothing was lifted
+
+
+def test_declining_the_plan_runs_nothing(tmp_path):
+    spec = TrialSpec("hammer", "da-grd-pi", episodes=1)
+    lab, devices, _, grounder = emulated_backend(spec, tmp_path)
+    asked = []
+    op = ConsoleOperator(ask=lambda q: asked.append(q) or "n", echo=lambda *a: None)
+    assert run_lab_trial(spec, lab, tmp_path, op, devices=devices, grounder=grounder, progress=False,
+                         echo=lambda *a: None) == []
+    assert asked == ["Start the trial with this plan? [y/N] "]
+    assert not (tmp_path / "episodes.jsonl").exists() or not (tmp_path / "episodes.jsonl").read_text()
+
+
+def test_console_operator_reads_a_measured_perturbation_and_the_lift():
+    answers = iter(["twelve", "12 -8 15", "maybe", "y"])
+    said = []
+    op = ConsoleOperator(ask=lambda q: next(answers), echo=said.append)
+    dx, dy, dyaw = op.measure_perturbation()
+    assert (dx, dy) == pytest.approx((0.012, -0.008)) and dyaw == pytest.approx(0.2618, abs=1e-4)
+    assert op.judge_lift() and said == ["  three numbers, e.g. 12 -8 15"]
+
+
+def test_the_template_loads_and_config_init_never_overwrites(tmp_path):
+    path = write_template(tmp_path / "lab.toml")
+    lab = load_lab_config(path)
+    assert lab["robot"]["host"] == "192.168.1.10" and lab["gripper"]["slave_id"] == 9
+    assert lab.calibration_dir == tmp_path / "calibration"
+    with pytest.raises(LabConfigError, match="exists already"):
+        write_template(path)
+    assert main(["config", "init", str(path)]) == 2
+
+
+@pytest.mark.parametrize("edit, message", [
+    (("[fsr]", "[fsrr]"), r"unknown section \[fsrr\]"),
+    (('host = "192.168.1.10"', 'hots = "x"'), r"\[robot\] hots: unknown key"),
+    (("max_speed = 0.25", 'max_speed = "fast"'), r"\[limits\] max_speed = 'fast' has the wrong type"),
+    (('connection = "modbus"', 'connection = "usb"'), r"\[gripper\] connection 'usb'"),
+    (("probe_speed = 0.05", "probe_speed = 0.5"), r"probe_speed exceeds max_speed"),
+    (("[calibration]", "[calibration]\n["), "not valid TOML"),
+])
+def test_a_bad_lab_config_names_file_section_and_key(tmp_path, edit, message):
+    path = tmp_path / "lab.toml"
+    path.write_text(TEMPLATE.replace(*edit, 1))
+    with pytest.raises(LabConfigError, match=message):
+        load_lab_config(path)
+    with pytest.raises(LabConfigError, match="not found"):
+        load_lab_config(tmp_path / "none.toml")
+
+
+def test_calibration_files_round_trip_and_refuse_stale_or_broken_ones(tmp_path):
+    c = Calibration("gripper", "2f140-7", {"open_counts": 4, "closed_counts": 229, "max_width_m": 0.14},
+                    {"open_width_mm": 140.2})
+    path = c.save(tmp_path / file_name("gripper", "2f140-7"))
+    back = load(path, "gripper", "2f140-7")
+    assert back.values == c.values and back.figures == c.figures and back.date == c.date
+    with pytest.raises(CalibrationError, match="unit is '2f140-7' but the lab config names unit '2f140-8'"):
+        load(path, "gripper", "2f140-8")
+    with pytest.raises(CalibrationError, match="kind is 'gripper', expected 'fsr'"):
+        load(path, "fsr")
+    path.write_text(path.read_text().replace("closed_counts = 229", "closed_counts = \"x\""))
+    with pytest.raises(CalibrationError, match=r"\[values\] closed_counts = 'x' has the wrong type"):
+        load(path, "gripper")
+    path.write_text("calibration = 3")
+    with pytest.raises(CalibrationError, match="no \\[calibration\\] header"):
+        load(path, "gripper")
+    with pytest.raises(CalibrationError, match="not found .*dagrd calibrate fsr"):
+        load(tmp_path / "fsr-x.toml", "fsr")
+
+
+def test_the_real_backend_needs_calibration_files_for_the_configured_units(tmp_path, capsys):
+    path = write_template(tmp_path / "lab.toml")
+    with pytest.raises(CalibrationError, match="fsr-fsr-1.toml: calibration file not found"):
+        build_devices(load_lab_config(path))
+    rc = main(["trial", "--backend", "real", "--config", str(path), "--object", "hammer", "--out", str(tmp_path / "o"),
+               "--part-box", "handle:0:10,10,50,50"])
+    assert rc == 2 and "calibration file not found" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()  # nothing written for a run that could not start
+    rc = main(["trial", "--backend", "real", "--object", "hammer", "--out", str(tmp_path / "o")])
+    assert rc == 2 and "--config" in capsys.readouterr().err

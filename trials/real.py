@@ -1,0 +1,341 @@
+"""The trial protocol on the lab's devices (``--backend real``, and ``--backend emulated`` where
+the same devices are emulated at the byte level with the twin as the plant).
+
+The devices come from the lab config and its calibration files; an operator places the object,
+applies the shown perturbation (or measures a free one afterwards) and confirms lift success.
+The probes and grasps are the twin's code (``DeviceExecutor``); only the world around them differs.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from calibration.files import file_name, load
+from dagrd.grounding import PartNameGrounder
+from dagrd.policies import make_policy
+from dagrd.recovery import run_recovery
+from dagrd.se2 import wrap_half_turn
+from drivers.contact import ContactDetector, ContactThresholds
+from drivers.emulated.rtde import FACTORIES, FakeController, LinearPlant
+from drivers.fsr import ArduinoFSR
+from drivers.ft300 import FT300, FT300Socket
+from drivers.interfaces import DeviceError, Gripper, GripperState
+from drivers.realsense import RealSenseCamera
+from drivers.robotiq import GripperCalibration, RobotiqGripper, RobotiqSocketGripper
+from drivers.ur5 import UR5, UR5Limits
+from sim_twin.world import sample_perturbation
+
+from .capture import capture
+from .executor import DeviceExecutor, MotionLimits
+from .lab import LabConfig
+from .protocol import TASK_POS_TOL, TASK_YAW_TOL, EpisodeLog, Progress, TrialSpec, episode_line, parse_part_box, \
+    planner_config, resolve_object, validate
+
+
+def motion_limits(lab: LabConfig) -> MotionLimits:
+    """The executor's limits (its z bounds are above the table)."""
+    lim, z = lab["limits"], lab["limits"]["table_z_m"]
+    x0, x1, y0, y1, z0, z1 = lim["workspace_m"]
+    return MotionLimits(workspace=(x0, x1, y0, y1, z0 - z, z1 - z), max_speed=lim["max_speed"],
+                        max_accel=lim["max_accel"], transit_speed=lim["transit_speed"], probe_speed=lim["probe_speed"],
+                        descend_speed=lim["descend_speed"], accel=min(0.5, lim["max_accel"]),
+                        clear_height=lim["clear_height"], grasp_force=lim["grasp_force"], grasp_speed=lim["grasp_speed"])
+
+
+def load_calibrations(lab: LabConfig, kinds=("fsr", "ft", "gripper", "camera")) -> dict:
+    """Each device's calibration file, checked against the unit the lab config names."""
+    section = {"fsr": "fsr", "ft": "ft300", "gripper": "gripper", "camera": "camera"}
+    out = {}
+    for kind in kinds:
+        unit = lab[section[kind]]["unit"]
+        out[kind] = load(lab.calibration_dir / file_name(kind, unit), kind, unit)
+    return out
+
+
+def contact_thresholds(cal: dict) -> ContactThresholds:
+    f, t = cal["fsr"].values, cal["ft"].values
+    return ContactThresholds(float(f["trigger_counts"]), float(f["release_counts"]), float(t["fz_trigger_n"]),
+                             float(t["fz_release_n"]))
+
+
+class DryRunGripper(Gripper):
+    """--dry-run: prints each gripper command; the fingers are where they were told to go."""
+
+    name = "gripper (dry run)"
+
+    def __init__(self, echo, max_width_m: float):
+        self.echo, self.max_width_m = echo, max_width_m
+        self.width = max_width_m
+        self._up = False
+
+    def connect(self) -> None:
+        self._up = True
+
+    def close(self) -> None:
+        self._up = False
+
+    @property
+    def connected(self) -> bool:
+        return self._up
+
+    def activate(self) -> None:
+        self.echo("[dry-run] gripper: activate")
+
+    def move(self, width_m: float, speed: float = 0.1, force: float = 50.0) -> GripperState:
+        if not 0 <= width_m <= self.max_width_m:
+            raise DeviceError(f"{self.name}: width {width_m} m outside [0, {self.max_width_m}]")
+        self.echo(f"[dry-run] gripper: to {width_m * 1000:.1f} mm at {speed:.3f} m/s, {force:.0f} N")
+        self.width = width_m
+        return self.state()
+
+    def state(self) -> GripperState:
+        return GripperState(self.width, False, None)
+
+
+class _EchoingPlant(LinearPlant):
+    """--dry-run's arm: ur_rtde's calls land on the fake controller, which prints each motion
+    and completes it at once."""
+
+    def __init__(self, pose, echo):
+        super().__init__(pose)
+        self.echo = echo
+
+    def move(self, pose, speed: float, accel: float) -> None:
+        self.echo("[dry-run] moveL [" + ", ".join(f"{v:.4f}" for v in pose) + f"] {speed:.3f} m/s {accel:.2f} m/s^2")
+        super().move(pose, speed * 1e6, accel)
+
+
+@dataclass
+class LabDevices:
+    arm: object
+    gripper: object
+    fsr: object
+    wrench: object
+    cameras: list
+    detector: ContactDetector
+    limits: MotionLimits
+    table_z: float
+    calibrations: dict = field(default_factory=dict)
+    _owned: list = field(default_factory=list)  # things to close after the devices
+
+    def connect(self) -> None:
+        for dev in (self.arm, self.gripper, self.fsr, self.wrench, *self.cameras):
+            dev.connect()
+        self.gripper.activate()
+        if hasattr(self.wrench, "start"):
+            self.wrench.start()
+
+    def close(self) -> None:
+        for dev in (*self.cameras, self.wrench, self.fsr, self.gripper, self.arm):
+            try:
+                dev.close()
+            except DeviceError:
+                pass  # closing the rest matters more
+        for thing in self._owned:
+            thing.close()
+
+
+def build_devices(lab: LabConfig, *, dry_run: bool = False, echo=print, rtde_factories=None, cameras=None) -> LabDevices:
+    """The arm, gripper, sensors and camera the lab config names, with their calibrations.
+    ``rtde_factories`` and ``cameras`` let the emulated backend substitute its peers."""
+    kinds = ("fsr", "ft", "gripper") + (() if cameras is not None else ("camera",))
+    cal = load_calibrations(lab, kinds)
+    r, lim = lab["robot"], lab["limits"]
+    owned = []
+    if dry_run:
+        ctl = FakeController(f"dry-run:{r['host']}", _EchoingPlant(r["home_tcp_pose"], echo))
+        owned.append(ctl)
+        host, rtde_factories = ctl.host, FACTORIES
+    else:
+        host = r["host"]
+    arm = UR5(host, limits=UR5Limits(tuple(lim["workspace_m"]), lim["max_speed"], lim["max_accel"]),
+              frequency=r["frequency_hz"], connect_retries=r["connect_retries"], watchdog_hz=r["watchdog_hz"],
+              factories=rtde_factories)
+    g, gc = lab["gripper"], cal["gripper"].values
+    gcal = GripperCalibration(gc["open_counts"], gc["closed_counts"], float(gc["max_width_m"]))
+    if dry_run:
+        gripper = DryRunGripper(echo, gcal.max_width_m)
+    elif g["connection"] == "modbus":
+        gripper = RobotiqGripper(g["port"], slave_id=g["slave_id"], baudrate=g["baudrate"], calibration=gcal)
+    else:
+        gripper = RobotiqSocketGripper(g.get("host", r["host"]), calibration=gcal)
+    f = lab["ft300"]
+    wrench = FT300(f["port"]) if f["connection"] == "serial" else FT300Socket(f.get("host", r["host"]))
+    fsr = ArduinoFSR(lab["fsr"]["port"], baudrate=lab["fsr"]["baudrate"], channels=lab["fsr"]["channels"])
+    if cameras is None:
+        c, cc = lab["camera"], cal["camera"].values
+        cameras = [RealSenseCamera(c["serial"] or None, width=c["width"], height=c["height"], fps=c["fps"],
+                                   T_world_camera=np.asarray(cc["T_world_camera"], float))]
+    return LabDevices(arm, gripper, fsr, wrench, cameras, ContactDetector(contact_thresholds(cal)), motion_limits(lab),
+                      float(lim["table_z_m"]), cal, owned)
+
+
+class ConsoleOperator:
+    """The person at the robot, asked on the terminal."""
+
+    def __init__(self, ask=input, echo=print, assume_yes: bool = False):
+        self.ask, self.echo, self.assume_yes = ask, echo, assume_yes
+
+    def confirm(self, text: str) -> bool:
+        self.echo(text)
+        if self.assume_yes:
+            return True
+        return self.ask("Start the trial with this plan? [y/N] ").strip().lower() in ("y", "yes")
+
+    def place_object(self, name: str) -> None:
+        self.ask(f"Place the {name} at its marked nominal pose, step back, press Enter ")
+
+    def perturb(self, d, pivot_xy) -> None:
+        self.ask(f"Vision is off. Move the object: rotate {math.degrees(d[2]):+.1f} deg about "
+                 f"({pivot_xy[0]:.3f}, {pivot_xy[1]:.3f}) m, then shift dx {d[0] * 1000:+.1f} mm, "
+                 f"dy {d[1] * 1000:+.1f} mm; press Enter ")
+
+    def free_perturbation(self) -> None:
+        self.ask("Vision is off. Move the object by hand (keep it in the workspace), press Enter ")
+
+    def measure_perturbation(self) -> tuple[float, float, float]:
+        while True:
+            text = self.ask("Measured displacement of the object before the grasp: dx_mm dy_mm dyaw_deg ")
+            try:
+                dx, dy, dyaw = (float(v) for v in text.split())
+                return dx / 1000, dy / 1000, math.radians(dyaw)
+            except ValueError:
+                self.echo("  three numbers, e.g. 12 -8 15")
+
+    def judge_lift(self) -> bool:
+        while True:
+            a = self.ask("Did the gripper lift the object 5 cm and hold it? [y/n] ").strip().lower()
+            if a in ("y", "yes", "n", "no"):
+                return a.startswith("y")
+
+
+def plan_text(spec: TrialSpec, lab: LabConfig, devices: LabDevices, dry_run: bool) -> str:
+    lim = lab["limits"]
+    return "\n".join([
+        f"Trial: {spec.method} on {spec.object or spec.mesh}, {spec.episodes} episodes, seed {spec.seed}, "
+        f"perturbation {spec.perturbation}" + (" (DRY RUN: nothing moves)" if dry_run else ""),
+        f"  arm      {devices.arm.name}; workspace {lim['workspace_m']} m; max {lim['max_speed']} m/s, "
+        f"{lim['max_accel']} m/s^2; probes at {lim['probe_speed']} m/s",
+        f"  gripper  {devices.gripper.name}; fsr {devices.fsr.name}; wrist {devices.wrench.name}",
+        f"  contact  FSR trigger {devices.detector.thresholds.fsr_trigger_counts:.0f} counts, "
+        f"Fz trigger {devices.detector.thresholds.fz_trigger_n:.2f} N (calibration dir {lab.calibration_dir})",
+    ])
+
+
+def _true_pose(memory, d):
+    """O after the perturbation: rotated by dyaw about O's nominal origin, then shifted."""
+    return (memory.origin_xy[0] + d[0], memory.origin_xy[1] + d[1], d[2])
+
+
+def run_lab_episode(spec: TrialSpec, episode: int, devices: LabDevices, operator, grounder, *,
+                    memory_dir: Path | None = None) -> dict:
+    t0 = time.perf_counter()
+    obj = resolve_object(spec)
+    instruction = spec.instruction or obj.instruction
+    rec = {"method": spec.method, "object": obj.name, "episode": episode, "seed": spec.seed,
+           "instruction": instruction}
+    operator.place_object(obj.name)
+    lim = devices.limits
+    cap = capture(devices.cameras, instruction, grounder, workspace=lim.workspace[:4], seed=spec.seed)
+    memory = cap.memory
+    rec["capture"] = {**cap.summary(), "part_boxes": list(spec.part_boxes)}
+    if memory_dir is not None:
+        memory.save(memory_dir / f"{obj.name}-{spec.method}-{episode:04d}.npz", cameras=cap.cameras,
+                    instruction=instruction, part=cap.region.part)
+    d = (0.0, 0.0, 0.0)
+    if spec.perturbation == "random":
+        d = sample_perturbation(np.random.default_rng([spec.seed, episode, 3]))
+        operator.perturb(d, memory.origin_xy)
+    elif spec.perturbation == "free":
+        operator.free_perturbation()
+    ex = DeviceExecutor(devices.arm, devices.gripper, devices.fsr, devices.wrench, devices.detector,
+                        finger=memory.finger, table_z=devices.table_z, limits=lim)
+    policy = make_policy(spec.method, planner_config(spec, lim), np.random.default_rng([spec.seed, episode, 5]))
+    try:
+        result = run_recovery(policy, ex, memory)
+    except DeviceError as e:
+        try:
+            devices.arm.stop(lim.stop_decel)
+            state = devices.arm.safety_state().value
+        except DeviceError as e2:
+            state = f"unknown ({e2})"
+        rec.update(outcome="aborted", lift_success=False, task_success=False, probes=None, executed_grasp=None,
+                   steps=[], abort_reason=str(e), safety=state)
+    else:
+        if spec.perturbation == "free":
+            d = operator.measure_perturbation()
+        lift = bool(result.lifted) and operator.judge_lift()
+        tg = memory.task_grasp.in_world(_true_pose(memory, d), memory.table_z)
+        g = result.final_grasp
+        pos_err = math.hypot(g.x - tg.x, g.y - tg.y)
+        yaw_err = abs(float(wrap_half_turn(g.yaw - tg.yaw)))
+        task = lift and pos_err <= TASK_POS_TOL and yaw_err <= TASK_YAW_TOL
+        r = result.to_dict()
+        rec.update(outcome="task_success" if task else "lift_only" if lift else "failure", lift_success=lift,
+                   task_success=task, probes=result.probes, executed_grasp=r["executed_grasp"],
+                   true_task_grasp=tg.to_dict(), grasp_error={"pos_m": pos_err, "yaw_rad": yaw_err},
+                   true_pose=list(_true_pose(memory, d)), steps=r["steps"])
+    rec["perturbation"] = {"dx_m": d[0], "dy_m": d[1], "dyaw_rad": d[2], "mode": spec.perturbation}
+    rec["wall_s"] = round(time.perf_counter() - t0, 3)
+    rec["sim_s"] = None
+    return rec
+
+
+def run_lab_trial(spec: TrialSpec, lab: LabConfig, out: Path, operator, *, backend: str = "real",
+                  resume: bool = False, dry_run: bool = False, echo=print, progress: bool = True,
+                  devices: LabDevices | None = None, grounder=None) -> list[dict]:
+    """Run (or resume) a trial on the lab's devices; the lab config and calibrations are saved
+    beside the log. Returns the log's records, or [] if the operator declined the plan."""
+    validate(spec)
+    if grounder is None:
+        if not spec.part_boxes:
+            raise ValueError("--part-box: the real backend needs the part drawn on the camera image "
+                             "(NAME:CAMERA:u0,v0,u1,v1); no VLM grounder is configured")
+        grounder = PartNameGrounder([parse_part_box(b) for b in spec.part_boxes])
+    devices = devices or build_devices(lab, dry_run=dry_run, echo=echo)  # config errors before any file is written
+    try:
+        log = EpisodeLog(out, {"kind": "trial", "backend": backend, "dry_run": dry_run, **spec.run_key()}, resume)
+    except BaseException:
+        devices.close()
+        raise
+    (out / "lab.toml").write_text(lab.path.read_text())
+    cal_dir = out / "calibration"
+    cal_dir.mkdir(exist_ok=True)
+    for c in devices.calibrations.values():
+        c.save(cal_dir / file_name(c.kind, c.unit))
+    name = resolve_object(spec).name
+    todo = [k for k in range(spec.episodes) if (name, spec.method, k) not in log.done()]
+    if not todo:
+        return log.records
+    if not operator.confirm(plan_text(spec, lab, devices, dry_run)):
+        echo("not started")
+        devices.close()
+        return []
+    mem_dir = out / "memory"
+    mem_dir.mkdir(exist_ok=True)
+    bar = Progress(spec.episodes, spec.episodes - len(todo)) if progress else None
+    devices.connect()
+    try:
+        for k in todo:
+            rec = run_lab_episode(spec, k, devices, operator, grounder, memory_dir=mem_dir)
+            rec["backend"] = backend
+            log.append(rec)
+            if bar:
+                bar.clear()
+            echo(episode_line(rec))
+            if bar:
+                bar.update(rec)
+            if rec["outcome"] == "aborted":
+                echo(f"stopped after episode {k}: {rec['abort_reason']}; fix the cause, then rerun with --resume")
+                break
+    finally:
+        if bar:
+            bar.close()
+        devices.close()
+    return log.records
+
