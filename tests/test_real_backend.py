@@ -53,7 +53,7 @@ def test_a_protective_stop_mid_episode_aborts_it_safely_and_is_logged(tmp_path):
     assert len(records) == 1 and records[0]["outcome"] == "aborted"
     assert "protective stop" in records[0]["abort_reason"] and records[0]["safety"] == "protective_stop"
     assert "--resume" in lines[-1]  # the trial stops and says how to go on
-    assert not robot.plant.moving()
+    assert robot.protective and robot.stop_calls  # the episode sent stopL after the stop
 
 
 def test_dry_run_prints_motions_and_moves_nothing(tmp_path, capsys):

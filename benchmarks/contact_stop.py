@@ -1,0 +1,137 @@
+"""Contact-stop latency and FT300 stream endurance, on the real drivers against emulated peers.
+
+Latency: the emulated Arduino streams at 500 samples/s on a pty; the UR5 adapter drives the fake
+controller; the executor's own contact-stop loop (asynchronous moveL, FSR samples polled,
+stopL) runs a sweep, and at a random moment the pad is pressed. Measured: from the moment the
+first over-threshold line has been written to the pty to the moment stopL reaches the controller.
+Targets: median <= 10 ms, p99 <= 20 ms.
+
+Endurance: the emulated FT300 streams 100 Hz frames for ``--minutes``; the reader must deliver
+every frame sent (zero lost, zero bad, zero overruns).
+
+Exit status 1 if a press was missed or a frame lost; with ``--check-speed`` also if a latency
+target is missed. Usage: ``python benchmarks/contact_stop.py [--trials 200] [--minutes 10]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import random
+import sys
+import threading
+import time
+
+import numpy as np
+
+from drivers.contact import ContactDetector
+from drivers.emulated.rtde import FACTORIES, FakeController, LinearPlant
+from drivers.emulated.sensors import ArduinoEmulator, FT300Emulator
+from drivers.fsr import ArduinoFSR
+from drivers.ft300 import FT300
+from drivers.ur5 import UR5
+from trials.executor import DeviceExecutor, tcp_pose_for
+
+REST, PRESS = (40, 40), (400, 40)
+
+
+class Press:
+    """The FSR signal: at rest until ``press()``; notes when the first pressed line was written."""
+
+    def __init__(self):
+        self.pressed = False
+        self.first_written: float | None = None
+
+    def counts(self):
+        return PRESS if self.pressed else REST
+
+    def on_write(self, seq, counts, t):
+        if counts == PRESS and self.first_written is None:
+            self.first_written = t
+
+
+def latency(trials: int, rate_hz: float, seed: int) -> tuple[list[float], int]:
+    rng = random.Random(seed)
+    press = Press()
+    emu = ArduinoEmulator(press.counts, rate_hz=rate_hz, on_write=press.on_write)
+    ctl = FakeController("contact-stop-bench", LinearPlant((0.5, -0.2, 0.1, math.pi, 0.0, 0.0)))
+    arm = UR5(ctl.host, factories=FACTORIES)
+    fsr = ArduinoFSR(emu.port)
+    out, missed = [], 0
+    try:
+        arm.connect()
+        fsr.connect()
+        ex = DeviceExecutor(arm, None, fsr, None, ContactDetector())
+        for k in range(trials):
+            y0, y1 = (-0.2, 0.2) if k % 2 == 0 else (0.2, -0.2)
+            arm.move_linear(tcp_pose_for(0.5, y0, 0.1, 0.0), 0.25, 1.0)
+            press.pressed, press.first_written = False, None
+            time.sleep(0.05)  # let the last pressed lines of the previous trial pass (the tare reads one sample)
+            n_stops = len(ctl.stop_calls)
+            timer = threading.Timer(rng.uniform(0.2, 0.6), lambda: setattr(press, "pressed", True))
+            timer.start()
+            event, _, _ = ex._monitored(tcp_pose_for(0.5, y1, 0.1, 0.0), 0.05, vertical=False)
+            timer.join()
+            if event is None or len(ctl.stop_calls) == n_stops or press.first_written is None:
+                missed += 1
+                continue
+            out.append(ctl.stop_calls[n_stops] - press.first_written)
+    finally:
+        fsr.close()
+        arm.close()
+        ctl.close()
+        emu.close()
+    return out, missed
+
+
+def endurance(minutes: float) -> dict:
+    emu = FT300Emulator(lambda: ((0.5, -0.25, 9.81), (0.01, 0.0, -0.002)))
+    ft = FT300(emu.port)
+    got = 0
+    try:
+        ft.connect()
+        ft.start()
+        end = time.monotonic() + minutes * 60
+        while time.monotonic() < end:
+            if ft.read(0.5) is not None:
+                got += 1
+        emu.streaming.clear()  # the sensor goes quiet; what is in flight must still arrive
+        while ft.read(0.3) is not None:
+            got += 1
+        return {"sent": emu.frames_sent, "received": got, "frames_ok": ft.frames_ok, "frames_bad": ft.frames_bad,
+                "overruns": ft.overruns, "seconds": minutes * 60}
+    finally:
+        ft.close()
+        emu.close()
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--trials", type=int, default=100, help="presses to time")
+    ap.add_argument("--rate", type=float, default=500.0, help="FSR samples per second")
+    ap.add_argument("--minutes", type=float, default=10.0, help="FT300 endurance run")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--check-speed", action="store_true", help="exit 1 if a latency target is missed")
+    args = ap.parse_args(argv)
+    ok = True
+    lat, missed = latency(args.trials, args.rate, args.seed)
+    ms = np.array(lat) * 1000
+    print(f"contact stop, {args.trials} presses at {args.rate:.0f} samples/s: missed {missed}")
+    if len(ms):
+        med, p99 = float(np.median(ms)), float(np.percentile(ms, 99))
+        print(f"  first over-threshold line written -> stopL: median {med:.2f} ms, p99 {p99:.2f} ms, "
+              f"max {ms.max():.2f} ms, min {ms.min():.2f} ms  (targets: median <= 10, p99 <= 20)")
+        speed_ok = med <= 10 and p99 <= 20
+        print(f"  latency targets {'met' if speed_ok else 'MISSED'}")
+        ok &= speed_ok or not args.check_speed
+    ok &= missed == 0
+    e = endurance(args.minutes)
+    lost = e["sent"] - e["received"]
+    print(f"FT300 stream, {e['seconds']:.0f} s at 100 Hz: sent {e['sent']}, received {e['received']}, lost {lost}, "
+          f"bad {e['frames_bad']}, overruns {e['overruns']}, {e['received'] / max(e['seconds'], 1e-9):.1f} frames/s")
+    ok &= lost == 0 and e["frames_bad"] == 0 and e["overruns"] == 0
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
