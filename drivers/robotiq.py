@@ -197,7 +197,7 @@ class RobotiqGripper(_Robotiq):
     pymodbus and the request is retried up to ``retries`` times before the error is raised."""
 
     def __init__(self, port: str, *, slave_id: int = 9, baudrate: int = 115200, calibration: GripperCalibration | None = None,
-                 timeout_s: float = 5.0, request_timeout_s: float = 0.1, retries: int = 3):
+                 timeout_s: float = 5.0, request_timeout_s: float = 0.3, retries: int = 3):
         super().__init__(calibration, timeout_s)
         self.port, self.slave_id, self.baudrate = port, slave_id, baudrate
         self.name = f"Robotiq gripper on {port}"

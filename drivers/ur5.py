@@ -56,7 +56,7 @@ class UR5(Arm):
     tests pass fakes with the same methods and signatures."""
 
     def __init__(self, host: str, *, limits: UR5Limits | None = None, frequency: float = 125.0,
-                 connect_retries: int = 5, retry_delay_s: float = 1.0, watchdog_hz: float = 10.0, factories=None):
+                 connect_retries: int = 5, retry_delay_s: float = 1.0, watchdog_hz: float = 5.0, factories=None):
         self.host = host
         self.name = f"UR5 at {host}"
         self.limits = limits or UR5Limits()
@@ -156,7 +156,10 @@ class UR5(Arm):
             ok = self._live().moveL([float(v) for v in pose], speed, accel, True)
         if not ok:
             self._raise_if_stopped()
-            raise DeviceError(f"{self.name}: the controller refused moveL to {list(pose)}")
+            with self._lock:
+                running = self._c.isProgramRunning()
+            why = "" if running else " (the RTDE control script is not running: the watchdog or the pendant stopped it)"
+            raise DeviceError(f"{self.name}: the controller refused moveL to {list(pose)}{why}")
         while wait and self.is_moving():
             time.sleep(1.0 / self.frequency)
 

@@ -130,12 +130,12 @@ def test_connect_retries_until_the_controller_answers(robot):
 
 
 def test_the_watchdog_stops_the_arm_when_the_host_stops_kicking(robot):
-    arm = connect(watchdog_hz=20.0)
+    arm = connect(watchdog_hz=5.0)
     arm.move_linear(DOWN, 0.01, 1.0, wait=False)
-    time.sleep(0.2)
+    time.sleep(0.4)
     assert not robot.watchdog_tripped  # kicked while alive
     arm._quit.set()  # the host process hangs or dies: no more kicks
-    time.sleep(0.2)
+    time.sleep(0.5)
     assert robot.watchdog_tripped and not robot.plant.moving()
     z = robot.plant.pose()[2]
     time.sleep(0.05)

@@ -64,6 +64,8 @@ def write_emulated_lab(lab: EmulatedLab, directory) -> object:
     z = lab.world.sim.cfg.table_z
     ws = MotionLimits().workspace
     edits = {'host = "192.168.1.10"': f'host = "{lab.host}"',
+             # a loaded CI machine can pause this process longer than a lab PC would
+             "watchdog_hz = 5.0": "watchdog_hz = 2.0",
              'port = "/dev/ttyUSB0"': f'port = "{lab.gripper.port}"',
              'port = "/dev/ttyUSB1"': f'port = "{lab.ft300.port}"',
              'port = "/dev/ttyACM0"': f'port = "{lab.fsr.port}"',

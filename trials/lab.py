@@ -15,7 +15,7 @@ TEMPLATE = """\
 [robot]
 host = "192.168.1.10"        # the UR controller (ur_rtde)
 frequency_hz = 125.0         # RTDE rate: 125 on a CB3, 500 on an e-Series
-watchdog_hz = 10.0           # the controller stops the arm if this process stops for 1/watchdog_hz s
+watchdog_hz = 5.0            # the controller stops the arm if this process is silent for 1/watchdog_hz s
 connect_retries = 5          # reconnecting right after a protective stop often needs a few tries
 home_tcp_pose = [0.5, 0.0, 0.3, 3.14159, 0.0, 0.0]  # start pose shown by --dry-run
 
