@@ -169,18 +169,24 @@ class _Robotiq(Gripper):
         self._require_connected()
         if not 0.0 <= width_m <= self.calibration.max_width_m:
             raise DeviceError(f"{self.name}: width {width_m} m outside [0, {self.calibration.max_width_m}]")
-        target = self.calibration.counts(width_m)
+        return self._state(self.move_counts(self.calibration.counts(width_m), speed, force))
+
+    def move_counts(self, position: int, speed: float = 0.1, force: float = 50.0) -> Status:
+        """Go to a raw position (0..255) and return the status when the fingers stop; the
+        gripper calibration uses this to find the counts at the stops."""
+        self._require_connected()
+        position = _byte("position", position)
         s = self._status()
         if not (s.activated and s.activation == 3):
             raise DeviceError(f"{self.name}: not activated (call activate() first)")
-        self._write(Command(True, True, target, _scale("speed", speed, *SPEED_RANGE), _scale("force", force, *FORCE_RANGE)))
+        self._write(Command(True, True, position, _scale("speed", speed, *SPEED_RANGE), _scale("force", force, *FORCE_RANGE)))
         deadline = time.monotonic() + self.timeout_s
         while True:
             s = self._check(self._status())
-            if s.going and s.position_request == target and s.object != 0:
-                return self._state(s)
+            if s.going and s.position_request == position and s.object != 0:
+                return s
             if time.monotonic() > deadline:
-                raise DeviceError(f"{self.name}: move to {width_m:.4f} m did not finish within {self.timeout_s} s")
+                raise DeviceError(f"{self.name}: move to position {position} did not finish within {self.timeout_s} s")
             time.sleep(self.poll_s)
 
     def state(self) -> GripperState:

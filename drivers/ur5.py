@@ -183,6 +183,14 @@ class UR5(Arm):
                 return SafetyState.PROTECTIVE_STOP
             return SafetyState.NORMAL
 
+    def freedrive(self, on: bool) -> None:
+        """Hand-guiding (teach mode), for touching calibration points; switch it off before moving."""
+        with self._lock:
+            c = self._live()
+            ok = c.teachMode() if on else c.endTeachMode()
+        if not ok:
+            raise DeviceError(f"{self.name}: the controller refused {'teachMode' if on else 'endTeachMode'}")
+
     def clear_protective_stop(self) -> None:
         """Unlock through the dashboard (the controller refuses it for 5 s after the stop), then
         restart the RTDE control script, which the stop ended."""

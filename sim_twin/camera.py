@@ -71,20 +71,32 @@ class TwinCamera(SimulatedDevice, Camera):
         self._group = np.zeros(6, np.uint8)
         self._group[SCENE_GROUP] = 1
 
-    def capture(self) -> RGBDFrame:
-        self._require_connected()
+    def cast(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per pixel: the geom its ray hits (-1 for none) and the distance along the ray."""
         m, d, s = self.sim.model, self.sim.data, self.spec
         n = len(self._dirs)
         geom = np.full(n, -1, np.int32)
         dist = np.full(n, -1.0)
         mujoco.mj_multiRay(m, d, self.T[:3, 3].copy(), self._dirs.ravel().copy(), self._group, 1, -1,
                            geom, dist, None, n, s.max_range_m)
+        return geom, dist
+
+    def shade(self, geom: np.ndarray, dist: np.ndarray) -> np.ndarray:
+        """Flat geom colours darkened with distance, (n, 3) in 0..1."""
+        hit = (geom >= 0) & (dist > 0)
+        rgba = self.sim.model.geom_rgba[np.maximum(geom, 0), :3]
+        shade = np.clip(1.1 - 0.25 * np.where(hit, dist, 0.0), 0.3, 1.0)[:, None]
+        return np.where(hit[:, None], rgba * shade, 0.0)
+
+    def capture(self) -> RGBDFrame:
+        self._require_connected()
+        s = self.spec
+        n = len(self._dirs)
+        geom, dist = self.cast()
         hit = (geom >= 0) & (dist > 0)
         depth = np.where(hit, dist * self._z_per_len, 0.0)
         depth = np.where(hit, depth + self.rng.normal(0, s.depth_noise_m, n), 0.0)
-        rgba = m.geom_rgba[np.maximum(geom, 0), :3]
-        shade = np.clip(1.1 - 0.25 * np.where(hit, dist, 0.0), 0.3, 1.0)[:, None]
-        color = np.where(hit[:, None], rgba * shade, 0.0)
+        color = self.shade(geom, dist)
         return RGBDFrame((color.reshape(s.height, s.width, 3) * 255).astype(np.uint8),
                          depth.reshape(s.height, s.width).astype(np.float32), self.K.copy(), self.T.copy(),
                          self.sim.t)

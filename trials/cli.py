@@ -122,6 +122,35 @@ def _lab_trial(args, spec, out) -> int:
     return 0
 
 
+def _calibrate(args) -> int:
+    from calibration.contact import CalibrationFailed
+    from calibration.files import CalibrationError
+    from drivers.interfaces import DeviceError
+
+    from .calibrate import calibrate_real, calibrate_sim
+    from .lab import LabConfigError, load_lab_config
+
+    try:
+        if args.backend == "sim":
+            if args.config:
+                raise ValueError("--config: --backend sim calibrates the twin's rig and needs no lab config")
+            path, report = calibrate_sim(args.kind, args.out or ".", unit=args.unit, seed=args.seed)
+        else:
+            if not args.config:
+                raise ValueError("--config: --backend real needs the lab config (write one with `dagrd config init`)")
+            if args.unit:
+                raise ValueError("--unit: on the robot the unit id comes from lab.toml")
+            lab = load_lab_config(args.config)
+            path, report = calibrate_real(args.kind, lab, args.out or lab.calibration_dir)
+    except (ValueError, LabConfigError, CalibrationError, CalibrationFailed, DeviceError) as e:
+        print(f"dagrd calibrate: {e}", file=sys.stderr)
+        return 2
+    for line in report.lines:
+        print(line)
+    print(f"wrote {path}")
+    return 0
+
+
 def _config_init(args) -> int:
     from .lab import LabConfigError, write_template
 
@@ -243,6 +272,15 @@ def build_parser() -> argparse.ArgumentParser:
                                                               "(needs a display)")
     _add_run_options(trial, perturbations=("random", "none", "free"))
     trial.set_defaults(func=_trial)
+    cal = sub.add_parser("calibrate", help="calibrate contact thresholds, the gripper or the camera registration")
+    cal.add_argument("kind", choices=("fsr", "ft", "gripper", "camera"))
+    cal.add_argument("--backend", default="sim", choices=("sim", "real"))
+    cal.add_argument("--config", metavar="lab.toml", help="the lab config (--backend real)")
+    cal.add_argument("--out", metavar="PATH", help="the calibration file, or a directory for <kind>-<unit>.toml "
+                                                   "(default: the lab's calibration dir; the current directory in sim)")
+    cal.add_argument("--unit", help="sim: the unit id written in the file")
+    cal.add_argument("--seed", type=int, default=0, help="sim: sensor noise seed")
+    cal.set_defaults(func=_calibrate)
     config = sub.add_parser("config", help="lab config files")
     csub = config.add_subparsers(dest="config_cmd", required=True)
     init = csub.add_parser("init", help="write a commented lab.toml template")

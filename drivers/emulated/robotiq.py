@@ -61,7 +61,9 @@ class KinematicGripper:
             block = self.unit.counts(self.object_width_m)
             if self._pos <= block <= target:
                 stop = float(block)
-        goal = stop if stop is not None else target
+        # The fingers end at the object, or at the requested position within the mechanical
+        # stops (a unit reports its stop counts, e.g. 228, when asked for 255).
+        goal = stop if stop is not None else min(max(target, self.unit.open_counts), self.unit.closed_counts)
         if abs(goal - self._pos) <= step:
             self._pos = goal
             self._obj = 3 if stop is None else 2

@@ -85,6 +85,7 @@ class FakeController:
         self.failed_reconnects_left = 0
         self.watchdog_hz: float | None = None
         self.watchdog_tripped = False
+        self.teach = False  # freedrive: the arm follows the operator's hand
         self.calls: list[tuple[str, str]] = []
         self.stop_calls: list[float] = []  # monotonic times stopL was called
         self._stopped_at = 0.0
@@ -255,6 +256,19 @@ class FakeRTDEControlInterface(_Interface):
 
     def kickWatchdog(self) -> bool:
         self._call("kickWatchdog").kick()
+        return True
+
+    def teachMode(self) -> bool:
+        ctl = self._call("teachMode")
+        with ctl.lock:
+            if not ctl.can_move():
+                return False
+            ctl.plant.stop(10.0)
+            ctl.teach = True
+            return True
+
+    def endTeachMode(self) -> bool:
+        self._call("endTeachMode").teach = False
         return True
 
     def isProgramRunning(self) -> bool:
