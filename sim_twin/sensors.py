@@ -72,6 +72,8 @@ class TwinFSR(_Stream):
         m = sim.model
         self._finger_geoms = [m.geom(f"finger_{s}").id for s in "ab"]
         self._finger_bodies = [m.body(f"finger_{s}").id for s in "ab"]
+        self._is_finger = np.zeros(m.ngeom, bool)  # a lookup table: this runs at 500 Hz
+        self._is_finger[self._finger_geoms] = True
         self._sign = (1.0, -1.0)
         self._seq = 0
         self._f6 = np.zeros(6)
@@ -79,24 +81,28 @@ class TwinFSR(_Stream):
     def pad_contacts(self) -> list[tuple[float, np.ndarray | None]]:
         """Per pad: total normal force on its outer face and the force-weighted contact point."""
         m, d, cfg = self.sim.model, self.sim.data, self.sim.cfg
-        out = []
+        out = [(0.0, None), (0.0, None)]
+        if d.ncon == 0:
+            return out
+        geoms = d.contact.geom
+        on_finger = self._is_finger[geoms].any(axis=1)
+        if not on_finger.any():  # the usual case
+            return out
         for k, (g, b) in enumerate(zip(self._finger_geoms, self._finger_bodies)):
             total, point = 0.0, np.zeros(3)
             rot = d.xmat[b].reshape(3, 3)
-            for i in range(d.ncon):
+            for i in np.flatnonzero(on_finger & (geoms == g).any(axis=1)):
                 c = d.contact[i]
-                if g not in (c.geom1, c.geom2):
-                    continue
                 local = rot.T @ (c.pos - d.xpos[b])
                 on_outer = self._sign[k] * local[1] > cfg.finger_thickness * 0.6
                 in_band = -cfg.pad_height - 1e-3 <= local[2] <= 1e-3
                 if not (on_outer and in_band):
                     continue
-                mujoco.mj_contactForce(m, d, i, self._f6)
+                mujoco.mj_contactForce(m, d, int(i), self._f6)
                 f = abs(float(self._f6[0]))
                 total += f
                 point += f * c.pos
-            out.append((total, point / total if total > 0 else None))
+            out[k] = (total, point / total if total > 0 else None)
         return out
 
     def counts_now(self) -> tuple[int, ...]:

@@ -56,6 +56,8 @@ class TwinSim:
         gripper = self.model.body("gripper").id
         ids = [b for b in range(self.model.nbody) if self._is_descendant(b, gripper)]
         self.gripper_geoms = np.flatnonzero(np.isin(self.model.geom_bodyid, ids))
+        self.is_gripper_geom = np.zeros(self.model.ngeom, bool)  # a lookup table: this runs every tick
+        self.is_gripper_geom[self.gripper_geoms] = True
 
     def _is_descendant(self, body: int, ancestor: int) -> bool:
         while body != 0:
@@ -96,7 +98,7 @@ class TwinSim:
         if d.ncon == 0:
             return 0.0
         g = d.contact.geom
-        mine = np.isin(g, self.gripper_geoms)
+        mine = self.is_gripper_geom[g]
         touching = mine[:, 0] != mine[:, 1]
         if not touching.any():
             return 0.0

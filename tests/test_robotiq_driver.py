@@ -2,7 +2,7 @@
 and against the URCap socket emulator: activation, moves, object detection, faults, CRC retries."""
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drivers.emulated.robotiq import KinematicGripper, ModbusGripperServer, URCapGripperServer
@@ -134,3 +134,44 @@ def test_the_urcap_socket_variant_speaks_set_and_get():
         srv.close()
     with pytest.raises(DeviceError, match="cannot connect"):
         RobotiqSocketGripper("127.0.0.1", srv.port).connect()
+
+
+class Flip:
+    """Corrupts chosen bytes of the next reply (positions and masks drawn by hypothesis)."""
+
+    def __init__(self):
+        self.flips = []
+
+    def __call__(self, data):
+        if self.flips:
+            data = bytearray(data)
+            for pos, mask in self.flips:
+                data[pos % len(data)] ^= mask
+            self.flips = []
+            data = bytes(data)
+        return data
+
+
+@pytest.fixture(scope="module")
+def noisy():
+    flip = Flip()
+    srv = ModbusGripperServer(KinematicGripper(UNIT, speed_scale=4.0), tamper=flip)
+    g = RobotiqGripper(srv.port, calibration=UNIT, request_timeout_s=0.05, retries=2)
+    g.connect()
+    g.activate()
+    g.move(0.07, speed=0.25)
+    yield flip, g, srv.plant.status()
+    g.close()
+    srv.close()
+
+
+@settings(max_examples=25, deadline=None, derandomize=True)
+@given(st.lists(st.tuples(st.integers(0, 10), st.integers(1, 255)), min_size=1, max_size=3))
+def test_a_corrupted_reply_never_yields_a_wrong_status(noisy, flips):
+    flip, g, want = noisy
+    flip.flips = list(flips)
+    try:
+        got = g.status()
+    except DeviceError:
+        return  # refused is fine; wrong is not
+    assert got == want  # a corrupted reply was discarded (CRC) and the retry read the truth
