@@ -49,6 +49,11 @@ class VisualMemory:
             raise ValueError(f"{path}: not a saved visual memory ({e})") from e
 
     @property
+    def height(self) -> float:
+        """The remembered object's top above the table (m)."""
+        return float(self.geometry.points[:, 2].max())
+
+    @property
     def nominal_pose(self) -> np.ndarray:
         return np.array([self.origin_xy[0], self.origin_xy[1], 0.0])
 

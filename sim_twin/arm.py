@@ -110,6 +110,9 @@ class TwinArm(Arm):
         self._tcp = sim.model.site("tcp").id
         self._q_cmd = sim.data.qpos[:6].copy()
         self._jac = np.zeros((6, sim.model.nv))
+        self._damping = 1e-6 * np.eye(6)
+        self._q_lo, self._q_hi = sim.model.jnt_range[:6, 0].copy(), sim.model.jnt_range[:6, 1].copy()
+        self._cur_q, self._rot_err = np.zeros(4), np.zeros(3)
         sim.every(CONTROL_DT, self._tick)
 
     # ----- Device -------------------------------------------------------------------------
@@ -203,8 +206,8 @@ class TwinArm(Arm):
         125 Hz, so two iterations converge); returns the remaining pose error, joint limits
         respected."""
         m, d = self.sim.model, self._ik
-        cur_q, rot_err = np.zeros(4), np.zeros(3)
-        lo, hi = m.jnt_range[:6, 0], m.jnt_range[:6, 1]
+        cur_q, rot_err = self._cur_q, self._rot_err
+        lo, hi = self._q_lo, self._q_hi
         err_norm = np.inf
         for _ in range(iters):
             d.qpos[:6] = self._q_cmd
@@ -218,8 +221,8 @@ class TwinArm(Arm):
                 break
             mujoco.mj_jacSite(m, d, self._jac[:3], self._jac[3:], self._tcp)
             j = self._jac[:, :6]
-            dq = j.T @ np.linalg.solve(j @ j.T + 1e-6 * np.eye(6), err)
-            self._q_cmd = np.clip(self._q_cmd + dq, lo, hi)
+            dq = j.T @ np.linalg.solve(j @ j.T + self._damping, err)
+            self._q_cmd = np.minimum(np.maximum(self._q_cmd + dq, lo), hi)
         return err_norm
 
     def _tick(self) -> None:
@@ -231,7 +234,7 @@ class TwinArm(Arm):
         if seg is not None:
             s, _, done = seg.at(self.sim.t)
             p, q = seg.pose(s)
-            self._ik_step(p, q)
+            self._ik_step(p, q, iters=1)  # the waypoint moves a little per tick: one step tracks it
             if done:
                 self._seg = None
                 self._settle = (p, q, 40)

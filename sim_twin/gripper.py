@@ -62,7 +62,7 @@ class TwinGripper(SimulatedDevice, Gripper):
         ctrl = self.sim.data.ctrl
         step = self._speed / 2 * CONTROL_DT
         for a in self._act:
-            ctrl[a] = ctrl[a] + np.clip(self._target - ctrl[a], -step, step)
+            ctrl[a] = ctrl[a] + min(max(self._target - ctrl[a], -step), step)
 
     def move(self, width_m: float, speed: float = 0.1, force: float = 50.0) -> GripperState:
         self._require_connected()

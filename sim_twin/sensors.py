@@ -10,6 +10,7 @@ contact normal is ever exposed.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -108,10 +109,12 @@ class TwinFSR(_Stream):
     def counts_now(self) -> tuple[int, ...]:
         """The counts the pads give in the current state (noise included), without advancing time."""
         r = self.response
-        forces = np.array([f for f, _ in self.pad_contacts()])
-        counts = r.rest_counts + (1023 - r.rest_counts) * (1 - np.exp(-forces / r.f_scale_n))
-        counts = np.clip(np.rint(counts + self.rng.normal(0, r.noise_counts, 2)), 0, 1023).astype(int)
-        return tuple(int(c) for c in counts)
+        noise = self.rng.normal(0, r.noise_counts, 2)
+        out = []
+        for (f, _), n in zip(self.pad_contacts(), noise):  # two channels: plain floats beat numpy here
+            c = r.rest_counts + (1023 - r.rest_counts) * (1 - math.exp(-f / r.f_scale_n)) + n
+            out.append(min(max(int(round(c)), 0), 1023))
+        return tuple(out)
 
     def read(self, timeout_s: float = 0.1) -> FSRSample | None:
         if not self._wait_sample(timeout_s):

@@ -81,15 +81,17 @@ class TwinSim:
         self._periodic.append(_Periodic(period, fn, self.t))
 
     def step(self) -> None:
+        t = self.data.time + 1e-12
         for p in self._periodic:
-            if self.t + 1e-12 >= p.next_t:
+            if t >= p.next_t:
                 p.fn()
                 p.next_t += p.period
         mujoco.mj_step(self.model, self.data)
 
     def advance(self, dt: float) -> None:
-        end = self.t + dt
-        while self.t < end - 1e-12:
+        d = self.data
+        end = d.time + dt - 1e-12
+        while d.time < end:
             self.step()
 
     def gripper_contact_force(self) -> float:

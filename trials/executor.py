@@ -18,6 +18,7 @@ from drivers.contact import ContactDetector
 from drivers.interfaces import Arm, DeviceError, Gripper, MotionOutsideLimits
 
 CONTACT_POSITIONS = ("pad", "exact")
+FAST_MARGIN = 0.015  # m above the remembered top where a monitored descent begins
 
 
 @dataclass(frozen=True)
@@ -50,7 +51,10 @@ class DeviceExecutor:
 
     def __init__(self, arm: Arm, gripper: Gripper, fsr, wrench, detector: ContactDetector | None = None, *,
                  finger: FingerGeometry | None = None, table_z: float = 0.0, limits: MotionLimits | None = None,
-                 contact_position: str = "pad"):
+                 contact_position: str = "pad", object_height: float | None = None):
+        """``object_height``: the remembered object's top above the table. A perturbation moves
+        the object in the plane only, so nothing can be touched above it: descents run at
+        transit speed to ``FAST_MARGIN`` above it and only the rest is a monitored probe."""
         if contact_position not in CONTACT_POSITIONS:
             raise ValueError(f"contact_position: {contact_position!r} is not one of {CONTACT_POSITIONS}")
         if contact_position == "exact" and not hasattr(fsr, "exact_contact_point"):
@@ -62,6 +66,7 @@ class DeviceExecutor:
         self.table_z = table_z
         self.limits = limits or MotionLimits()
         self.contact_position = contact_position
+        self.object_height = object_height
 
     # ----- guarded motion --------------------------------------------------------------------
     def _check(self, pose, speed: float) -> None:
@@ -132,6 +137,17 @@ class DeviceExecutor:
     def _clear_z(self) -> float:
         return self.table_z + self.limits.clear_height
 
+    def _approach(self, x: float, y: float, z_from: float, z_to: float, yaw: float) -> float:
+        """Move down at transit speed as far as nothing can be in the way; returns the height
+        the monitored part starts from."""
+        if self.object_height is None:
+            return z_from
+        z_fast = self.table_z + self.object_height + FAST_MARGIN
+        if z_to < z_fast < z_from:
+            self._move(tcp_pose_for(x, y, z_fast, yaw), self.limits.transit_speed)
+            return z_fast
+        return z_from
+
     def _retreat(self) -> None:
         p = self.arm.tcp_pose()
         self._move([p[0], p[1], self._clear_z(), *p[3:]], self.limits.transit_speed)
@@ -154,6 +170,7 @@ class DeviceExecutor:
         lead = width / 2 + f.thickness / 2  # TCP to the sensing finger's centre
         s, e = np.asarray(probe.start) - lead * d, probe.end - lead * d
         self._move(tcp_pose_for(*s, self._clear_z(), yaw), lim.transit_speed)
+        self._approach(*s, self._clear_z(), probe.z, yaw)
         event, _, _ = self._monitored(tcp_pose_for(*s, probe.z, yaw), lim.descend_speed, vertical=True)
         if event is not None:  # landed on something before the sweep began
             top = self.arm.tcp_pose()[2]
@@ -192,6 +209,7 @@ class DeviceExecutor:
         yaw = self._closing_yaw(g.yaw) if yaw is None else yaw
         self._move(tcp_pose_for(g.x, g.y, max(z_start, self._clear_z()), yaw), lim.transit_speed)
         self._move(tcp_pose_for(g.x, g.y, z_start, yaw), lim.transit_speed)
+        self._approach(g.x, g.y, z_start, g.z, yaw)
         event, at, _ = self._monitored(tcp_pose_for(g.x, g.y, g.z, yaw), lim.descend_speed, vertical=True)
         length = z_start - g.z
         if event is None:

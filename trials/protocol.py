@@ -141,7 +141,8 @@ def run_episode(spec: TrialSpec, episode: int, memory_dir: Path | None = None, v
     heights = [world.evaluator.object_height()]
     world.sim.every(0.05, lambda: heights.append(world.evaluator.object_height()))
     inner = DeviceExecutor(world.arm, world.gripper, world.fsr, world.wrench, finger=memory.finger,
-                           table_z=world.sim.cfg.table_z, limits=limits, contact_position=spec.contact_position)
+                           table_z=world.sim.cfg.table_z, limits=limits, contact_position=spec.contact_position,
+                           object_height=memory.height)
     ex = _ScoringExecutor(inner, world)
     policy = make_policy(spec.method, planner_config(spec, limits), np.random.default_rng([spec.seed, episode, 5]))
     sim0 = world.sim.t

@@ -254,7 +254,7 @@ def run_lab_episode(spec: TrialSpec, episode: int, devices: LabDevices, operator
     elif spec.perturbation == "free":
         operator.free_perturbation()
     ex = DeviceExecutor(devices.arm, devices.gripper, devices.fsr, devices.wrench, devices.detector,
-                        finger=memory.finger, table_z=devices.table_z, limits=lim)
+                        finger=memory.finger, table_z=devices.table_z, limits=lim, object_height=memory.height)
     policy = make_policy(spec.method, planner_config(spec, lim), np.random.default_rng([spec.seed, episode, 5]))
     try:
         result = run_recovery(policy, ex, memory)
