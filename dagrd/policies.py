@@ -115,6 +115,13 @@ class DAGRD(_SE2Policy):
         self.explored = np.zeros(memory.geometry.n_patches)
         self.history: list[Probe] = []
         self.at_xy = np.array([memory.stale_grasp.x, memory.stale_grasp.y])
+        self.coverages: list[float] = []  # the best grasp's coverage at each decision
+
+    def stalled(self) -> bool:
+        k = self.cfg.stall_probes
+        c = self.coverages
+        return (k > 0 and len(c) > k and c[-1] >= self.cfg.stall_coverage
+                and max(c[-k:]) < max(c[:-k]) + self.cfg.stall_gain)
 
     def should_stop(self, choice: GraspChoice) -> bool:
         return choice.coverage >= self.cfg.coverage.tau_g
@@ -123,9 +130,12 @@ class DAGRD(_SE2Policy):
         if self.belief.empty:
             return Decision(grasp=self.memory.stale_grasp, reason="belief empty: stale grasp")
         choice = self._choice()
+        self.coverages.append(choice.coverage)
         info = {"choice": choice.to_dict()}
         if self.should_stop(choice):
             return Decision(grasp=choice.grasp, coverage=choice.coverage, reason="stopping rule", info=info)
+        if self.stalled():
+            return Decision(grasp=choice.grasp, coverage=choice.coverage, reason="stalled", info=info)
         if force_commit or self.probes_done >= self.budget:
             return Decision(grasp=choice.grasp, coverage=choice.coverage, reason="probe budget", info=info)
         poses, w = self.belief.poses, self.belief.weights

@@ -98,3 +98,21 @@ def test_unknown_method_is_a_clear_error():
 def test_pad_centre_contacts_still_recover_the_task_grasp():
     lifted = [r.lifted for r, _ in episodes("box", "da-grd-pi", 8, report="pad")]
     assert sum(lifted) >= 7
+
+
+def test_the_stall_rule_commits_only_when_coverage_stopped_rising_at_a_useful_level():
+    from dagrd.config import PlannerConfig
+    from dagrd.policies import DAGRD
+
+    p = DAGRD(PlannerConfig())
+    p.coverages = [0.1, 0.45, 0.46, 0.47, 0.45, 0.46]  # flat for 4 probes at ~0.46
+    assert p.stalled()
+    p.coverages = [0.1, 0.2, 0.25, 0.3, 0.3, 0.3]  # flat but too low to commit on: keep probing
+    assert not p.stalled()
+    p.coverages = [0.1, 0.3, 0.4, 0.45, 0.5, 0.56]  # still rising
+    assert not p.stalled()
+    p.coverages = [0.1, 0.45, 0.46, 0.47]  # too few probes to judge
+    assert not p.stalled()
+    p = DAGRD(PlannerConfig(stall_probes=0))
+    p.coverages = [0.1, 0.45, 0.46, 0.47, 0.45, 0.46]
+    assert not p.stalled()

@@ -106,6 +106,17 @@ def _inverse(a):
     return (-(c * a[0] + s * a[1]), s * a[0] - c * a[1], -a[2])
 
 
+def capture_memory(spec: TrialSpec, episode: int, cameras, grounder, instruction: str, limits: MotionLimits,
+                   rec: dict, memory_dir: Path | None):
+    """The episode's capture -> visual memory, noted in ``rec`` and saved under ``memory_dir``."""
+    cap = capture(cameras, instruction, grounder, workspace=limits.workspace[:4], seed=spec.seed)
+    rec["capture"] = {**cap.summary(), "part_boxes": list(spec.part_boxes)}
+    if memory_dir is not None:
+        cap.memory.save(memory_dir / f"{rec['object']}-{spec.method}-{episode:04d}.npz", cameras=cap.cameras,
+                        instruction=instruction, part=cap.region.part)
+    return cap.memory
+
+
 def run_episode(spec: TrialSpec, episode: int, memory_dir: Path | None = None, viewer: bool = False) -> dict:
     """One episode in the twin; returns its log record."""
     t0 = time.perf_counter()
@@ -123,12 +134,7 @@ def run_episode(spec: TrialSpec, episode: int, memory_dir: Path | None = None, v
         grounder = PartNameGrounder([parse_part_box(b) for b in spec.part_boxes])
     else:
         grounder = twin_grounder(obj, NOMINAL, world.sim.cfg.table_z)
-    cap = capture(world.cameras, instruction, grounder, workspace=limits.workspace[:4], seed=spec.seed)
-    memory = cap.memory
-    rec["capture"] = {**cap.summary(), "part_boxes": list(spec.part_boxes)}
-    if memory_dir is not None:
-        memory.save(memory_dir / f"{obj.name}-{spec.method}-{episode:04d}.npz", cameras=cap.cameras,
-                    instruction=instruction, part=cap.region.part)
+    memory = capture_memory(spec, episode, world.cameras, grounder, instruction, limits, rec, memory_dir)
     if spec.perturbation == "random":
         d = sample_perturbation(np.random.default_rng([spec.seed, episode, 3]))
     else:

@@ -30,11 +30,10 @@ from drivers.robotiq import GripperCalibration, RobotiqGripper, RobotiqSocketGri
 from drivers.ur5 import UR5, UR5Limits
 from sim_twin.world import sample_perturbation
 
-from .capture import capture
 from .executor import DeviceExecutor, MotionLimits
 from .lab import LabConfig
-from .protocol import TASK_POS_TOL, TASK_YAW_TOL, EpisodeLog, Progress, TrialSpec, episode_line, parse_part_box, \
-    planner_config, resolve_object, validate
+from .protocol import TASK_POS_TOL, TASK_YAW_TOL, EpisodeLog, Progress, TrialSpec, capture_memory, episode_line, \
+    parse_part_box, planner_config, resolve_object, validate
 
 
 def motion_limits(lab: LabConfig) -> MotionLimits:
@@ -241,12 +240,7 @@ def run_lab_episode(spec: TrialSpec, episode: int, devices: LabDevices, operator
            "instruction": instruction}
     operator.place_object(obj.name)
     lim = devices.limits
-    cap = capture(devices.cameras, instruction, grounder, workspace=lim.workspace[:4], seed=spec.seed)
-    memory = cap.memory
-    rec["capture"] = {**cap.summary(), "part_boxes": list(spec.part_boxes)}
-    if memory_dir is not None:
-        memory.save(memory_dir / f"{obj.name}-{spec.method}-{episode:04d}.npz", cameras=cap.cameras,
-                    instruction=instruction, part=cap.region.part)
+    memory = capture_memory(spec, episode, devices.cameras, grounder, instruction, lim, rec, memory_dir)
     d = (0.0, 0.0, 0.0)
     if spec.perturbation == "random":
         d = sample_perturbation(np.random.default_rng([spec.seed, episode, 3]))
@@ -319,8 +313,8 @@ def run_lab_trial(spec: TrialSpec, lab: LabConfig, out: Path, operator, *, backe
     mem_dir = out / "memory"
     mem_dir.mkdir(exist_ok=True)
     bar = Progress(spec.episodes, spec.episodes - len(todo)) if progress else None
-    devices.connect()
     try:
+        devices.connect()
         for k in todo:
             rec = run_lab_episode(spec, k, devices, operator, grounder, memory_dir=mem_dir)
             rec["backend"] = backend
