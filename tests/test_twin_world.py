@@ -57,17 +57,13 @@ def test_sweep_across_the_object_stops_at_its_surface():
     assert math.hypot(x - 0.5, y) < 0.004  # pushed at most a few mm
 
 
-def test_pad_contacts_report_the_pad_face_not_the_point():
+def test_pad_centre_contacts_report_the_pad_not_the_point():
     _, ex = world_and_executor("cube", contact_position="pad")
     out = ex.execute_probe(HorizontalProbe((0.3, 0.012), 0.0, 0.4, 0.012))
     assert out.hit
-    pts = out.contact.points
-    # A segment across the sweep where the pad's face met the cube's face (x = 0.475): the
-    # contact is somewhere along the pad's 27 mm width, but not before or behind the face.
-    assert np.all(np.abs(pts[:, 0] - 0.475) < 0.004)
-    assert pts[:, 1].min() == pytest.approx(0.012 - 0.0135, abs=1e-3)
-    assert pts[:, 1].max() == pytest.approx(0.012 + 0.0135, abs=1e-3)
-    assert out.contact.radius_xy == pytest.approx(0.027 / 12)
+    c = out.contact.points[0]
+    assert abs(c[1] - 0.012) < 1e-3 and out.contact.radius_xy == pytest.approx(0.0135)
+    assert abs(c[0] - 0.475) < 0.005
 
 
 def test_sweep_beside_the_object_is_a_miss():
@@ -79,11 +75,8 @@ def test_sweep_beside_the_object_is_a_miss():
 def test_descent_onto_the_top_is_a_vertical_hit_at_its_height():
     _, ex = world_and_executor("hammer")
     out = ex.execute_probe(VerticalProbe(Grasp(0.595, 0.0, 0.006, 0.0, 0.02), 0.1))
-    assert out.hit and out.source == "ft"
-    pts = out.contact.points  # either fingertip's end face: a segment across the closing axis each
-    tips = np.unique(np.round(pts[:, 0], 4))
-    assert len(tips) == 2 and tips[1] - tips[0] == pytest.approx(0.02 + 0.012, abs=1e-3)
-    assert np.ptp(pts[:, 1]) == pytest.approx(0.027) and out.contact.radius_xy > 0.006  # half the finger's thickness
+    assert out.hit and out.source == "ft" and len(out.contact.points) == 2  # either fingertip
+    assert out.contact.points[0, 0] - out.contact.points[1, 0] == pytest.approx(0.02 + 0.012, abs=1e-3)
     assert abs(out.contact.z_low - 0.032) < 0.004  # the head is 32 mm tall
 
 
