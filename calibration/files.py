@@ -69,15 +69,21 @@ def check_values(kind: str, values: dict, where: str) -> None:
             raise CalibrationError(f"{where}: [values] {name} = {v!r} has the wrong type")
 
 
+def read_toml(path, error: type[Exception], missing: str) -> dict:
+    """A TOML file's document, or ``error`` naming the file (``missing`` says what to do if absent)."""
+    path = Path(path)
+    if not path.is_file():
+        raise error(f"{path}: {missing}")
+    try:
+        return tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise error(f"{path}: not valid TOML ({e})") from None
+
+
 def load(path: Path, kind: str, unit: str | None = None) -> Calibration:
     """Read and check one file; ``unit`` is the id the lab config expects (None: any)."""
     path = Path(path)
-    if not path.is_file():
-        raise CalibrationError(f"{path}: calibration file not found (run `dagrd calibrate {kind}`)")
-    try:
-        doc = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise CalibrationError(f"{path}: not valid TOML ({e})") from None
+    doc = read_toml(path, CalibrationError, f"calibration file not found (run `dagrd calibrate {kind}`)")
     head = doc.get("calibration")
     if not isinstance(head, dict):
         raise CalibrationError(f"{path}: no [calibration] header")

@@ -7,7 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from .interfaces import Device, DeviceError, FSRSample
-from .stream import SampleBuffer, StreamReader, serial_chunks
+from .stream import BufferedStream, SampleBuffer, StreamReader, serial_chunks
 
 MAX_COUNT = 1023
 _SEQ_MOD = 2 ** 32  # the firmware's unsigned long sequence counter
@@ -59,7 +59,7 @@ def parse_line(raw: bytes) -> FSRLine:
     return FSRLine(seq, millis, tuple(counts))
 
 
-class ArduinoFSR(Device):
+class ArduinoFSR(BufferedStream, Device):
     """``read(timeout_s)`` returns the oldest buffered sample, or None after the timeout."""
 
     def __init__(self, port: str, *, baudrate: int = 115200, channels: int = 2, buffer: int = 4096):
@@ -69,7 +69,7 @@ class ArduinoFSR(Device):
         self._serial = None
         self._reader = StreamReader(self.name)
         self._pending = b""
-        self.lines_ok = self.lines_bad = self.seq_gaps = self.discarded = 0
+        self.lines_ok = self.lines_bad = self.seq_gaps = 0
         self._last_seq: int | None = None
 
     def connect(self) -> None:
@@ -119,17 +119,6 @@ class ArduinoFSR(Device):
         self._last_seq = line.seq
         self.lines_ok += 1
         self._buf.push(FSRSample(line.seq, line.millis / 1000.0, t_host, line.counts))
-
-    @property
-    def overruns(self) -> int:
-        return self._buf.overruns
-
-    def discard_pending(self) -> int:
-        """Drop the samples buffered so far (before a probe, whose baseline must be current);
-        they are counted in ``discarded``."""
-        n = self._buf.clear()
-        self.discarded += n
-        return n
 
     def read(self, timeout_s: float = 0.1) -> FSRSample | None:
         self._require_connected_or_error()

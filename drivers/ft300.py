@@ -14,7 +14,7 @@ import time
 import numpy as np
 
 from .interfaces import Device, DeviceError, Wrench
-from .stream import SampleBuffer, StreamReader, serial_chunks, socket_chunks
+from .stream import BufferedStream, SampleBuffer, StreamReader, serial_chunks, socket_chunks
 
 HEADER = b"\x20\x4e"
 FRAME_LEN = 16
@@ -83,7 +83,7 @@ class FrameParser:
                 del self.buf[:1]  # a false header: resynchronise one byte on
 
 
-class _WrenchStream(Device):
+class _WrenchStream(BufferedStream, Device):
     """The buffer, reader thread, software zero and ``read`` shared by the serial and socket variants."""
 
     def __init__(self, name: str, parser, buffer: int):
@@ -92,11 +92,6 @@ class _WrenchStream(Device):
         self._buf = SampleBuffer(buffer)
         self._reader = StreamReader(name)
         self._zero = np.zeros(6)
-        self.discarded = 0
-
-    @property
-    def overruns(self) -> int:
-        return self._buf.overruns
 
     @property
     def frames_ok(self) -> int:
@@ -109,13 +104,6 @@ class _WrenchStream(Device):
     def _on_bytes(self, chunk: bytes, t_host: float) -> None:
         for force, torque in self.parser.feed(chunk):
             self._buf.push(Wrench(t_host, force, torque))
-
-    def discard_pending(self) -> int:
-        """Drop the wrenches buffered so far (before a probe, whose tare must be current);
-        they are counted in ``discarded``."""
-        n = self._buf.clear()
-        self.discarded += n
-        return n
 
     def read(self, timeout_s: float = 0.1) -> Wrench | None:
         """The oldest unread wrench less the software zero, or None after the timeout."""

@@ -59,6 +59,24 @@ def socket_chunks(sock):
     return read
 
 
+class BufferedStream:
+    """What the stream devices share about their buffer: overruns and deliberate discards."""
+
+    _buf: SampleBuffer
+    discarded: int = 0
+
+    @property
+    def overruns(self) -> int:
+        return self._buf.overruns
+
+    def discard_pending(self) -> int:
+        """Drop the samples buffered so far (before a probe, whose tare must be current);
+        they are counted in ``discarded``."""
+        n = self._buf.clear()
+        self.discarded += n
+        return n
+
+
 class StreamReader:
     """The background thread of a byte stream: reads whatever bytes have arrived, stamps them
     with the host's monotonic clock and hands them to ``on_bytes``; a lost port or socket ends the

@@ -8,6 +8,8 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+from calibration.files import read_toml
+
 TEMPLATE = """\
 # dagrd lab configuration: the UR5, its gripper and sensors, the camera, the motion limits
 # and the calibration files. Every real motion is checked against [limits] before it is sent.
@@ -99,12 +101,7 @@ class LabConfig:
 
 def load_lab_config(path) -> LabConfig:
     path = Path(path)
-    if not path.is_file():
-        raise LabConfigError(f"{path}: lab config not found (write a template with `dagrd config init {path}`)")
-    try:
-        doc = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise LabConfigError(f"{path}: not valid TOML ({e})") from None
+    doc = read_toml(path, LabConfigError, f"lab config not found (write a template with `dagrd config init {path}`)")
     for section in doc:
         if section not in SCHEMA:
             raise LabConfigError(f"{path}: unknown section [{section}] (known: {', '.join(SCHEMA)})")
