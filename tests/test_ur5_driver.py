@@ -15,7 +15,7 @@ import rtde_receive
 
 from drivers.emulated.rtde import (FACTORIES, FakeAsyncOperationStatus, FakeController, FakeDashboardClient,
                                    FakeRTDEControlInterface, FakeRTDEReceiveInterface)
-from drivers.interfaces import ConnectionLost, MotionOutsideLimits, ProtectiveStop, SafetyState
+from drivers.interfaces import ConnectionLost, DeviceError, MotionOutsideLimits, ProtectiveStop, SafetyState
 from drivers.ur5 import UR5
 
 REAL = {FakeRTDEControlInterface: rtde_control.RTDEControlInterface,
@@ -140,3 +140,14 @@ def test_the_watchdog_stops_the_arm_when_the_host_stops_kicking(robot):
     z = robot.plant.pose()[2]
     time.sleep(0.05)
     assert robot.plant.pose()[2] == z
+
+
+def test_freedrive_blocks_motion_until_it_is_switched_off(robot):
+    arm = connect()
+    arm.freedrive(True)
+    with pytest.raises(DeviceError, match="refused moveL"):
+        arm.move_linear(DOWN, 0.25, 1.0)
+    arm.freedrive(False)
+    arm.move_linear(DOWN, 0.25, 1.0)
+    assert arm.tcp_pose()[2] == pytest.approx(0.1)
+    arm.close()

@@ -85,7 +85,7 @@ class FakeController:
         self.failed_reconnects_left = 0
         self.watchdog_hz: float | None = None
         self.watchdog_tripped = False
-        self.teach = False  # freedrive: the arm follows the operator's hand
+        self.teach = False  # freedrive: the arm follows the operator's hand and refuses motion commands
         self.calls: list[tuple[str, str]] = []
         self.stop_calls: list[float] = []  # monotonic times stopL was called
         self._stopped_at = 0.0
@@ -155,7 +155,7 @@ class FakeController:
         self._last_kick = time.monotonic()
 
     def can_move(self) -> bool:
-        return self.program_running and not (self.protective or self.emergency)
+        return self.program_running and not (self.protective or self.emergency or self.teach)
 
 
 def _controller(hostname: str) -> FakeController:
@@ -268,7 +268,9 @@ class FakeRTDEControlInterface(_Interface):
             return True
 
     def endTeachMode(self) -> bool:
-        self._call("endTeachMode").teach = False
+        ctl = self._call("endTeachMode")
+        with ctl.lock:
+            ctl.teach = False
         return True
 
     def isProgramRunning(self) -> bool:
