@@ -78,15 +78,9 @@ class _Segment:
 
     def pose(self, s: float) -> tuple[np.ndarray, np.ndarray]:
         u = 0.0 if self.length <= 0 else min(max(s / self.length, 0.0), 1.0)
+        if self.q0 is self.q1:  # no rotation
+            return self.p0 + u * (self.p1 - self.p0), self.q0
         return self.p0 + u * (self.p1 - self.p0), _slerp(self.q0, self.q1, u)
-
-
-def _world_rot_err(cur_q: np.ndarray, local_err: np.ndarray) -> np.ndarray:
-    """``mju_subQuat`` gives the rotation from cur to target in cur's frame; the Jacobian wants it
-    in the world frame."""
-    out = np.zeros(3)
-    mujoco.mju_rotVecQuat(out, local_err, cur_q)
-    return out
 
 
 class TwinArm(Arm):
@@ -112,7 +106,9 @@ class TwinArm(Arm):
         self._jac = np.zeros((6, sim.model.nv))
         self._damping = 1e-6 * np.eye(6)
         self._q_lo, self._q_hi = sim.model.jnt_range[:6, 0].copy(), sim.model.jnt_range[:6, 1].copy()
-        self._cur_q, self._rot_err = np.zeros(4), np.zeros(3)
+        self._cur_q, self._rot_err, self._werr = np.zeros(4), np.zeros(3), np.zeros(3)
+        self._err, self._a, self._x = np.zeros(6), np.zeros((6, 6)), np.zeros(6)
+        self._jac_age = 1 << 30  # nothing factored yet
         sim.every(CONTROL_DT, self._tick)
 
     # ----- Device -------------------------------------------------------------------------
@@ -137,6 +133,7 @@ class TwinArm(Arm):
 
     def joint_positions(self) -> list[float]:
         self._require_connected()
+        self.sim.sync()
         return [float(q) for q in self.sim.data.qpos[:6]]
 
     def move_linear(self, pose, speed: float, accel: float, *, wait: bool = True) -> None:
@@ -151,6 +148,8 @@ class TwinArm(Arm):
         p0, q0 = self._commanded_pose()
         q1 = _quat(Rotation.from_rotvec(pose[3:]))
         angle = 2 * math.acos(min(abs(float(q0 @ q1)), 1.0))
+        if angle < 1e-6:
+            q1 = q0
         length = max(float(np.linalg.norm(pose[:3] - p0)), angle * self.rot_length)
         self._seg = _Segment(p0, pose[:3].copy(), q0, q1, length, speed, accel, self.sim.t)
         self._settle = None
@@ -201,32 +200,44 @@ class TwinArm(Arm):
         mujoco.mju_mat2Quat(q, d.site_xmat[self._tcp])
         return d.site_xpos[self._tcp].copy(), q
 
-    def _ik_step(self, p: np.ndarray, q: np.ndarray, iters: int = 2) -> float:
+    def _ik_step(self, p: np.ndarray, q: np.ndarray, iters: int = 2, jac_reuse: int = 0) -> float:
         """Damped least squares from the last command towards the waypoint (warm-started at
         125 Hz, so two iterations converge); returns the remaining pose error, joint limits
-        respected."""
+        respected. ``jac_reuse``: ticks a factored Jacobian may be reused for while tracking
+        (the joints move little per tick and the error is fed back, so it still converges)."""
         m, d = self.sim.model, self._ik
-        cur_q, rot_err = self._cur_q, self._rot_err
-        lo, hi = self._q_lo, self._q_hi
-        err_norm = np.inf
+        cur_q, rot_err, err, tcp = self._cur_q, self._rot_err, self._err, self._tcp
+        a, x = self._a, self._x
+        err_norm = math.inf
         for _ in range(iters):
             d.qpos[:6] = self._q_cmd
             mujoco.mj_kinematics(m, d)
-            mujoco.mj_comPos(m, d)
-            mujoco.mju_mat2Quat(cur_q, d.site_xmat[self._tcp])
+            mujoco.mju_mat2Quat(cur_q, d.site_xmat[tcp])
             mujoco.mju_subQuat(rot_err, q, cur_q)
-            err = np.concatenate((p - d.site_xpos[self._tcp], _world_rot_err(cur_q, rot_err)))
-            err_norm = float(np.linalg.norm(err))
+            err[:3] = p - d.site_xpos[tcp]
+            # mju_subQuat gives the rotation in the current frame; the Jacobian wants it in the world's
+            mujoco.mju_rotVecQuat(self._werr, rot_err, cur_q)
+            err[3:] = self._werr
+            err_norm = math.sqrt(float(err @ err))
             if err_norm < 1e-7:
                 break
-            mujoco.mj_jacSite(m, d, self._jac[:3], self._jac[3:], self._tcp)
             j = self._jac[:, :6]
-            dq = j.T @ np.linalg.solve(j @ j.T + self._damping, err)
-            self._q_cmd = np.minimum(np.maximum(self._q_cmd + dq, lo), hi)
+            if self._jac_age >= jac_reuse:
+                mujoco.mj_comPos(m, d)
+                mujoco.mj_jacSite(m, d, self._jac[:3], self._jac[3:], tcp)
+                np.matmul(j, j.T, out=a)
+                a += self._damping
+                mujoco.mju_cholFactor(a, 0.0)
+                self._jac_age = 0
+            else:
+                self._jac_age += 1
+            mujoco.mju_cholSolve(x, a, err)
+            self._q_cmd = np.minimum(np.maximum(self._q_cmd + j.T @ x, self._q_lo), self._q_hi)
         return err_norm
 
     def _tick(self) -> None:
-        if self._safety is SafetyState.NORMAL and self.sim.gripper_contact_force() > self.force_limit_n:
+        if (self._safety is SafetyState.NORMAL and not self.sim.in_free_space
+                and self.sim.gripper_contact_force() > self.force_limit_n):
             self._safety = SafetyState.PROTECTIVE_STOP
             self._seg = self._settle = None
             self._q_cmd = self.sim.data.qpos[:6].copy()
@@ -234,7 +245,7 @@ class TwinArm(Arm):
         if seg is not None:
             s, _, done = seg.at(self.sim.t)
             p, q = seg.pose(s)
-            self._ik_step(p, q, iters=1)  # the waypoint moves a little per tick: one step tracks it
+            self._ik_step(p, q, iters=1, jac_reuse=3)  # the waypoint moves a little per tick: one step tracks it
             if done:
                 self._seg = None
                 self._settle = (p, q, 40)

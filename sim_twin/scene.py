@@ -40,6 +40,8 @@ class SceneConfig:
     palm: tuple[float, float, float] = (0.05, 0.17, 0.04)  # across, along closing axis, height
     coupling: float = 0.03  # flange to palm (the FT300 and the coupling)
     timestep: float = 0.002
+    # Step the arm kinematically while the gripper is clear of everything (see TwinSim).
+    kinematic_free_space: bool = True
     finger_friction: float = 1.2
     gripper_force_n: float = 100.0
 

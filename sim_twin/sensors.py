@@ -78,6 +78,7 @@ class TwinFSR(_Stream):
         self._sign = (1.0, -1.0)
         self._seq = 0
         self._f6 = np.zeros(6)
+        self._noise_block: list[list[float]] = []
 
     def pad_contacts(self) -> list[tuple[float, np.ndarray | None]]:
         """Per pad: total normal force on its outer face and the force-weighted contact point."""
@@ -106,12 +107,19 @@ class TwinFSR(_Stream):
             out[k] = (total, point / total if total > 0 else None)
         return out
 
+    def _noise(self) -> list[float]:
+        """Two channels' noise, drawn a block at a time (this runs at 500 Hz)."""
+        if not self._noise_block:
+            self._noise_block = self.rng.normal(0, self.response.noise_counts, (512, 2)).tolist()
+        return self._noise_block.pop()
+
     def counts_now(self) -> tuple[int, ...]:
         """The counts the pads give in the current state (noise included), without advancing time."""
         r = self.response
-        noise = self.rng.normal(0, r.noise_counts, 2)
+        noise = self._noise()
+        forces = ((0.0, None), (0.0, None)) if self.sim.in_free_space else self.pad_contacts()
         out = []
-        for (f, _), n in zip(self.pad_contacts(), noise):  # two channels: plain floats beat numpy here
+        for (f, _), n in zip(forces, noise):  # two channels: plain floats beat numpy here
             c = r.rest_counts + (1023 - r.rest_counts) * (1 - math.exp(-f / r.f_scale_n)) + n
             out.append(min(max(int(round(c)), 0), 1023))
         return tuple(out)
@@ -140,9 +148,9 @@ class TwinWrench(_Stream):
 
     def wrench_now(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
         """Force and torque in the current state (bias and noise included), without advancing time."""
-        d, n = self.sim.data, self.noise
-        f = d.sensordata[self._f:self._f + 3] + n.bias_force + self.rng.normal(0, n.force_std, 3)
-        t = d.sensordata[self._t:self._t + 3] + n.bias_torque + self.rng.normal(0, n.torque_std, 3)
+        s, n = self.sim.sensordata(), self.noise
+        f = s[self._f:self._f + 3] + n.bias_force + self.rng.normal(0, n.force_std, 3)
+        t = s[self._t:self._t + 3] + n.bias_torque + self.rng.normal(0, n.torque_std, 3)
         return tuple(map(float, f)), tuple(map(float, t))
 
     def read(self, timeout_s: float = 0.1) -> Wrench | None:

@@ -4,10 +4,21 @@ Nothing here runs on its own thread. Every blocking call of a twin device (a mov
 ``wait=True``, a sensor read with a timeout) advances the simulation instead of sleeping, so
 trial code written against the device interfaces runs unchanged and faster than real time.
 Controllers (the arm's 125 Hz servo loop, the gripper's) run at their own periods.
+
+Most of an episode's simulated time is the arm moving through free space, and a physics step
+there computes nothing a sensor could notice. So while the gripper's collision geoms are clear
+of every other collision geom, nothing else moves and the fingers are neither moving nor
+commanded, the twin steps kinematically: the arm joints follow their servo targets through the
+servos' own first-order lag, updated once per controller period; the rest of the state stays;
+the wrist wrench is the static one for the pose (no inertial forces). Clearance is checked
+between oriented bounding boxes (separating face normals) after every update, with a margin
+plus twice the last update's motion, so the gripper reaches nothing in a kinematic step: every
+contact is simulated. ``SceneConfig.kinematic_free_space=False`` turns this off.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -15,6 +26,10 @@ import mujoco
 import numpy as np
 
 from .scene import SceneConfig, scene_xml
+
+
+FREE_MARGIN = 0.002  # m of clearance beyond the bounding boxes, on top of the motion allowance
+REST_SPEED = 1e-3  # m/s or rad/s: all joints but the arm's slower than this are at rest
 
 
 @dataclass
@@ -58,6 +73,7 @@ class TwinSim:
         self.gripper_geoms = np.flatnonzero(np.isin(self.model.geom_bodyid, ids))
         self.is_gripper_geom = np.zeros(self.model.ngeom, bool)  # a lookup table: this runs every tick
         self.is_gripper_geom[self.gripper_geoms] = True
+        self._init_free_space()
 
     def _is_descendant(self, body: int, ancestor: int) -> bool:
         while body != 0:
@@ -66,9 +82,28 @@ class TwinSim:
             body = int(self.model.body_parentid[body])
         return False
 
+    def _init_free_space(self) -> None:
+        m = self.model
+        collides = (m.geom_contype != 0) | (m.geom_conaffinity != 0)
+        self._probe_geoms = np.flatnonzero(collides & self.is_gripper_geom)
+        self._obstacle_geoms = np.flatnonzero(collides & ~self.is_gripper_geom)
+        arm = [m.actuator(f"joint{k}") for k in range(1, 7)]
+        if [a.id for a in arm] != list(range(6)) or [m.jnt_qposadr[a.trnid[0]] for a in arm] != list(range(6)):
+            raise ValueError("twin scene: the arm's actuators and joints must come first, in order")
+        # Position servo kp, kv plus joint damping: at steady speed the joint lags (kv + b) / kp.
+        kp, kv = m.actuator_gainprm[0, 0], -m.actuator_biasprm[0, 2]
+        self._servo_tau = float((kv + m.dof_damping[0]) / kp)
+        self.kinematic_steps = self.physics_steps = 0
+        self._gripper_body = m.body("gripper").id
+        self._free = False
+        self._prev_pose = self._prev_other_ctrl = None
+        self._next_try = -math.inf
+        self._sensors_stale = False
+
     def reset(self) -> None:
         mujoco.mj_resetDataKeyframe(self.model, self.data, self.model.key("home").id)
         mujoco.mj_forward(self.model, self.data)
+        self._free, self._prev_pose, self._sensors_stale, self._next_try = False, None, False, -math.inf
         for p in self._periodic:
             p.next_t = self.t
 
@@ -86,7 +121,154 @@ class TwinSim:
             if t >= p.next_t:
                 p.fn()
                 p.next_t += p.period
+        if self._free and self._free_step():
+            return
         mujoco.mj_step(self.model, self.data)
+        self._sensors_stale = False
+        self.physics_steps += 1
+        if self.cfg.kinematic_free_space:
+            self._free = self._may_go_free()
+
+    # ----- kinematic steps in free space ------------------------------------------------------
+    def _geom_boxes(self, geoms: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Oriented bounding boxes (centre, rotation, half size) of geoms, in the world."""
+        d, box = self.data, self.model.geom_aabb[geoms]
+        rot = d.geom_xmat[geoms].reshape(-1, 3, 3)
+        return d.geom_xpos[geoms] + (rot * box[:, None, :3]).sum(-1), rot, box[:, 3:].copy()
+
+    def _gripper_boxes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The gripper geoms' boxes now, from their fixed boxes in the gripper's frame (the
+        fingers do not move in free space)."""
+        d, b = self.data, self._gripper_body
+        rot = d.xmat[b].reshape(3, 3)
+        return d.xpos[b] + self._grip_c @ rot.T, rot @ self._grip_r, self._grip_h
+
+    def _fix_gripper_boxes(self) -> None:
+        d, b = self.data, self._gripper_body
+        rot, org = d.xmat[b].reshape(3, 3), d.xpos[b]
+        c, r, h = self._geom_boxes(self._probe_geoms)
+        self._grip_c, self._grip_r, self._grip_h = (c - org) @ rot, rot.T @ r, h
+        self._grip_reach = float(np.linalg.norm(self._grip_c, axis=1).max() + np.linalg.norm(h, axis=1).max())
+
+    def _clearance(self) -> float:
+        """A lower bound on the distance between the gripper's boxes and the obstacles' (m):
+        the largest gap along one of each pair's face normals, least over the pairs."""
+        c0, r0, h0 = self._gripper_boxes()
+        c1, r1, h1 = self._obstacles
+        d = c1[None] - c0[:, None]  # (gripper, obstacle, 3)
+        r01 = np.abs(np.matmul(r0.transpose(0, 2, 1)[:, None], r1[None]))  # |R0^T R1|
+        sep0 = np.abs(np.matmul(d[..., None, :], r0[:, None])[..., 0, :]) - h0[:, None] - (r01 @ h1[None, :, :, None])[..., 0]
+        sep1 = np.abs(np.matmul(d[..., None, :], r1[None])[..., 0, :]) - h1[None] - (h0[:, None, None, :] @ r01)[..., 0, :]
+        return float(np.maximum(sep0.max(-1), sep1.max(-1)).min())
+
+    def _still_clear(self, prev, now) -> bool:
+        """Whether the gripper, having moved from pose ``prev`` to ``now``, is still farther from
+        everything than the margin plus twice that motion (the next update moves about as far).
+        Motion is accumulated since the last clearance computation, which is redone only when
+        the accumulated motion has used up its slack."""
+        step = self._motion(prev, now)
+        self._travel += step
+        if self._travel + 2 * step < self._slack:
+            return True
+        self._slack, self._travel = self._clearance() - FREE_MARGIN, 0.0
+        return self._slack > 2 * step
+
+    def _motion(self, prev, now) -> float:
+        """The farthest any gripper point moved between two gripper poses (m)."""
+        cos = (float(np.sum(prev[1] * now[1])) - 1) / 2
+        angle = math.acos(min(max(cos, -1.0), 1.0))
+        dx = now[0] - prev[0]
+        return math.sqrt(float(dx @ dx)) + angle * self._grip_reach
+
+    def _gripper_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        b = self._gripper_body
+        return self.data.xpos[b].copy(), self.data.xmat[b].reshape(3, 3).copy()
+
+    def _may_go_free(self) -> bool:
+        """Tried once per controller period while simulating; the gripper's motion over the
+        last period is the allowance for the next kinematic update."""
+        d = self.data
+        if d.time < self._next_try:
+            return False
+        self._update_dt = min([p.period for p in self._periodic] + [0.008]) - 1e-9
+        self._next_try = d.time + self._update_dt
+        other_ctrl = d.ctrl[6:].tolist()
+        steady, self._prev_other_ctrl = other_ctrl == self._prev_other_ctrl, other_ctrl
+        prev, self._prev_pose = self._prev_pose, self._gripper_pose()
+        if not steady or prev is None:
+            return False
+        if d.ncon and self.is_gripper_geom[d.contact.geom].any():
+            return False
+        if np.abs(d.qvel[6:]).max(initial=0.0) > REST_SPEED:
+            return False
+        self._fix_gripper_boxes()
+        self._obstacles = self._geom_boxes(self._obstacle_geoms)
+        self._slack, self._travel = -math.inf, 0.0
+        if not self._still_clear(prev, self._prev_pose):
+            return False
+        self._frozen = (d.qpos[6:].tolist(), other_ctrl)
+        self._u, self._u_t, self._pose = d.ctrl[:6].copy(), d.time, self._prev_pose
+        self._next_update, self._dt = d.time + self._update_dt, self.model.opt.timestep
+        return True
+
+    def _free_step(self) -> bool:
+        """One kinematic step; False (and out of free space, state brought up to date) where
+        the next step must be simulated. Nothing changes a target between controller ticks,
+        so targets and clearance are checked at the updates, once per controller period."""
+        d = self.data
+        if d.time >= self._next_update:
+            if (d.qpos[6:].tolist(), d.ctrl[6:].tolist()) != self._frozen:  # something else moved
+                self._leave()
+                return False
+            self._follow()
+            self._u = d.ctrl[:6].copy()
+            prev, self._pose = self._pose, self._gripper_pose()
+            if not self._still_clear(prev, self._pose):
+                self._leave()
+                return False
+        d.time += self._dt
+        self.kinematic_steps += 1
+        return True
+
+    def _follow(self) -> None:
+        """The arm joints' first-order response to the target held since the last update."""
+        d = self.data
+        k = math.exp(-(d.time - self._u_t) / self._servo_tau)
+        q = self._u + (d.qpos[:6] - self._u) * k
+        d.qpos[:6] = q
+        d.qvel[:6] = (self._u - q) / self._servo_tau
+        d.qvel[6:] = 0.0
+        self._u_t = d.time
+        self._next_update = d.time + self._update_dt
+        mujoco.mj_kinematics(self.model, d)
+        self._sensors_stale = True
+
+    @property
+    def in_free_space(self) -> bool:
+        """Stepping kinematically now: the gripper touches nothing."""
+        return self._free
+
+    def sync(self) -> None:
+        """Bring the arm's joints up to now before they are read (kinematic steps update them
+        only with the controller)."""
+        if self._free:
+            self._follow()
+
+    def _leave(self) -> None:
+        self._follow()
+        self._free, self._prev_pose = False, None
+
+    def sensordata(self) -> np.ndarray:
+        """The sensors' readings now; after kinematic steps, the static ones for the pose."""
+        m, d = self.model, self.data
+        if self._sensors_stale:
+            mujoco.mj_comPos(m, d)
+            mujoco.mj_comVel(m, d)
+            d.qacc[:] = 0.0
+            mujoco.mj_rnePostConstraint(m, d)
+            mujoco.mj_sensorAcc(m, d)
+            self._sensors_stale = False
+        return d.sensordata
 
     def advance(self, dt: float) -> None:
         d = self.data
@@ -108,6 +290,7 @@ class TwinSim:
         return float(np.abs(d.efc_force[d.contact.efc_address[touching]]).max())
 
     def site_pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        self.sync()
         s = self.model.site(name).id
         return self.data.site_xpos[s].copy(), self.data.site_xmat[s].reshape(3, 3).copy()
 

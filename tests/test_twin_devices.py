@@ -151,3 +151,71 @@ def test_sensors_at_rest_stay_below_the_thresholds():
     assert abs(sim.t - t0 - 1.0) < 0.01  # 500 samples at 500 Hz: one second of sim time
     for _ in range(100):
         assert det.update_wrench(ft.read()) is None
+
+
+def _sweep_into_box(kinematic: bool):
+    """Sweep a closed finger sideways into a box; every step, the true distance between the
+    gripper and anything else (checked while stepping kinematically)."""
+    import mujoco
+
+    from drivers.contact import ContactDetector
+    from sim_twin.scene import SceneConfig
+    from sim_twin.sensors import TwinFSR
+
+    sim = TwinSim(SceneConfig(kinematic_free_space=kinematic), [(BOX, (0.55, 0.0, 0.0))])
+    arm, grip = TwinArm(sim), TwinGripper(sim)
+    for dev in (arm, grip):
+        dev.connect()
+    grip.activate()
+    fsr = TwinFSR(sim)
+    others = [g for g in sim._obstacle_geoms]
+    closest = []
+
+    def watch():
+        if sim.in_free_space:
+            closest.append(min(mujoco.mj_geomDistance(sim.model, sim.data, int(a), int(b), 0.05, None)
+                               for a in sim._probe_geoms for b in others))
+    sim.every(0.002, watch)
+    grip.move(0.0, 0.15, 20.0)
+    # Finger b leads along +y at 15 mm above the table, towards the box's -y face (y = -0.025).
+    arm.move_linear(top_down(0.55, -0.15, 0.015, math.pi / 2), 0.25, 1.0)
+    det = ContactDetector()
+    det.tare(fsr=fsr.read())
+    arm.move_linear(top_down(0.55, 0.05, 0.015, math.pi / 2), 0.05, 0.5, wait=False)
+    event = None
+    while arm.is_moving() and event is None:
+        s = fsr.read(0.05)
+        if s is not None and (event := det.update_fsr(s)):
+            at = arm.tcp_pose()
+            arm.stop(2.0)
+    while arm.is_moving():
+        sim.advance(0.008)
+    return sim, event, at, closest
+
+
+def test_kinematic_free_space_steps_touch_nothing_and_leave_contacts_unchanged():
+    sim_k, event_k, at_k, closest = _sweep_into_box(True)
+    sim_p, event_p, at_p, none = _sweep_into_box(False)
+    assert event_k is not None and event_p is not None and event_k.source == event_p.source
+    # Most of the motion was kinematic, and never closer than the margin to anything.
+    assert sim_k.kinematic_steps > 2 * sim_k.physics_steps and not none
+    assert min(closest) > 0.001
+    # The contact (simulated in both) stops the sweep at the same place.
+    assert abs(at_k[1] - at_p[1]) < 0.001
+
+
+def test_kinematic_moves_end_where_simulated_ones_do_with_the_static_wrench():
+    from sim_twin.scene import SceneConfig
+
+    ends = []
+    for kinematic in (True, False):
+        sim = TwinSim(SceneConfig(kinematic_free_space=kinematic))
+        arm = TwinArm(sim)
+        arm.connect()
+        arm.move_linear(top_down(0.40, 0.10, 0.15, 0.3), 0.25, 1.0)
+        sim.advance(0.5)
+        ends.append((np.array(arm.tcp_pose()), np.array(arm.joint_positions()), sim.sensordata().copy()))
+        assert (sim.kinematic_steps > 0) == kinematic
+    (p0, q0, s0), (p1, q1, s1) = ends
+    assert np.abs(p0[:3] - p1[:3]).max() < 2e-4 and np.abs(q0 - q1).max() < 1e-3
+    assert np.abs(s0 - s1).max() < 0.01  # N and N m: the gripper's weight at rest

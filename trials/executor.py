@@ -19,6 +19,8 @@ from drivers.interfaces import Arm, DeviceError, Gripper, MotionOutsideLimits
 
 CONTACT_POSITIONS = ("pad", "exact")
 FAST_MARGIN = 0.015  # m above the remembered top where a monitored descent begins
+HOLD_SETTLE_S = 0.5  # longest wait for a moving grip to settle when judging a hold
+FULLY_CLOSED_M = 0.003  # fingers closed this far have nothing between them
 
 
 @dataclass(frozen=True)
@@ -226,6 +228,19 @@ class DeviceExecutor:
         for _ in range(max(1, math.ceil(seconds * 100))):
             self.wrench.read(0.05)
 
+    def _holding(self) -> bool:
+        """The gripper still holds the object after the hold time. A slipping grip shows the
+        fingers moving for a moment (no object detected) and settles either on the object or
+        fully closed, so a moving reading is read again until it settles (up to HOLD_SETTLE_S)."""
+        for _ in range(round(HOLD_SETTLE_S / 0.05) + 1):
+            state = self.gripper.state()
+            if state.object_detected:
+                return True
+            if state.width_m <= FULLY_CLOSED_M:
+                return False
+            self._wait(0.05)
+        return False
+
     # ----- grasps ----------------------------------------------------------------------------
     def execute_grasp(self, grasp: Grasp) -> GraspOutcome:
         """Pre-grasp, descend (a vertical probe), close, lift 5 cm, judge the hold, set down, release."""
@@ -240,7 +255,7 @@ class DeviceExecutor:
         if closed.object_detected:
             self._move(tcp_pose_for(grasp.x, grasp.y, grasp.z + lim.lift_height, yaw), lim.descend_speed)
             self._wait(lim.hold_s)
-            held = self.gripper.state().object_detected
+            held = self._holding()
             self._move(tcp_pose_for(grasp.x, grasp.y, grasp.z + 0.003, yaw), lim.descend_speed)
         self.gripper.move(min(grasp.width, self.finger.max_opening), 0.15, 20.0)
         self._retreat()
