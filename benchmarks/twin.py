@@ -3,6 +3,8 @@
 The episode is what a recovery runs on the robot: a nominal grasp attempt, eight horizontal
 sweeps through the object from eight directions, two descents, and a final grasp with lift, all
 through the device executor with its 500 Hz FSR / 100 Hz FT contact-stop loop. One core.
+Each repeat runs the episode with the twin's kinematic free-space steps and without them (every
+step simulated), so the speed-up is measured back to back, and checks both saw the same hits.
 Run:  python benchmarks/twin.py [--object hammer] [--repeats 3]
 """
 
@@ -20,15 +22,16 @@ import time
 
 from dagrd.types import Grasp, HorizontalProbe, VerticalProbe
 from sim_twin.objects import get_object
-from sim_twin.world import TwinWorld
+from sim_twin.scene import SceneConfig
+from sim_twin.world import TwinConfig, TwinWorld
 from trials.executor import DeviceExecutor
 
 NOMINAL = (0.5, 0.0, 0.0)
 
 
-def episode(name: str, seed: int) -> tuple[float, float, int]:
+def episode(name: str, seed: int, kinematic: bool = True) -> tuple[float, float, int]:
     obj = get_object(name)
-    w = TwinWorld(obj, NOMINAL, seed=seed)
+    w = TwinWorld(obj, NOMINAL, TwinConfig(scene=SceneConfig(kinematic_free_space=kinematic)), seed=seed)
     for dev in w.devices():
         dev.connect()
     w.gripper.activate()
@@ -54,12 +57,18 @@ def main(argv=None):
     ap.add_argument("--object", default="hammer")
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args(argv)
-    rows = [episode(args.object, seed) for seed in range(args.repeats)]
-    rtf = [s / w for s, w, _ in rows]
-    for k, (s, w, hits) in enumerate(rows):
-        print(f"run {k}: simulated {s:.1f} s in {w:.2f} s wall, {hits} of 10 probes hit, {s / w:.1f}x")
+    rtf, base, ratio = [], [], []
+    for k in range(args.repeats):
+        s, w, hits = episode(args.object, k)
+        s0, w0, hits0 = episode(args.object, k, kinematic=False)
+        rtf.append(s / w)
+        base.append(s0 / w0)
+        ratio.append(w0 / w)
+        print(f"run {k}: simulated {s:.1f} s in {w:.2f} s wall ({s / w:.1f}x), {hits} of 10 probes hit; "
+              f"every step simulated: {s0:.1f} s in {w0:.2f} s ({s0 / w0:.1f}x), {hits0} hit")
     print(f"twin real-time factor ({args.object}, one core): median {statistics.median(rtf):.1f}x "
-          f"over {len(rtf)} runs (target >= 10x)")
+          f"over {len(rtf)} runs (target >= 10x); every step simulated {statistics.median(base):.1f}x; "
+          f"kinematic free-space steps {statistics.median(ratio):.2f}x faster")
 
 
 if __name__ == "__main__":
