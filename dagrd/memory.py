@@ -10,6 +10,7 @@ import numpy as np
 
 from .geometry import RememberedGeometry
 from .probe_model import ProbeModel
+from .symmetry import SymmetryAxis, detect_symmetry, turn_to_reference
 from .types import FingerGeometry, Grasp
 
 
@@ -69,6 +70,21 @@ class VisualMemory:
     @cached_property
     def model(self) -> ProbeModel:
         return ProbeModel(self.geometry, self.table_z, self.finger)
+
+    @cached_property
+    def symmetry(self) -> SymmetryAxis | None:
+        """The seen shape's vertical symmetry axis, if it has one (see :mod:`dagrd.symmetry`)."""
+        pts = self.capture_points if self.capture_points is not None else self.geometry.points
+        return detect_symmetry(pts)
+
+    def grasp_poses(self, poses: np.ndarray) -> np.ndarray:
+        """The poses to induce task grasps from: for a symmetric shape, each turned about its
+        axis so that its task grasp faces the stale one (the same object, the same observations),
+        so that hypotheses differing only by a turn agree on the grasp."""
+        if self.symmetry is None:
+            return poses
+        g = self.stale_grasp
+        return turn_to_reference(poses, self.symmetry, (self.task_grasp.x, self.task_grasp.y), (g.x, g.y))
 
 
 def memory_from_capture(points: np.ndarray, table_z: float, task_grasp_world: Grasp,

@@ -101,7 +101,7 @@ class _SE2Policy(Policy):
         return self.belief.poses, self.belief.weights
 
     def _choice(self) -> GraspChoice:
-        return best_grasp(self.belief.poses, self.belief.weights, self.memory.task_grasp,
+        return best_grasp(self.memory.grasp_poses(self.belief.poses), self.belief.weights, self.memory.task_grasp,
                           self.memory.table_z, self.cfg.coverage)
 
 
@@ -169,7 +169,10 @@ class DAGRDPoseSensitive(DAGRD):
     name = "da-grd-ps"
 
     def should_stop(self, choice: GraspChoice) -> bool:
-        s = self.belief.summary().std
+        """The pose modulo a turn about a symmetry axis: a torus's own yaw never converges."""
+        if self.belief.empty:
+            return False
+        _, s = weighted_pose_stats(self.memory.grasp_poses(self.belief.poses), self.belief.weights)
         return max(s[0], s[1]) < self.cfg.ps_std_xy and s[2] < self.cfg.ps_std_yaw
 
 

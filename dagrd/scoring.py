@@ -51,7 +51,7 @@ def score_candidates(poses: np.ndarray, w: np.ndarray, memory: VisualMemory, pro
     miss_mass = w @ hit
     unexplored = np.where(patch >= 0, 1.0 - explored[np.maximum(patch, 0)], 0.0)
     novelty = w @ (hit * unexplored)
-    g = induced_grasps(poses, memory.task_grasp, memory.table_z)
+    g = induced_grasps(memory.grasp_poses(poses), memory.task_grasp, memory.table_z)
     rep = representatives(g, w, cov.max_grasp_set)
     now = best_induced_coverage(g, rep, w[None], cov)[0]
     w_miss = (w[None, :] * ~hit.T)

@@ -82,6 +82,8 @@ class TwinObject:
     friction: float = 0.9
     # Annotated parts of a mesh object, for grounding: (name, centre, half extents, yaw) in O.
     part_boxes: tuple = ()
+    # Unchanged by any turn about the vertical axis through O (for scoring task grasps).
+    symmetric_about_z: bool = False
 
     @property
     def part_names(self) -> tuple[str, ...]:
@@ -158,7 +160,7 @@ RED, GREY, DARK, YELLOW = (0.8, 0.2, 0.2, 1), (0.6, 0.6, 0.62, 1), (0.15, 0.15, 
 def _torus() -> TwinObject:
     """Built only when asked for: its convex decomposition takes about a second."""
     return TwinObject("torus", (_torus_part(),), 0.12, "grasp the torus by the ring",
-                      KnownGrasp(0.048, 0.0, 0.008, 0.0, 0.07))
+                      KnownGrasp(0.048, 0.0, 0.008, 0.0, 0.07), symmetric_about_z=True)
 
 
 @functools.cache

@@ -106,6 +106,23 @@ def _inverse(a):
     return (-(c * a[0] + s * a[1]), s * a[0] - c * a[1], -a[2])
 
 
+def grasp_error(g, tg) -> tuple[float, float]:
+    """Position (m) and yaw (rad, modulo a half turn: the gripper is symmetric) of g from tg."""
+    return math.hypot(g.x - tg.x, g.y - tg.y), abs(float(wrap_half_turn(g.yaw - tg.yaw)))
+
+
+def grasp_error_modulo_turn(g, tg, axis_xy) -> tuple[float, float]:
+    """The error of g from the nearest turn of tg about a vertical symmetry axis: the radial
+    distance from tg's circle about the axis, and the yaw error after the turn that brings tg
+    nearest g (what symmetric-object pose metrics do)."""
+    ax, ay = axis_xy
+    r_tg, r_g = math.hypot(tg.x - ax, tg.y - ay), math.hypot(g.x - ax, g.y - ay)
+    if r_tg < 1e-9 or r_g < 1e-9:  # one of them on the axis: some turn matches the yaw
+        return abs(r_g - r_tg), 0.0
+    turn = math.atan2(g.y - ay, g.x - ax) - math.atan2(tg.y - ay, tg.x - ax)
+    return abs(r_g - r_tg), abs(float(wrap_half_turn(g.yaw - tg.yaw - turn)))
+
+
 def capture_memory(spec: TrialSpec, episode: int, cameras, grounder, instruction: str, limits: MotionLimits,
                    rec: dict, memory_dir: Path | None):
     """The episode's capture -> visual memory, noted in ``rec`` and saved under ``memory_dir``."""
@@ -163,17 +180,21 @@ def run_episode(spec: TrialSpec, episode: int, memory_dir: Path | None = None, v
         true_o = _compose(ex.pose_before_grasp, o_in_body)
         tg = memory.task_grasp.in_world(true_o, memory.table_z)
         g = result.final_grasp
-        pos_err = math.hypot(g.x - tg.x, g.y - tg.y)
-        yaw_err = abs(float(wrap_half_turn(g.yaw - tg.yaw)))
-        task = lift and pos_err <= TASK_POS_TOL and yaw_err <= TASK_YAW_TOL
+        pos_err, yaw_err = grasp_error(g, tg)
+        strict = lift and pos_err <= TASK_POS_TOL and yaw_err <= TASK_YAW_TOL
+        errors = {"grasp_error": {"pos_m": pos_err, "yaw_rad": yaw_err}, "task_success_strict": strict}
+        task = strict
+        if obj.symmetric_about_z:  # every turn of the object about its axis is the same object
+            pos_s, yaw_s = grasp_error_modulo_turn(g, tg, ex.pose_before_grasp[:2])
+            errors["grasp_error_modulo_turn"] = {"pos_m": pos_s, "yaw_rad": yaw_s}
+            task = lift and pos_s <= TASK_POS_TOL and yaw_s <= TASK_YAW_TOL
         d_res = result.to_dict()
         parts = policy.particles() if policy.recovers and len(result.steps) > 1 else None
         if parts is not None and len(parts[0]):
             rec["final_belief"] = {"poses": np.round(parts[0], 5).tolist(), "weights": np.round(parts[1], 6).tolist()}
         rec.update(outcome="task_success" if task else "lift_only" if lift else "failure", lift_success=lift,
                    task_success=task, probes=result.probes, executed_grasp=d_res["executed_grasp"],
-                   true_task_grasp=tg.to_dict(), grasp_error={"pos_m": pos_err, "yaw_rad": yaw_err},
-                   lift_rise_m=rise, true_pose=list(true_o), steps=d_res["steps"])
+                   true_task_grasp=tg.to_dict(), **errors, lift_rise_m=rise, true_pose=list(true_o), steps=d_res["steps"])
     rec["sim_s"] = round(world.sim.t - sim0, 3)
     rec["wall_s"] = round(time.perf_counter() - t0, 3)
     if window is not None:
@@ -321,7 +342,7 @@ def run_trial(spec: TrialSpec, out: Path, *, resume: bool = False, progress: boo
 def episode_line(rec: dict) -> str:
     p = rec["perturbation"]
     probes = "-" if rec["probes"] is None else rec["probes"]
-    err = rec.get("grasp_error")
+    err = rec.get("grasp_error_modulo_turn") or rec.get("grasp_error")
     err_s = f" grasp error {err['pos_m'] * 1000:5.1f} mm {math.degrees(err['yaw_rad']):4.1f} deg" if err else ""
     return (f"  {rec['object']} {rec['method']} ep {rec['episode']:3d}: dx {p['dx_m'] * 1000:+6.1f} mm "
             f"dy {p['dy_m'] * 1000:+6.1f} mm dyaw {math.degrees(p['dyaw_rad']):+6.1f} deg | probes {probes:>2} | "
