@@ -6,12 +6,16 @@ object pose is never averaged into a single estimate here.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
 from .config import CoverageConfig
 from .se2 import wrap_half_turn
 from .types import Grasp
+
+
+CLEAR_CHECKED = 32  # candidates re-ranked by clear coverage at each stage
 
 
 def induced_grasps(poses: np.ndarray, g_obj: Grasp, table_z: float) -> np.ndarray:
@@ -99,44 +103,69 @@ def _grid(half: float, step: float) -> np.ndarray:
 
 
 def best_grasp(poses: np.ndarray, w: np.ndarray, g_obj: Grasp, table_z: float,
-               cfg: CoverageConfig) -> GraspChoice:
-    """The grasp with the largest posterior coverage, refined around the largest cluster."""
+               cfg: CoverageConfig, clear: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+               ) -> GraspChoice:
+    """The grasp with the largest posterior coverage, refined around the largest cluster.
+
+    ``clear(grasps, poses)`` says, ``(A, N)``, whether a descent at each grasp reaches its
+    height under each pose: a grasp only covers the hypotheses it can also be executed in (an
+    aligned grasp whose finger lands on a neighbouring part fails as surely as a misaligned
+    one). Plain coverage ranks the candidates; the best few are re-ranked by covered and clear
+    mass, so the check costs a few hundred footprint lookups per pose, not the whole grid's.
+    """
     g = induced_grasps(poses, g_obj, table_z)
     rep = representatives(g, w, cfg.max_grasp_set)
+
+    def safe(a: np.ndarray, idx: np.ndarray | None = None) -> np.ndarray:
+        """Covered (and clear) mass of grasps ``a`` over hypotheses ``idx`` (default all)."""
+        idx = np.arange(len(g)) if idx is None else idx
+        s = compatible(a, g[idx], cfg)
+        if clear is not None and s.any():
+            s &= clear(a, poses[idx])
+        return s @ w[idx]
+
     cov = compatible(g[rep], g, cfg) @ w
-    j = int(np.argmax(cov))
-    members = compatible(g[rep[j]][None], g, cfg)[0]
+    top = np.argsort(-cov, kind="stable")[:CLEAR_CHECKED]
+    cov_top = safe(g[rep[top]]) if clear is not None else cov[top]
+    j = int(rep[top[int(np.argmax(cov_top))]])
+    c_seed = float(cov_top.max())
+    members = compatible(g[j][None], g, cfg)[0]
     mass = float(w[members].sum())
-    seed = g[rep[j]]
+    seed = g[j]
     if mass <= cfg.tau_c:
-        return GraspChoice(Grasp(*map(float, seed)), float(cov[j]), mass, False)
+        return GraspChoice(Grasp(*map(float, seed)), c_seed, mass, False)
     centre = _mean_grasp(g[members], w[members])
     # Only hypotheses near the search box can be covered by any candidate in it.
     reach = cfg.search_xy + cfg.pos_tol
-    near = (np.hypot(g[:, 0] - centre[0], g[:, 1] - centre[1]) <= reach) & (
-        np.abs(wrap_half_turn(g[:, 3] - centre[3])) <= cfg.search_yaw + cfg.yaw_tol)
-    gn, wn = g[near], w[near]
+    near = np.flatnonzero((np.hypot(g[:, 0] - centre[0], g[:, 1] - centre[1]) <= reach) & (
+        np.abs(wrap_half_turn(g[:, 3] - centre[3])) <= cfg.search_yaw + cfg.yaw_tol))
 
-    def score(offsets: np.ndarray) -> np.ndarray:
+    def candidates(offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         a = np.repeat(centre[None], len(offsets), 0)
         a[:, 0] += offsets[:, 0]
         a[:, 1] += offsets[:, 1]
         a[:, 3] = wrap_half_turn(a[:, 3] + offsets[:, 2])
         # Ties go to the candidate nearest the cluster centre.
         tie = 1e-6 * (np.hypot(offsets[:, 0], offsets[:, 1]) / cfg.pos_tol + np.abs(offsets[:, 2]) / cfg.yaw_tol)
-        return compatible(a, gn, cfg) @ wn - tie, a
+        return a, tie
 
     xs, ys = _grid(cfg.search_xy, cfg.coarse_xy), _grid(cfg.search_yaw, cfg.coarse_yaw)
     coarse = np.stack(np.meshgrid(xs, xs, ys, indexing="ij"), -1).reshape(-1, 3)
-    sc, _ = score(coarse)
+    a, tie = candidates(coarse)
+    sc = compatible(a, g[near], cfg) @ w[near] - tie
+    if clear is not None:
+        top = np.argsort(-sc, kind="stable")[:CLEAR_CHECKED]
+        coarse, a, tie = coarse[top], a[top], tie[top]
+        sc = safe(a, near) - tie
     best = coarse[int(np.argmax(sc))]
     fx, fy = _grid(2 * cfg.step_xy, cfg.step_xy), _grid(2 * cfg.step_yaw, cfg.step_yaw)
     fine = best + np.stack(np.meshgrid(fx, fx, fy, indexing="ij"), -1).reshape(-1, 3)
     fine[:, :2] = np.clip(fine[:, :2], -cfg.search_xy, cfg.search_xy)
     fine[:, 2] = np.clip(fine[:, 2], -cfg.search_yaw, cfg.search_yaw)
-    sf, a = score(fine)
+    a, tie = candidates(fine)
+    sf = safe(a, near) - tie
     k = int(np.argmax(sf))
-    c_best = float(compatible(a[k][None], g, cfg)[0] @ w)
-    if c_best < cov[j]:  # never worse than the best sampled grasp
-        return GraspChoice(Grasp(*map(float, seed)), float(cov[j]), mass, False)
+    c_best = float(safe(a[k][None])[0])
+    if c_best < c_seed:  # never worse than the best sampled grasp
+        return GraspChoice(Grasp(*map(float, seed)), c_seed, mass, False)
     return GraspChoice(Grasp(*map(float, a[k])), c_best, mass, True)

@@ -102,7 +102,14 @@ class _SE2Policy(Policy):
 
     def _choice(self) -> GraspChoice:
         return best_grasp(self.memory.grasp_poses(self.belief.poses), self.belief.weights, self.memory.task_grasp,
-                          self.memory.table_z, self.cfg.coverage)
+                          self.memory.table_z, self.cfg.coverage, clear=self._clear)
+
+    def _clear(self, grasps: np.ndarray, poses: np.ndarray) -> np.ndarray:
+        """``(A, N)``: the remembered shape at each pose leaves room for each grasp's descent."""
+        z0 = self.memory.approach_z
+        probes = [VerticalProbe(Grasp(*map(float, a)), z0) for a in grasps]
+        hit, _, _ = self.memory.model.descents(poses, probes)
+        return ~hit.T
 
 
 class DAGRD(_SE2Policy):

@@ -82,8 +82,9 @@ class TwinObject:
     friction: float = 0.9
     # Annotated parts of a mesh object, for grounding: (name, centre, half extents, yaw) in O.
     part_boxes: tuple = ()
-    # Unchanged by any turn about the vertical axis through O (for scoring task grasps).
-    symmetric_about_z: bool = False
+    # Turns about the vertical axis through O that leave the object unchanged, for scoring task
+    # grasps: 1 none, n an n-fold symmetry, 0 every turn.
+    yaw_symmetry: int = 1
 
     @property
     def part_names(self) -> tuple[str, ...]:
@@ -160,7 +161,7 @@ RED, GREY, DARK, YELLOW = (0.8, 0.2, 0.2, 1), (0.6, 0.6, 0.62, 1), (0.15, 0.15, 
 def _torus() -> TwinObject:
     """Built only when asked for: its convex decomposition takes about a second."""
     return TwinObject("torus", (_torus_part(),), 0.12, "grasp the torus by the ring",
-                      KnownGrasp(0.048, 0.0, 0.008, 0.0, 0.07), symmetric_about_z=True)
+                      KnownGrasp(0.048, 0.0, 0.008, 0.0, 0.07), yaw_symmetry=0)
 
 
 @functools.cache
@@ -178,7 +179,7 @@ def _primitive_objects() -> dict[str, TwinObject]:
             _box("bridge", 0.02, 0.012, 0.008, z=0.046, rgba=GREY),
         ), 0.45, "grasp the binoculars by the left barrel", KnownGrasp(0.0, 0.033, 0.02, 0.0, 0.13)),
         TwinObject("cube", (_box("body", 0.025, 0.025, 0.025, rgba=RED),), 0.1,
-                   "grasp the cube by the body", KnownGrasp(0.0, 0.0, 0.012, 0.0, 0.085)),
+                   "grasp the cube by the body", KnownGrasp(0.0, 0.0, 0.012, 0.0, 0.085), yaw_symmetry=4),
         TwinObject("game-controller", (
             _box("body", 0.05, 0.028, 0.015, rgba=DARK),
             _box("left grip", 0.016, 0.02, 0.013, x=0.04, y=-0.035, rgba=DARK),
@@ -193,7 +194,7 @@ def _primitive_objects() -> dict[str, TwinObject]:
             _box("buttons", 0.018, 0.028, 0.004, x=0.03, z=0.034, rgba=DARK),
         ), 0.1, "grasp the mouse by the body", KnownGrasp(-0.01, 0.0, 0.01, PI2, 0.1)),
         TwinObject("phone", (_box("body", 0.0735, 0.036, 0.0045, rgba=DARK),), 0.18,
-                   "grasp the phone by the body", KnownGrasp(0.0, 0.0, 0.003, PI2, 0.1)),
+                   "grasp the phone by the body", KnownGrasp(0.0, 0.0, 0.003, PI2, 0.1), yaw_symmetry=2),
         TwinObject("stapler", (
             _box("base", 0.08, 0.019, 0.008, rgba=DARK),
             _box("arm", 0.075, 0.017, 0.01, x=0.003, z=0.026, rgba=RED),

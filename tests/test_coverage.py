@@ -87,3 +87,41 @@ def test_batched_best_coverage_matches_direct_coverage():
         wk = w * masks[k]
         direct = max(coverage(g[j], g, wk / wk.sum(), CFG)[0] for j in range(300))
         assert math.isclose(batched[k], direct, rel_tol=1e-5)
+
+
+def test_a_grasp_covers_only_the_hypotheses_it_can_descend_in():
+    """Half the belief puts an obstacle where the aligned grasp's finger would land; the clear
+    coverage of the aligned grasp is only the other half, and a grasp shifted off the obstacle
+    (still within tolerance of every hypothesis) wins."""
+    rng = np.random.default_rng(3)
+    truth = np.array([0.5, 0.0, 0.0])
+    poses = truth + rng.normal(0, 1, (256, 3)) * [0.0005, 0.0005, math.radians(0.2)]
+    w = np.full(256, 1 / 256)
+    blocked = np.arange(256) % 2 == 0
+    t = G_OBJ.in_world(truth, 0.0)
+
+    def clear(a, p):
+        # Under the "blocked" hypotheses a finger can only land more than 4 mm in +x of the task grasp.
+        ok = a[:, 0] > t.x + 0.004
+        idx = np.array([int(np.argmin(np.abs(poses - q).sum(1))) for q in p])
+        return ok[:, None] | ~blocked[idx][None]
+
+    plain = best_grasp(poses, w, G_OBJ, 0.0, CFG)
+    safe = best_grasp(poses, w, G_OBJ, 0.0, CFG, clear=clear)
+    assert plain.coverage > 0.99 and abs(plain.grasp.x - t.x) < 0.004
+    assert safe.coverage > 0.99 and safe.grasp.x > t.x + 0.004
+    assert abs(safe.grasp.x - t.x) <= CFG.pos_tol
+
+
+def test_the_policy_sees_a_finger_landing_on_the_head():
+    from conftest import memory_for
+    from dagrd.policies import make_policy
+
+    mem = memory_for("hammer-t")
+    pol = make_policy("da-grd-pi")
+    pol.memory = mem
+    g = mem.stale_grasp
+    on_handle = np.array([[g.x, g.y, g.z, g.yaw, g.width]])
+    on_head = on_handle + [0.165, 0.0, 0.0, 0.0, 0.0]  # the head's centre is 0.175 m along +x
+    pose = mem.nominal_pose[None]
+    assert pol._clear(on_handle, pose)[0, 0] and not pol._clear(on_head, pose)[0, 0]

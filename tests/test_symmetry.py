@@ -43,9 +43,13 @@ def test_rings_and_discs_are_symmetric_about_their_centre(kind, cx, cy, size, se
 
 
 @settings(max_examples=25, deadline=None)
-@given(st.sampled_from(["square", "bar"]), st.floats(0.02, 0.08), st.integers(0, 2 ** 31))
-def test_squares_and_bars_are_not(kind, size, seed):
-    assert detect_symmetry(_cloud(kind, (0.0, 0.0), size, np.random.default_rng(seed))) is None
+@given(st.floats(-0.01, 0.01), st.floats(-0.01, 0.01), st.floats(0.02, 0.06), st.integers(0, 2 ** 31))
+def test_a_square_is_symmetric_under_a_quarter_turn_and_a_bar_is_not(cx, cy, size, seed):
+    rng = np.random.default_rng(seed)
+    square = detect_symmetry(_cloud("square", (cx, cy), size, rng))
+    assert square is not None and abs(square.period - math.pi / 2) < 1e-12
+    assert math.hypot(square.centre[0] - cx, square.centre[1] - cy) < 0.002
+    assert detect_symmetry(_cloud("bar", (cx, cy), size, rng)) is None
 
 
 def test_the_synthetic_torus_alone_is_symmetric():
@@ -74,6 +78,23 @@ def test_a_turn_about_the_axis_keeps_the_axis_and_faces_the_grasp_to_the_referen
     assert abs(g[0] * to_ref[1] - g[1] * to_ref[0]) < 1e-9 and g @ to_ref > 0  # on the ray
 
 
+@settings(max_examples=50, deadline=None)
+@given(st.floats(-0.05, 0.05), st.floats(-0.05, 0.05), st.floats(-3.1, 3.1), st.integers(-3, 3))
+def test_quarter_turned_twins_get_one_representative(x, y, yaw, k):
+    axis = SymmetryAxis((0.002, -0.001), 0.03, math.pi / 2)
+    a = axis.centre
+    pose = np.array([0.5 + x, y, yaw])
+    c, s = math.cos(yaw), math.sin(yaw)
+    pivot = pose[:2] + [c * a[0] - s * a[1], s * a[0] + c * a[1]]  # the axis in the world
+    t = k * math.pi / 2
+    ct, st_ = math.cos(t), math.sin(t)
+    rel = pose[:2] - pivot
+    twin = np.array([pivot[0] + ct * rel[0] - st_ * rel[1], pivot[1] + st_ * rel[0] + ct * rel[1], yaw + t])
+    reps = turn_to_reference(np.stack([pose, twin]), axis, (0.0, 0.0), (0.5, 0.0))
+    assert np.allclose(reps[0], reps[1], atol=1e-9)
+    assert abs(reps[0][2]) <= math.pi / 4 + 1e-9
+
+
 def test_hypotheses_differing_by_a_turn_agree_on_a_grasp_once_turned():
     mem = memory_for("torus")
     rng = np.random.default_rng(0)
@@ -98,6 +119,21 @@ def test_torus_task_error_forgives_the_turn_only(turn, radial, dyaw):
     c, s = math.cos(turn), math.sin(turn)
     r = 0.048 + radial
     g = Grasp(axis[0] + c * r, axis[1] + s * r, 0.01, turn + dyaw, 0.07)
-    pos, yaw = grasp_error_modulo_turn(g, tg, axis)
+    pos, yaw = grasp_error_modulo_turn(g, tg, axis, 0)
     assert abs(pos - abs(radial)) < 1e-9
     assert abs(yaw - abs(math.remainder(dyaw, math.pi))) < 1e-9
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.integers(0, 3), st.floats(-0.004, 0.004), st.floats(-0.3, 0.3))
+def test_cube_task_error_forgives_quarter_turns_only(k, dx, dyaw):
+    axis = (0.5, 0.0)
+    tg = Grasp(0.505, 0.002, 0.012, 0.0, 0.085)
+    t = k * math.pi / 2
+    c, s = math.cos(t), math.sin(t)
+    x, y = tg.x - axis[0], tg.y - axis[1]
+    g = Grasp(axis[0] + c * x - s * y + dx, axis[1] + s * x + c * y, 0.012, t + dyaw, 0.085)
+    pos, yaw = grasp_error_modulo_turn(g, tg, axis, 4)
+    assert abs(pos - abs(dx)) < 1e-9 and abs(yaw - abs(math.remainder(dyaw, math.pi))) < 1e-9
+    # An eighth of a turn is no symmetry of a cube.
+    assert grasp_error_modulo_turn(Grasp(tg.x, tg.y, tg.z, math.pi / 4, tg.width), tg, axis, 4)[1] > 0.7

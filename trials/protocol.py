@@ -21,6 +21,7 @@ from dagrd.grounding import ImageBoxPart, PartNameGrounder, match_part
 from dagrd.policies import POLICIES, make_policy
 from dagrd.recovery import run_recovery
 from dagrd.se2 import wrap_half_turn
+from dagrd.types import Grasp
 from drivers.interfaces import DeviceError
 from sim_twin.objects import OBJECT_NAMES, get_object, object_from_mesh
 from sim_twin.viewer import NO_DISPLAY, attach_viewer, display_available
@@ -111,16 +112,30 @@ def grasp_error(g, tg) -> tuple[float, float]:
     return math.hypot(g.x - tg.x, g.y - tg.y), abs(float(wrap_half_turn(g.yaw - tg.yaw)))
 
 
-def grasp_error_modulo_turn(g, tg, axis_xy) -> tuple[float, float]:
-    """The error of g from the nearest turn of tg about a vertical symmetry axis: the radial
-    distance from tg's circle about the axis, and the yaw error after the turn that brings tg
-    nearest g (what symmetric-object pose metrics do)."""
+def grasp_error_modulo_turn(g, tg, axis_xy, fold: int) -> tuple[float, float]:
+    """The error of g from the nearest equivalent of tg under the object's symmetry about a
+    vertical axis (``fold``: n-fold, 0 for every turn), as symmetric-object pose metrics do.
+    Every turn: the radial distance from tg's circle about the axis, and the yaw error after
+    the turn that brings tg nearest g. n-fold: the turned copy of tg nearest g (position and
+    yaw, each in units of its tolerance)."""
     ax, ay = axis_xy
-    r_tg, r_g = math.hypot(tg.x - ax, tg.y - ay), math.hypot(g.x - ax, g.y - ay)
-    if r_tg < 1e-9 or r_g < 1e-9:  # one of them on the axis: some turn matches the yaw
-        return abs(r_g - r_tg), 0.0
-    turn = math.atan2(g.y - ay, g.x - ax) - math.atan2(tg.y - ay, tg.x - ax)
-    return abs(r_g - r_tg), abs(float(wrap_half_turn(g.yaw - tg.yaw - turn)))
+    if fold == 0:
+        r_tg, r_g = math.hypot(tg.x - ax, tg.y - ay), math.hypot(g.x - ax, g.y - ay)
+        if r_tg < 1e-9 or r_g < 1e-9:  # one of them on the axis: some turn matches the yaw
+            return abs(r_g - r_tg), 0.0
+        turn = math.atan2(g.y - ay, g.x - ax) - math.atan2(tg.y - ay, tg.x - ax)
+        return abs(r_g - r_tg), abs(float(wrap_half_turn(g.yaw - tg.yaw - turn)))
+    best = None
+    for k in range(fold):
+        a = 2 * math.pi * k / fold
+        c, s = math.cos(a), math.sin(a)
+        x, y = tg.x - ax, tg.y - ay
+        turned = Grasp(ax + c * x - s * y, ay + s * x + c * y, tg.z, tg.yaw + a, tg.width)
+        err = grasp_error(g, turned)
+        if best is None or (err[0] / TASK_POS_TOL) ** 2 + (err[1] / TASK_YAW_TOL) ** 2 < \
+                (best[0] / TASK_POS_TOL) ** 2 + (best[1] / TASK_YAW_TOL) ** 2:
+            best = err
+    return best
 
 
 def capture_memory(spec: TrialSpec, episode: int, cameras, grounder, instruction: str, limits: MotionLimits,
@@ -184,8 +199,8 @@ def run_episode(spec: TrialSpec, episode: int, memory_dir: Path | None = None, v
         strict = lift and pos_err <= TASK_POS_TOL and yaw_err <= TASK_YAW_TOL
         errors = {"grasp_error": {"pos_m": pos_err, "yaw_rad": yaw_err}, "task_success_strict": strict}
         task = strict
-        if obj.symmetric_about_z:  # every turn of the object about its axis is the same object
-            pos_s, yaw_s = grasp_error_modulo_turn(g, tg, ex.pose_before_grasp[:2])
+        if obj.yaw_symmetry != 1:  # turns that leave the object unchanged give the same task grasp
+            pos_s, yaw_s = grasp_error_modulo_turn(g, tg, ex.pose_before_grasp[:2], obj.yaw_symmetry)
             errors["grasp_error_modulo_turn"] = {"pos_m": pos_s, "yaw_rad": yaw_s}
             task = lift and pos_s <= TASK_POS_TOL and yaw_s <= TASK_YAW_TOL
         d_res = result.to_dict()
