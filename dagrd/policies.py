@@ -105,10 +105,13 @@ class _SE2Policy(Policy):
                           self.memory.table_z, self.cfg.coverage, clear=self._clear)
 
     def _clear(self, grasps: np.ndarray, poses: np.ndarray) -> np.ndarray:
-        """``(A, N)``: the remembered shape at each pose leaves room for each grasp's descent."""
+        """``(A, N)``: the remembered shape at each pose leaves room for each grasp's descent,
+        its fingertips sampled densely (a finger clipping a wing's edge by a few millimetres
+        stops the descent as surely as one landing on it; 2 mm larger fingertips were tried:
+        one point more lift, 0.4 more probes over 100 episodes)."""
         z0 = self.memory.approach_z
         probes = [VerticalProbe(Grasp(*map(float, a)), z0) for a in grasps]
-        hit, _, _ = self.memory.model.descents(poses, probes)
+        hit, _, _ = self.memory.model.descents(poses, probes, dense=True)
         return ~hit.T
 
 
