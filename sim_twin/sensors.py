@@ -51,12 +51,13 @@ class _Stream:
 
     def _wait_sample(self, timeout_s: float) -> bool:
         """Advance to the next sample time, unless that lies beyond the timeout."""
-        if self._next < self.sim.t:  # we were not read for a while: the next sample is now
-            self._next = self.sim.t + self.period * 1e-6
-        if self._next - self.sim.t > timeout_s + 1e-12:
+        now = self.sim.data.time
+        if self._next < now:  # we were not read for a while: the next sample is now
+            self._next = now + self.period * 1e-6
+        if self._next - now > timeout_s + 1e-12:
             self.sim.advance(timeout_s)
             return False
-        self.sim.advance(max(self._next - self.sim.t, 0.0))
+        self.sim.advance(max(self._next - now, 0.0))
         self._next += self.period
         return True
 
@@ -117,7 +118,9 @@ class TwinFSR(_Stream):
         """The counts the pads give in the current state (noise included), without advancing time."""
         r = self.response
         noise = self._noise()
-        forces = ((0.0, None), (0.0, None)) if self.sim.in_free_space else self.pad_contacts()
+        if self.sim.in_free_space:  # nothing touches a pad: rest counts and noise
+            return tuple(min(max(int(round(r.rest_counts + n)), 0), 1023) for n in noise)
+        forces = self.pad_contacts()
         out = []
         for (f, _), n in zip(forces, noise):  # two channels: plain floats beat numpy here
             c = r.rest_counts + (1023 - r.rest_counts) * (1 - math.exp(-f / r.f_scale_n)) + n
@@ -128,7 +131,8 @@ class TwinFSR(_Stream):
         if not self._wait_sample(timeout_s):
             return None
         self._seq += 1
-        return FSRSample(self._seq, self.sim.t, self.sim.t, self.counts_now())
+        t = float(self.sim.data.time)
+        return FSRSample(self._seq, t, t, self.counts_now())
 
     def exact_contact_point(self, channel: int) -> np.ndarray | None:
         """The force-weighted MuJoCo contact point on pad ``channel`` (world), if touched."""

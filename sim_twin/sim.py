@@ -97,7 +97,7 @@ class TwinSim:
         self._gripper_body = m.body("gripper").id
         self._free = False
         self._prev_pose = self._prev_other_ctrl = None
-        self._next_try = -math.inf
+        self._next_try = self._next_due = -math.inf
         self._sensors_stale = False
 
     def reset(self) -> None:
@@ -106,6 +106,7 @@ class TwinSim:
         self._free, self._prev_pose, self._sensors_stale, self._next_try = False, None, False, -math.inf
         for p in self._periodic:
             p.next_t = self.t
+        self._next_due = -math.inf
 
     @property
     def t(self) -> float:
@@ -114,15 +115,24 @@ class TwinSim:
     def every(self, period: float, fn: Callable[[], None]) -> None:
         """Call ``fn`` every ``period`` seconds of simulated time."""
         self._periodic.append(_Periodic(period, fn, self.t))
+        self._next_due = -math.inf
 
     def step(self) -> None:
-        t = self.data.time + 1e-12
-        for p in self._periodic:
-            if t >= p.next_t:
-                p.fn()
-                p.next_t += p.period
-        if self._free and self._free_step():
-            return
+        d = self.data
+        if d.time + 1e-12 >= self._next_due:  # one comparison on most steps (500 Hz reads)
+            t = d.time + 1e-12
+            for p in self._periodic:
+                if t >= p.next_t:
+                    p.fn()
+                    p.next_t += p.period
+            self._next_due = min((p.next_t for p in self._periodic), default=math.inf)
+        if self._free:
+            if d.time < self._next_update:
+                d.time += self._dt
+                self.kinematic_steps += 1
+                return
+            if self._free_step():
+                return
         mujoco.mj_step(self.model, self.data)
         self._sensors_stale = False
         self.physics_steps += 1
