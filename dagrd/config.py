@@ -91,9 +91,9 @@ class PlannerConfig:
     probe_budget: int = 12  # after this many probes the best grasp is executed anyway
     # Stall rule (not in the paper; 0 turns it off): commit the best grasp when its coverage is at
     # least stall_coverage but has not risen by stall_gain over the last stall_probes probes.
-    stall_probes: int = 4
+    stall_probes: int = 3
     stall_gain: float = 0.05
-    stall_coverage: float = 0.4
+    stall_coverage: float = 0.3
     lgws_scans: int = 15
     ps_std_xy: float = 0.004  # PS stops when the belief's std is below these
     ps_std_yaw: float = math.radians(5.0)

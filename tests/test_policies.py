@@ -105,13 +105,13 @@ def test_the_stall_rule_commits_only_when_coverage_stopped_rising_at_a_useful_le
     from dagrd.policies import DAGRD
 
     p = DAGRD(PlannerConfig())
-    p.coverages = [0.1, 0.45, 0.46, 0.47, 0.45, 0.46]  # flat for 4 probes at ~0.46
+    p.coverages = [0.1, 0.45, 0.46, 0.47, 0.45, 0.46]  # flat for 3 probes at ~0.46
     assert p.stalled()
-    p.coverages = [0.1, 0.2, 0.25, 0.3, 0.3, 0.3]  # flat but too low to commit on: keep probing
+    p.coverages = [0.1, 0.2, 0.22, 0.25, 0.25, 0.25]  # flat but too low to commit on: keep probing
     assert not p.stalled()
     p.coverages = [0.1, 0.3, 0.4, 0.45, 0.5, 0.56]  # still rising
     assert not p.stalled()
-    p.coverages = [0.1, 0.45, 0.46, 0.47]  # too few probes to judge
+    p.coverages = [0.45, 0.46, 0.47]  # too few probes to judge
     assert not p.stalled()
     p = DAGRD(PlannerConfig(stall_probes=0))
     p.coverages = [0.1, 0.45, 0.46, 0.47, 0.45, 0.46]
