@@ -103,7 +103,11 @@ def horizontal_candidates(poses: np.ndarray, w: np.ndarray, memory: VisualMemory
 
 def vertical_candidates(poses: np.ndarray, w: np.ndarray, memory: VisualMemory, cfg: CandidateConfig,
                         cov: CoverageConfig) -> list[VerticalProbe]:
-    """Descents at distinct hypothesis-induced grasps, heaviest first, at most ``max_vertical``."""
+    """Descents at distinct hypothesis-induced grasps, heaviest first, at most ``max_vertical``,
+    less those the belief expects to hit with more than ``max_vertical_hit`` of its mass: such
+    a hit rejects only the little mass that predicted a miss, and is what happens (the
+    airplane's fingers land on a wing again and again), while the score, which values what a
+    miss would remove, would keep choosing them."""
     g = induced_grasps(poses, memory.task_grasp, memory.table_z)
     top = np.argsort(-w, kind="stable")[: cov.max_grasp_set]
     if cfg.workspace is not None:
@@ -119,8 +123,13 @@ def vertical_candidates(poses: np.ndarray, w: np.ndarray, memory: VisualMemory, 
         if free[k]:
             chosen.append(int(top[k]))
             free &= ~near[k]
-    return [VerticalProbe(Grasp(*map(float, g[i])), float(g[i, 2] + memory.finger.approach_height),
-                          f"descent at hypothesis {i}") for i in chosen]
+    probes = [VerticalProbe(Grasp(*map(float, g[i])), float(g[i, 2] + memory.finger.approach_height),
+                            f"descent at hypothesis {i}") for i in chosen]
+    if not probes:
+        return probes
+    hit, _, _ = memory.model.descents(poses, probes)
+    p_hit = (w @ hit) / w.sum()
+    return [q for q, p in zip(probes, p_hit) if p <= cfg.max_vertical_hit]
 
 
 def motion_time(probe: Probe, from_xy: np.ndarray, cfg: CandidateConfig) -> float:

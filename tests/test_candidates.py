@@ -105,3 +105,23 @@ def test_motion_time_grows_with_distance():
     far = motion_time(p, np.asarray(p.start) + [0.5, 0], CFG.candidates)
     assert near == p.length / CFG.candidates.sweep_speed + CFG.candidates.overhead_s
     assert far > near
+
+
+def test_descents_the_belief_is_sure_will_hit_are_not_offered():
+    """95 % of the belief at A, 5 % at B (A moved 30 mm across the handle): a descent at B's
+    grasp lands on A's handle under 95 % of the belief and is dropped; A's is kept."""
+    from dataclasses import replace
+
+    mem = memory_for("hammer-t")
+    rng = np.random.default_rng(4)
+    a = mem.nominal_pose
+    b = a + [0.0, 0.03, 0.0]
+    poses = np.vstack([a + rng.normal(0, 0.0005, (243, 3)), b + rng.normal(0, 0.0005, (13, 3))])
+    w = np.full(len(poses), 1.0 / len(poses))
+    cfg, cov = CandidateConfig(), CoverageConfig()
+    every = vertical_candidates(poses, w, mem, replace(cfg, max_vertical_hit=1.0), cov)
+    kept = vertical_candidates(poses, w, mem, cfg, cov)
+    hit, _, _ = mem.model.descents(poses, every)
+    p_hit = w @ hit
+    assert (p_hit > 0.9).any() and (p_hit < 0.1).any()
+    assert [q.label for q in kept] == [q.label for q, p in zip(every, p_hit) if p <= cfg.max_vertical_hit]
