@@ -73,7 +73,7 @@ class CandidateConfig:
     quantiles: tuple[float, ...] = (0.35, 0.50, 0.65)
     max_horizontal: int = 30
     max_vertical: int = 30
-    max_vertical_hit: float = 0.9  # descents the belief expects to hit more surely are not offered
+    max_vertical_hit: float = 0.7  # descents the belief expects to hit more surely are not offered
     clearance: float = 0.025  # sweep starts/ends this far outside the belief's object extent
     min_length: float = 0.04
     # Reachable xy box (xmin, xmax, ymin, ymax) in the world; None = unbounded.
