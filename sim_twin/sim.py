@@ -222,20 +222,19 @@ class TwinSim:
         return True
 
     def _free_step(self) -> bool:
-        """One kinematic step; False (and out of free space, state brought up to date) where
-        the next step must be simulated. Nothing changes a target between controller ticks,
-        so targets and clearance are checked at the updates, once per controller period."""
+        """The kinematic step that updates the arm (once per controller period: nothing changes
+        a target between controller ticks); False, out of free space with the state brought up
+        to date, where this step must be simulated instead."""
         d = self.data
-        if d.time >= self._next_update:
-            if (d.qpos[6:].tolist(), d.ctrl[6:].tolist()) != self._frozen:  # something else moved
-                self._leave()
-                return False
-            self._follow()
-            self._u = d.ctrl[:6].copy()
-            prev, self._pose = self._pose, self._gripper_pose()
-            if not self._still_clear(prev, self._pose):
-                self._leave()
-                return False
+        if (d.qpos[6:].tolist(), d.ctrl[6:].tolist()) != self._frozen:  # something else moved
+            self._leave()
+            return False
+        self._follow()
+        self._u = d.ctrl[:6].copy()
+        prev, self._pose = self._pose, self._gripper_pose()
+        if not self._still_clear(prev, self._pose):
+            self._leave()
+            return False
         d.time += self._dt
         self.kinematic_steps += 1
         return True
