@@ -54,9 +54,6 @@ class SymmetryAxis:
     radius: float  # of the footprint's outline (m)
     period: float = 0.0
 
-    def to_dict(self) -> dict:
-        return {"centre": [round(c, 5) for c in self.centre], "radius": round(self.radius, 5),
-                "period_rad": round(self.period, 5)}
 
 
 def _circle_fit(xy: np.ndarray) -> tuple[np.ndarray, float]:
@@ -92,11 +89,14 @@ def detect_symmetry(points: np.ndarray) -> SymmetryAxis | None:
         return SymmetryAxis((float(centre[0]), float(centre[1])), radius)
     profile = _outline_profile(xy, centre)
     tree = cKDTree(xy)
+    # Within FOLD_TOL or twice the cloud's own spacing, whichever is larger (a sparse cloud has
+    # gaps that big).
+    tol = max(FOLD_TOL, 2 * float(np.median(tree.query(xy, k=2)[0][:, 1])))
     for n in FOLDS:
         shifted = np.roll(profile, OUTLINE_DIRECTIONS // n)
         if np.abs(profile - shifted).mean() > FOLD_OUTLINE_TOL * radius:
             continue
-        if _turned_match(xy, tree, centre, 2 * math.pi / n) >= FOLD_MATCH:
+        if _turned_match(xy, tree, centre, 2 * math.pi / n, tol) >= FOLD_MATCH:
             return SymmetryAxis((float(centre[0]), float(centre[1])), radius, 2 * math.pi / n)
     return None
 
@@ -121,11 +121,8 @@ def _rings_whole(xy: np.ndarray, centre: np.ndarray, radius: float) -> bool:
     return np.count_nonzero((frac > EMPTY) & (frac < FULL)) <= MAX_PARTIAL_RINGS
 
 
-def _turned_match(xy: np.ndarray, tree: cKDTree, centre: np.ndarray, angle: float) -> float:
-    """Share of the points that, turned, land near a seen point: within FOLD_TOL or twice the
-    cloud's own spacing, whichever is larger (a sparse cloud has gaps that big)."""
-    spacing = float(np.median(tree.query(xy, k=2)[0][:, 1]))
-    tol = max(FOLD_TOL, 2 * spacing)
+def _turned_match(xy: np.ndarray, tree: cKDTree, centre: np.ndarray, angle: float, tol: float) -> float:
+    """Share of the points that, turned, land within ``tol`` of a seen point."""
     c, s = math.cos(angle), math.sin(angle)
     rel = xy - centre
     turned = np.column_stack((c * rel[:, 0] - s * rel[:, 1], s * rel[:, 0] + c * rel[:, 1])) + centre

@@ -98,6 +98,7 @@ class TwinSim:
         self._free = False
         self._prev_pose = self._prev_other_ctrl = None
         self._next_try = self._next_due = -math.inf
+        self._update_dt = 0.008 - 1e-9
         self._sensors_stale = False
 
     def reset(self) -> None:
@@ -116,6 +117,8 @@ class TwinSim:
         """Call ``fn`` every ``period`` seconds of simulated time."""
         self._periodic.append(_Periodic(period, fn, self.t))
         self._next_due = -math.inf
+        # Kinematic updates come with the fastest controller, and at least every 8 ms.
+        self._update_dt = min(self._update_dt, period - 1e-9)
 
     def step(self) -> None:
         d = self.data
@@ -200,7 +203,6 @@ class TwinSim:
         d = self.data
         if d.time < self._next_try:
             return False
-        self._update_dt = min([p.period for p in self._periodic] + [0.008]) - 1e-9
         self._next_try = d.time + self._update_dt
         other_ctrl = d.ctrl[6:].tolist()
         steady, self._prev_other_ctrl = other_ctrl == self._prev_other_ctrl, other_ctrl
