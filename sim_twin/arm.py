@@ -17,11 +17,22 @@ from drivers.interfaces import Arm, DeviceError, ProtectiveStop, SafetyState
 from .sim import TwinSim
 
 CONTROL_DT = 0.008  # CB3 RTDE rate
+COAST_PATH_STEP = 0.002  # m of gripper motion between the poses a coasted path is checked at
+COAST_IK_STEP = 0.03  # m of it between the IK's waypoints along a coasted path
+COAST_RETRY_S = 0.1  # a move that could not coast tries again after this long
 
 
 def _quat(r: Rotation) -> np.ndarray:
     x, y, z, w = r.as_quat()
     return np.array([w, x, y, z])
+
+
+def _quat_matrices(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices of unit (w, x, y, z) quaternions, shape (n, 3, 3)."""
+    w, x, y, z = q.T
+    return np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+                     2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+                     2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=1).reshape(-1, 3, 3)
 
 
 def _slerp(q0: np.ndarray, q1: np.ndarray, u: float) -> np.ndarray:
@@ -76,6 +87,29 @@ class _Segment:
         s, v = self._s_nominal(t - self.t0)
         return s, v, s >= self.length - 1e-12 and v <= 1e-9
 
+    def duration(self) -> float:
+        """Seconds from t0 to the end of the nominal profile."""
+        v, a, L = self.speed, self.accel, self.length
+        ta = v / a
+        if L < v * ta:
+            return 2 * math.sqrt(L / a)
+        return 2 * ta + (L - v * ta) / v
+
+    def poses(self, s0: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """``n`` poses (positions, (w, x, y, z) quaternions) evenly along the path from distance
+        s0 to its end."""
+        u = np.linspace(s0 / self.length if self.length > 0 else 1.0, 1.0, n)
+        pos = self.p0 + u[:, None] * (self.p1 - self.p0)
+        if self.q0 is self.q1:
+            return pos, np.repeat(self.q0[None], n, axis=0)
+        q0, q1 = self.q0, self.q1 if self.q0 @ self.q1 >= 0 else -self.q1
+        th = math.acos(min(float(q0 @ q1), 1.0))
+        if th < 1e-3:
+            q = q0 + u[:, None] * (q1 - q0)
+        else:
+            q = (np.sin((1 - u) * th)[:, None] * q0 + np.sin(u * th)[:, None] * q1) / math.sin(th)
+        return pos, q / np.linalg.norm(q, axis=1, keepdims=True)
+
     def pose(self, s: float) -> tuple[np.ndarray, np.ndarray]:
         u = 0.0 if self.length <= 0 else min(max(s / self.length, 0.0), 1.0)
         if self.q0 is self.q1:  # no rotation
@@ -109,7 +143,8 @@ class TwinArm(Arm):
         self._cur_q, self._rot_err, self._werr = np.zeros(4), np.zeros(3), np.zeros(3)
         self._err, self._a, self._x = np.zeros(6), np.zeros((6, 6)), np.zeros(6)
         self._jac_age = 1 << 30  # nothing factored yet
-        sim.every(CONTROL_DT, self._tick)
+        self._coast_try_t = math.inf
+        sim.every(CONTROL_DT, self._tick, idle_in_coast=True)
 
     # ----- Device -------------------------------------------------------------------------
     def connect(self) -> None:
@@ -154,10 +189,49 @@ class TwinArm(Arm):
         self._seg = _Segment(p0, pose[:3].copy(), q0, q1, length, speed, accel, self.sim.t)
         self._settle = None
         if wait:
+            self._coast_try_t = self.sim.t
             while self.is_moving():
+                if self._coast():
+                    continue
                 self.sim.advance(CONTROL_DT)
                 self._check_safety()
             self._check_fault()
+
+    def _coast(self) -> bool:
+        """Finish a waited-for move at once where the twin is in free space and the rest of
+        its path is clear of everything (``TwinSim.path_clear``, from a little behind the
+        commanded point: the joints lag it): the IK follows the path in COAST_IK_STEP steps,
+        with the damped least squares that tracks it at 125 Hz (so the joints end on the same
+        branch), and the twin jumps to the move's end with the arm there at rest. A stepped
+        move ends the same but for the servo lag's last millimetre, which it works off over
+        the next tenth of a second. False, with nothing changed, where that cannot be done."""
+        seg, sim = self._seg, self.sim
+        if seg is None or seg.stop_from is not None or not sim.in_free_space or sim.t < self._coast_try_t:
+            return False
+        t_end = seg.t0 + seg.duration()
+        if t_end - sim.t < 2 * CONTROL_DT:
+            return False
+        s_now, _, _ = seg.at(sim.t)
+        s_back = max(s_now - 3 * sim.servo_lag_s * seg.speed, 0.0)
+        left = (seg.length - s_back) / max(seg.length, 1e-9)
+        span = left * (float(np.linalg.norm(seg.p1 - seg.p0)) + 2 * math.acos(min(abs(float(seg.q0 @ seg.q1)), 1.0)) * 0.3)
+        pos, quats = seg.poses(s_back, max(math.ceil(span / COAST_PATH_STEP), 1) + 1)
+        if not sim.path_clear(self._tcp, pos, _quat_matrices(quats)):
+            self._coast_try_t = sim.t + COAST_RETRY_S
+            return False
+        saved = self._q_cmd.copy()
+        for p, q in zip(*seg.poses(s_now, max(math.ceil(span / COAST_IK_STEP), 1) + 1)):
+            self._ik_step(p, q)
+        self._jac_age = 1 << 30
+        for _ in range(40):
+            if self._ik_step(seg.p1, seg.q1) < 1e-5:
+                break
+        else:  # let the stepped move find and report what stops it
+            self._q_cmd = saved
+            return False
+        self._seg, self._settle = None, (seg.p1, seg.q1, 40)
+        sim.coast(t_end, self._q_cmd)
+        return True
 
     def stop(self, decel: float = 2.0) -> None:
         seg = self._seg

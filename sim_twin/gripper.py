@@ -29,7 +29,7 @@ class TwinGripper(SimulatedDevice, Gripper):
         self._active = False
         self._target = 0.0  # per-finger closing travel
         self._speed = max_speed
-        sim.every(CONTROL_DT, self._tick)
+        sim.every(CONTROL_DT, self._tick, idle_in_coast=True)
 
     def activate(self) -> None:
         self._require_connected()

@@ -14,6 +14,11 @@ the wrist wrench is the static one for the pose (no inertial forces). Clearance 
 between oriented bounding boxes (separating face normals) after every update, with a margin
 plus twice the last update's motion, so the gripper reaches nothing in a kinematic step: every
 contact is simulated. ``SceneConfig.kinematic_free_space=False`` turns this off.
+
+A waited-for move whose whole remaining path is clear (``path_clear``: the same boxes, traced
+along the path) coasts: the arm's IK follows the path in a few steps and the twin jumps to the
+move's end (``coast``), running the time-driven callbacks on the way, but not the arm's and
+gripper's idle ticks.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from .scene import SceneConfig, scene_xml
 
 
 FREE_MARGIN = 0.002  # m of clearance beyond the bounding boxes, on top of the motion allowance
+COAST_MARGIN = 0.005  # m more for a coasted path: the lagging arm strays a little from its line
 REST_SPEED = 1e-3  # m/s or rad/s: all joints but the arm's slower than this are at rest
 
 
@@ -37,6 +43,7 @@ class _Periodic:
     period: float
     fn: Callable[[], None]
     next_t: float = 0.0
+    idle_in_coast: bool = False  # a controller with nothing to do in a coast (see every())
 
 
 class SimulatedDevice:
@@ -93,7 +100,8 @@ class TwinSim:
         # Position servo kp, kv plus joint damping: at steady speed the joint lags (kv + b) / kp.
         kp, kv = m.actuator_gainprm[0, 0], -m.actuator_biasprm[0, 2]
         self._servo_tau = float((kv + m.dof_damping[0]) / kp)
-        self.kinematic_steps = self.physics_steps = 0
+        self.kinematic_steps = self.physics_steps = self.coasts = 0
+        self.coast_moves = True  # a viewer turns this off: it would see the arm jump
         self._gripper_body = m.body("gripper").id
         self._free = False
         self._prev_pose = self._prev_other_ctrl = None
@@ -113,22 +121,28 @@ class TwinSim:
     def t(self) -> float:
         return float(self.data.time)
 
-    def every(self, period: float, fn: Callable[[], None]) -> None:
-        """Call ``fn`` every ``period`` seconds of simulated time."""
-        self._periodic.append(_Periodic(period, fn, self.t))
+    def every(self, period: float, fn: Callable[[], None], *, idle_in_coast: bool = False) -> None:
+        """Call ``fn`` every ``period`` seconds of simulated time. ``idle_in_coast``: a
+        controller whose ticks change nothing while the twin coasts (the arm, at rest at its
+        target; the gripper, whose fingers in free space are at rest and at theirs); its ticks
+        in a coast are skipped."""
+        self._periodic.append(_Periodic(period, fn, self.t, idle_in_coast))
         self._next_due = -math.inf
         # Kinematic updates come with the fastest controller, and at least every 8 ms.
         self._update_dt = min(self._update_dt, period - 1e-9)
 
+    def _run_due(self) -> None:
+        t = self.data.time + 1e-12
+        for p in self._periodic:
+            if t >= p.next_t:
+                p.fn()
+                p.next_t += p.period
+        self._next_due = min((p.next_t for p in self._periodic), default=math.inf)
+
     def step(self) -> None:
         d = self.data
         if d.time + 1e-12 >= self._next_due:  # one comparison on most steps (500 Hz reads)
-            t = d.time + 1e-12
-            for p in self._periodic:
-                if t >= p.next_t:
-                    p.fn()
-                    p.next_t += p.period
-            self._next_due = min((p.next_t for p in self._periodic), default=math.inf)
+            self._run_due()
         if self._free:
             if d.time < self._next_update:
                 d.time += self._dt
@@ -149,12 +163,13 @@ class TwinSim:
         rot = d.geom_xmat[geoms].reshape(-1, 3, 3)
         return d.geom_xpos[geoms] + (rot * box[:, None, :3]).sum(-1), rot, box[:, 3:].copy()
 
-    def _gripper_boxes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The gripper geoms' boxes now, from their fixed boxes in the gripper's frame (the
-        fingers do not move in free space)."""
-        d, b = self.data, self._gripper_body
-        rot = d.xmat[b].reshape(3, 3)
-        return d.xpos[b] + self._grip_c @ rot.T, rot @ self._grip_r, self._grip_h
+    def _gripper_boxes(self, pos=None, rot=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The gripper geoms' boxes with the gripper at ``pos``, ``rot`` (default: now), from
+        their fixed boxes in the gripper's frame (the fingers do not move in free space)."""
+        if pos is None:
+            d, b = self.data, self._gripper_body
+            pos, rot = d.xpos[b], d.xmat[b].reshape(3, 3)
+        return pos + self._grip_c @ rot.T, rot @ self._grip_r, self._grip_h
 
     def _fix_gripper_boxes(self) -> None:
         d, b = self.data, self._gripper_body
@@ -163,10 +178,11 @@ class TwinSim:
         self._grip_c, self._grip_r, self._grip_h = (c - org) @ rot, rot.T @ r, h
         self._grip_reach = float(np.linalg.norm(self._grip_c, axis=1).max() + np.linalg.norm(h, axis=1).max())
 
-    def _clearance(self) -> float:
-        """A lower bound on the distance between the gripper's boxes and the obstacles' (m):
-        the largest gap along one of each pair's face normals, least over the pairs."""
-        c0, r0, h0 = self._gripper_boxes()
+    def _clearance(self, pos=None, rot=None) -> float:
+        """A lower bound on the distance between the gripper's boxes (the gripper at ``pos``,
+        ``rot``; default: now) and the obstacles' (m): the largest gap along one of each pair's
+        face normals, least over the pairs."""
+        c0, r0, h0 = self._gripper_boxes(pos, rot)
         c1, r1, h1 = self._obstacles
         d = c1[None] - c0[:, None]  # (gripper, obstacle, 3)
         r01 = np.abs(np.matmul(r0.transpose(0, 2, 1)[:, None], r1[None]))  # |R0^T R1|
@@ -264,6 +280,75 @@ class TwinSim:
         only with the controller)."""
         if self._free:
             self._follow()
+
+    @property
+    def servo_lag_s(self) -> float:
+        """How far (s) the arm joints lag their servo targets at steady speed."""
+        return self._servo_tau
+
+    def path_clear(self, site: int, positions: np.ndarray, rotations: np.ndarray) -> bool:
+        """Whether the gripper, its fingers as they are, stays farther than FREE_MARGIN plus
+        COAST_MARGIN from everything while site ``site`` (on the gripper) passes through these
+        poses (world, in order, close together) and between them. Sphere tracing on the box
+        clearance: from a pose with clearance c no gripper point reaches anything before it
+        has moved c, so the next pose checked is the last within c of it. Only in free space
+        (the fingers' boxes are fixed there)."""
+        if not self._free or not self.coast_moves:
+            return False
+        d, b = self.data, self._gripper_body
+        rs = d.site_xmat[site].reshape(3, 3)
+        rel_r = rs.T @ d.xmat[b].reshape(3, 3)
+        rel_p = rs.T @ (d.xpos[b] - d.site_xpos[site])
+        reach = float(np.linalg.norm(self._grip_c @ rel_r.T + rel_p, axis=1).max() + np.linalg.norm(self._grip_h, axis=1).max())
+        rotations = np.asarray(rotations, float)
+        pos_g = np.asarray(positions, float) + rotations @ rel_p
+        rot_g = rotations @ rel_r
+        cos = (np.einsum("nij,nij->n", rotations[:-1], rotations[1:]) - 1) / 2
+        moved = np.linalg.norm(np.diff(positions, axis=0), axis=1) + np.arccos(np.clip(cos, -1, 1)) * reach
+        along = np.concatenate([[0.0], np.cumsum(moved)])
+        i, last = 0, len(along) - 1
+        while True:
+            c = self._clearance(pos_g[i], rot_g[i]) - FREE_MARGIN - COAST_MARGIN
+            if c <= 0:
+                return False
+            if along[last] - along[i] < c:
+                return True
+            j = int(np.searchsorted(along, along[i] + c, side="right")) - 1
+            if j == i:  # closer than one pose spacing: leave it to the steps
+                return False
+            i = j
+
+    def coast(self, t_end: float, q_arm) -> None:
+        """Jump through free space to ``t_end`` (rounded up to a step) with the arm joints
+        already at ``q_arm``, at rest: where a move whose path ``path_clear`` passed ends. The
+        controllers still run at their due times on the way; nothing else is computed."""
+        if not self._free:
+            raise RuntimeError("twin: coast() only in free space")
+        d, dt = self.data, self._dt
+        q = np.asarray(q_arm, float)
+        d.qpos[:6] = d.ctrl[:6] = q
+        d.qvel[:6] = 0.0
+        self._u = q.copy()
+        mujoco.mj_kinematics(self.model, d)
+        self._sensors_stale = True
+        t0 = d.time
+        n = max(math.ceil((t_end - t0) / dt - 1e-6), 0)
+        last = t0 + (n - 1) * dt + 1e-12
+        for p in self._periodic:
+            if p.idle_in_coast and p.next_t <= last:
+                p.next_t += (math.floor((last - p.next_t) / p.period) + 1) * p.period
+        self._next_due = min((p.next_t for p in self._periodic), default=math.inf)
+        while self._next_due <= last:  # what step() would have run, in order
+            k = max(math.ceil((self._next_due - 1e-12 - t0) / dt), 0)
+            if t0 + k * dt + 1e-12 < self._next_due:  # rounding
+                k += 1
+            d.time = t0 + k * dt
+            self._run_due()
+        d.time = t0 + n * dt
+        self.kinematic_steps += n
+        self.coasts += 1
+        self._u_t, self._next_update = d.time, d.time
+        self._pose, self._slack = self._gripper_pose(), -math.inf
 
     def _leave(self) -> None:
         self._follow()

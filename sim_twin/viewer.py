@@ -31,4 +31,5 @@ def attach_viewer(sim: TwinSim, fps: float = 30.0):
         print(f"--viewer: could not open MuJoCo's viewer ({e}); running without it", file=sys.stderr)
         return None
     sim.every(1.0 / fps, lambda: viewer.sync() if viewer.is_running() else None)
+    sim.coast_moves = False  # a coasted move would jump on screen
     return viewer
