@@ -53,11 +53,11 @@ def main(argv=None):
         probe = policy.decide().probe
         outcome = oracle.execute_probe(probe)
         b = policy.belief
-        state = (b.poses.copy(), b.weights.copy(), list(b.free), list(b.contacts), list(b.occupied))
+        state = (b.poses.copy(), b.weights.copy(), b.loglik.copy(), list(b.free), list(b.contacts), list(b.occupied))
 
         def restore(b=b, state=state):
-            b.poses, b.weights = state[0].copy(), state[1].copy()
-            b.free, b.contacts, b.occupied = list(state[2]), list(state[3]), list(state[4])
+            b.poses, b.weights, b.loglik = state[0].copy(), state[1].copy(), state[2].copy()
+            b.free, b.contacts, b.occupied = list(state[3]), list(state[4]), list(state[5])
 
         def update(b=b, restore=restore, probe=probe, outcome=outcome):
             restore()

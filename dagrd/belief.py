@@ -64,6 +64,7 @@ class Belief:
         self.unexplained = 0  # contacts no hypothesis in the support could explain
         self.poses = np.empty((0, 3))
         self.weights = np.empty(0)
+        self.loglik = np.empty(0)  # each particle's contact log-likelihood (its unnormalised weight)
 
     # ----- consistency with the stored evidence -------------------------------------------
     def in_support(self, poses: np.ndarray) -> np.ndarray:
@@ -79,15 +80,23 @@ class Belief:
             return None
         return (obs.z_low - self.cfg.tol_z, obs.z_high + self.cfg.tol_z)
 
-    def check(self, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Which poses agree with all evidence, and their contact log-likelihood."""
+    def evidence_mark(self) -> tuple[int, int, int]:
+        """How much evidence there is now (free probes, contacts, occupied sets), for ``check(since=)``."""
+        return len(self.free), len(self.contacts), len(self.occupied)
+
+    def check(self, poses: np.ndarray, since: tuple[int, int, int] = (0, 0, 0)) -> tuple[np.ndarray, np.ndarray]:
+        """Which poses agree with all evidence, and their contact log-likelihood. ``since``:
+        an ``evidence_mark()`` the poses are known to agree with; only the evidence added after
+        it is checked, and the log-likelihood returned is that evidence's (the particles carry
+        theirs, so an update checks them against the new probe alone)."""
+        nf, nc, no = since
         ok = self.in_support(poses)
         loglik = np.zeros(len(poses))
-        if self.free and ok.any():
+        if len(self.free) > nf and ok.any():
             idx = np.flatnonzero(ok)
-            hit, _ = self.model.hits(poses[idx], self.free, shrink=self.cfg.free_shrink)
+            hit, _ = self.model.hits(poses[idx], self.free[nf:], shrink=self.cfg.free_shrink)
             ok[idx[hit.any(axis=1)]] = False
-        for c in self.contacts:
+        for c in self.contacts[nc:]:
             idx = np.flatnonzero(ok)
             if idx.size == 0:
                 break
@@ -99,7 +108,7 @@ class Belief:
                 # on the pad), Gaussian beyond it.
                 excess = np.maximum(r - c.observation.radius_xy, 0.0)
                 loglik[idx] += np.where(np.isfinite(r), -0.5 * (excess / self.cfg.contact_sigma) ** 2, 0.0)
-        for probes in self.occupied:
+        for probes in self.occupied[no:]:
             idx = np.flatnonzero(ok)
             if idx.size == 0:
                 break
@@ -195,7 +204,7 @@ class Belief:
             pool, loglik = pool[keep], loglik[keep]
         pool = pool.copy()
         pool[:, 2] = wrap_angle(pool[:, 2])
-        self.poses = pool
+        self.poses, self.loglik = pool, loglik
         self.weights = np.exp(loglik - loglik.max()) if len(pool) else np.empty(0)
         if len(pool):
             self.weights /= self.weights.sum()
@@ -215,16 +224,22 @@ class Belief:
             for c in self.contacts[-2:]:
                 props.append(self._successors(c, m // 2))
             cand = np.concatenate(props)
-            ok, _ = self.check(cand)
-            cand = cand[ok][:short]
-            pool = np.concatenate((self.poses, cand))
-            _, loglik = self.check(pool)
-            self._set(pool, loglik)
+            ok, loglik = self.check(cand)
+            keep = np.flatnonzero(ok)[:short]
+            self._set(np.concatenate((self.poses, cand[keep])), np.concatenate((self.loglik, loglik[keep])))
 
-    def _rebuild(self, pool: np.ndarray):
-        ok, loglik = self.check(pool)
-        self._set(pool[ok], loglik[ok])
+    def _rebuild(self, pool: np.ndarray, since: tuple[int, int, int] = (0, 0, 0), loglik=0.0):
+        """The pool (known to agree with the evidence up to ``since``, with ``loglik`` from it)
+        filtered by the rest, then topped up."""
+        ok, more = self.check(pool, since)
+        self._set(pool[ok], (loglik + more)[ok])
         self._refill()
+
+    def _state(self):
+        return self.poses, self.weights, self.loglik
+
+    def _restore(self, state) -> None:
+        self.poses, self.weights, self.loglik = state
 
     # ----- updates --------------------------------------------------------------------------
     def initialise(self, *, free=(), contacts=(), occupied=()):
@@ -251,14 +266,14 @@ class Belief:
     def update(self, probe: Probe, outcome: ProbeOutcome):
         """Apply one probe's hit or miss. Evidence no hypothesis in the support can explain is
         set aside (counted in ``unexplained``) rather than emptying the belief."""
+        mark, previous = self.evidence_mark(), self._state()
         if not outcome.hit:
-            previous = (self.poses, self.weights)
             self.free.append(probe)
-            self._rebuild(self.poses)
+            self._rebuild(self.poses, mark, self.loglik)
             if self.empty:
                 self.free.pop()
                 self.unexplained += 1
-                self.poses, self.weights = previous
+                self._restore(previous)
             return
         free, contact, occupied = self._hit_evidence(probe, outcome)
         n_free, n_occ = len(self.free), len(self.occupied)
@@ -266,9 +281,13 @@ class Belief:
         self.occupied.extend(occupied)
         self.contacts.append(contact)
         n = self.cfg.n_particles
-        pool = np.concatenate((self.poses, self._motion_variants(self.poses, probe, outcome.contact),
-                               self._successors(contact, self.cfg.successors_per_particle * n)))
-        ok, loglik = self.check(pool)
+        new = np.concatenate((self._motion_variants(self.poses, probe, outcome.contact),
+                              self._successors(contact, self.cfg.successors_per_particle * n)))
+        ok_old, more = self.check(self.poses, mark)
+        ok_new, loglik_new = self.check(new)
+        pool = np.concatenate((self.poses, new))
+        ok = np.concatenate((ok_old, ok_new))
+        loglik = np.concatenate((self.loglik + more, loglik_new))
         if not ok.any():
             # Nothing near the current belief explains the contact: search the whole support.
             pool = np.concatenate((self._uniform(8 * n),
@@ -279,11 +298,10 @@ class Belief:
             self.contacts.pop()
             del self.occupied[n_occ:]
             self.unexplained += 1
-            previous = (self.poses, self.weights)
-            self._rebuild(self.poses)
+            self._rebuild(self.poses, mark, self.loglik)
             if self.empty:
                 del self.free[n_free:]
-                self.poses, self.weights = previous
+                self._restore(previous)
             return
         self._set(pool[ok], loglik[ok])
         self._refill()

@@ -127,7 +127,7 @@ def vertical_candidates(poses: np.ndarray, w: np.ndarray, memory: VisualMemory, 
                             f"descent at hypothesis {i}") for i in chosen]
     if not probes:
         return probes
-    hit, _, _ = memory.model.descents(poses, probes)
+    hit, _, _ = memory.model.descents(poses, probes, patches=False)
     p_hit = (w @ hit) / w.sum()
     return [q for q, p in zip(probes, p_hit) if p <= cfg.max_vertical_hit]
 

@@ -120,8 +120,9 @@ def best_grasp(poses: np.ndarray, w: np.ndarray, g_obj: Grasp, table_z: float,
         """Covered (and clear) mass of grasps ``a`` over hypotheses ``idx`` (default all)."""
         idx = np.arange(len(g)) if idx is None else idx
         s = compatible(a, g[idx], cfg)
-        if clear is not None and s.any():
-            s &= clear(a, poses[idx])
+        cols = np.flatnonzero(s.any(axis=0))  # a descent matters only where its grasp is aligned
+        if clear is not None and len(cols):
+            s[:, cols] &= clear(a, poses[idx[cols]])
         return s @ w[idx]
 
     cov = compatible(g[rep], g, cfg) @ w
@@ -149,23 +150,25 @@ def best_grasp(poses: np.ndarray, w: np.ndarray, g_obj: Grasp, table_z: float,
         tie = 1e-6 * (np.hypot(offsets[:, 0], offsets[:, 1]) / cfg.pos_tol + np.abs(offsets[:, 2]) / cfg.yaw_tol)
         return a, tie
 
+    def best_of(offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The best offset and its grasp: plain coverage ranks, the best few are re-ranked."""
+        a, tie = candidates(offsets)
+        sc = compatible(a, g[near], cfg) @ w[near] - tie
+        if clear is not None:
+            top = np.argsort(-sc, kind="stable")[:CLEAR_CHECKED]
+            offsets, a, tie = offsets[top], a[top], tie[top]
+            sc = safe(a, near) - tie
+        k = int(np.argmax(sc))
+        return offsets[k], a[k]
+
     xs, ys = _grid(cfg.search_xy, cfg.coarse_xy), _grid(cfg.search_yaw, cfg.coarse_yaw)
-    coarse = np.stack(np.meshgrid(xs, xs, ys, indexing="ij"), -1).reshape(-1, 3)
-    a, tie = candidates(coarse)
-    sc = compatible(a, g[near], cfg) @ w[near] - tie
-    if clear is not None:
-        top = np.argsort(-sc, kind="stable")[:CLEAR_CHECKED]
-        coarse, a, tie = coarse[top], a[top], tie[top]
-        sc = safe(a, near) - tie
-    best = coarse[int(np.argmax(sc))]
+    best, _ = best_of(np.stack(np.meshgrid(xs, xs, ys, indexing="ij"), -1).reshape(-1, 3))
     fx, fy = _grid(2 * cfg.step_xy, cfg.step_xy), _grid(2 * cfg.step_yaw, cfg.step_yaw)
     fine = best + np.stack(np.meshgrid(fx, fx, fy, indexing="ij"), -1).reshape(-1, 3)
     fine[:, :2] = np.clip(fine[:, :2], -cfg.search_xy, cfg.search_xy)
     fine[:, 2] = np.clip(fine[:, 2], -cfg.search_yaw, cfg.search_yaw)
-    a, tie = candidates(fine)
-    sf = safe(a, near) - tie
-    k = int(np.argmax(sf))
-    c_best = float(safe(a[k][None])[0])
+    _, a_best = best_of(fine)
+    c_best = float(safe(a_best[None])[0])
     if c_best < c_seed:  # never worse than the best sampled grasp
         return GraspChoice(Grasp(*map(float, seed)), c_seed, mass, False)
-    return GraspChoice(Grasp(*map(float, a[k])), c_best, mass, True)
+    return GraspChoice(Grasp(*map(float, a_best)), c_best, mass, True)

@@ -57,15 +57,26 @@ class HeightMap:
     height: np.ndarray  # (nx, ny)
     patch: np.ndarray  # (nx, ny) patch label of the highest point, -1 where empty
 
-    def lookup(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Heights and patch labels at object-frame points ``(..., 2)``.
-
-        The grid has an empty border, so clipping an index outside it lands on empty cells.
-        """
+    def _cells(self, xy: np.ndarray) -> np.ndarray:
+        """Flat cell index of object-frame points ``(..., 2)``. The grid has an empty border,
+        so clipping an index outside it lands on empty cells."""
         nx, ny = self.height.shape
-        i = np.clip(((xy[..., 0] - self.origin[0]) / self.cell).astype(np.int64), 0, nx - 1)
-        j = np.clip(((xy[..., 1] - self.origin[1]) / self.cell).astype(np.int64), 0, ny - 1)
-        return self.height[i, j], self.patch[i, j]
+        i = ((xy[..., 0] - self.origin[0]) * (1.0 / self.cell)).astype(np.int64)
+        j = ((xy[..., 1] - self.origin[1]) * (1.0 / self.cell)).astype(np.int64)
+        np.clip(i, 0, nx - 1, out=i)
+        np.clip(j, 0, ny - 1, out=j)
+        i *= ny
+        i += j
+        return i
+
+    def heights(self, xy: np.ndarray) -> np.ndarray:
+        """Heights at object-frame points ``(..., 2)``."""
+        return self.height.ravel().take(self._cells(xy))
+
+    def lookup(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Heights and patch labels at object-frame points ``(..., 2)``."""
+        k = self._cells(xy)
+        return self.height.ravel().take(k), self.patch.ravel().take(k)
 
     def cell_centres(self, mask: np.ndarray) -> np.ndarray:
         ij = np.argwhere(mask)

@@ -111,7 +111,7 @@ class _SE2Policy(Policy):
         one point more lift, 0.4 more probes over 100 episodes)."""
         z0 = self.memory.approach_z
         probes = [VerticalProbe(Grasp(*map(float, a)), z0) for a in grasps]
-        hit, _, _ = self.memory.model.descents(poses, probes, dense=True)
+        hit, _, _ = self.memory.model.descents(poses, probes, dense=True, patches=False)
         return ~hit.T
 
 
@@ -234,7 +234,7 @@ class LGWS(_FixedScans):
         g = memory.stale_grasp
         descent = VerticalProbe(g, memory.approach_z, "nominal-descent")
         if nominal.descent.hit:
-            hit, top, _ = memory.model.descents(self._poses(), [descent])
+            hit, top, _ = memory.model.descents(self._poses(), [descent], patches=False)
             err = np.where(hit[:, 0], top[:, 0] - (descent.z_start - nominal.descent.travel), np.inf)
             self._weigh(np.exp(-0.5 * (err / self.hit_sigma) ** 2))
         else:

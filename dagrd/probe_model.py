@@ -125,8 +125,9 @@ class ProbeModel:
         return hit, travel, patch
 
     def descents(self, poses: np.ndarray, probes: list[VerticalProbe], shrink: float = 0.0,
-                 dense: bool = False):
-        """Predicted first contact of each vertical probe: ``hit``, world ``top`` height, ``patch``.
+                 dense: bool = False, patches: bool = True):
+        """Predicted first contact of each vertical probe: ``hit``, world ``top`` height, ``patch``
+        (None unless ``patches``).
 
         ``dense`` samples the footprints every ~5 mm instead of ~9 mm, for tests that must not
         miss a sliver of the object under a fingertip edge.
@@ -142,13 +143,16 @@ class ProbeModel:
         step = max(1, _CHUNK // max(q, 1))
         for i0 in range(0, n, step):
             obj = to_object_frame(poses[i0:i0 + step], samples)
+            if not patches:
+                top[i0:i0 + step] = hm.heights(obj).reshape(len(obj), q, ns).max(axis=-1)
+                continue
             h, lab = hm.lookup(obj)
             h = h.reshape(len(obj), q, ns)
             j = np.argmax(h, axis=-1)
             top[i0:i0 + step] = np.take_along_axis(h, j[..., None], -1)[..., 0]
             patch[i0:i0 + step] = np.take_along_axis(lab.reshape(len(obj), q, ns), j[..., None], -1)[..., 0]
         hit = top > zg[None, :] + self.z_clearance + shrink
-        return hit, np.where(hit, top + self.table_z, -np.inf), np.where(hit, patch, -1)
+        return hit, np.where(hit, top + self.table_z, -np.inf), np.where(hit, patch, -1) if patches else None
 
     def hits(self, poses: np.ndarray, probes: list, shrink: float = 0.0,
              dense: bool = False) -> tuple[np.ndarray, np.ndarray]:
@@ -176,7 +180,7 @@ class ProbeModel:
         it. Returns ``(N,)`` with inf where nothing lies within ``radius``.
         """
         obj = to_object_frame(poses, points[:, :2]).reshape(-1, 2)
-        k = int(min(16, len(self.geometry.points)))
+        k = 1 if z_range is None else int(min(16, len(self.geometry.points)))  # more: some may be at other heights
         dist, idx = self.geometry.tree_xy.query(obj, k=k, distance_upper_bound=radius)
         dist = dist.reshape(len(obj), k)
         idx = idx.reshape(len(obj), k)

@@ -45,8 +45,10 @@ def start_belief(name, truth, rng, cfg: BeliefConfig = CFG.belief, report="exact
 
 def assert_all_particles_agree(b: Belief):
     """Every particle lies in the support, in no stored free space, and explains every contact."""
-    ok, _ = b.check(b.poses)
+    ok, loglik = b.check(b.poses)
     assert ok.all()
+    # Updates check the particles against new evidence only; what they carry is what a full check gives.
+    assert np.allclose(loglik, b.loglik, atol=1e-9)
     assert len(b.poses) == b.cfg.n_particles
     assert math.isclose(b.weights.sum(), 1.0)
 
