@@ -9,7 +9,7 @@ from dagrd.perception import frame_points
 from dagrd.types import Grasp, HorizontalProbe, VerticalProbe
 from sim_twin.objects import OBJECT_NAMES, get_object, object_from_mesh
 from sim_twin.world import TwinWorld, sample_perturbation
-from trials.executor import DeviceExecutor, MotionLimits, MotionOutsideLimits
+from trials.executor import BACK_OFF, DeviceExecutor, MotionLimits, MotionOutsideLimits
 
 NOMINAL = (0.5, 0.0, 0.0)
 
@@ -55,6 +55,28 @@ def test_sweep_across_the_object_stops_at_its_surface():
     assert abs(out.travel - (0.5 - 0.025 - 0.006 - 0.3)) < 0.004
     x, y, _ = w.evaluator.object_pose()
     assert math.hypot(x - 0.5, y) < 0.004  # pushed at most a few mm
+
+
+def test_after_a_lateral_contact_the_pad_backs_off_before_rising():
+    """Rising straight from a contact drags the pad up the object's side (a millimetre or so
+    of push on the game controller per contact); the executor backs off along the sweep first."""
+    w, ex = world_and_executor("cube")
+    seen = {}
+    rise = ex._retreat
+
+    def watched_retreat():
+        seen["tcp"], seen["before"] = ex.arm.tcp_pose(), np.array(w.evaluator.object_pose())
+        rise()
+        seen["after"] = np.array(w.evaluator.object_pose())
+
+    ex._retreat = watched_retreat
+    out = ex.execute_probe(HorizontalProbe((0.3, 0.005), 0.0, 0.4, 0.012))
+    assert out.hit
+    lead = ex.finger.thickness / 2 + w.gripper.state().width_m / 2
+    stop_x = 0.3 + out.travel - lead  # the TCP when the contact was felt
+    assert seen["tcp"][0] < stop_x - 0.5 * BACK_OFF  # the stop itself runs on a few mm past it
+    moved = seen["after"] - seen["before"]
+    assert math.hypot(moved[0], moved[1]) < 3e-4 and abs(moved[2]) < math.radians(0.2)
 
 
 def test_pad_centre_contacts_report_the_pad_not_the_point():

@@ -19,6 +19,7 @@ from drivers.interfaces import Arm, DeviceError, Gripper, MotionOutsideLimits
 
 CONTACT_POSITIONS = ("pad", "exact")
 FAST_MARGIN = 0.015  # m above the remembered top where a monitored descent begins
+BACK_OFF = 0.01  # m the pad backs away from a lateral contact before rising
 HOLD_SETTLE_S = 0.5  # longest wait for a moving grip to settle when judging a hold
 FULLY_CLOSED_M = 0.003  # fingers closed this far have nothing between them
 
@@ -179,6 +180,9 @@ class DeviceExecutor:
             self._retreat()
             return ProbeOutcome(True, 0.0, self._fingertip_contact(top, yaw, width, s), 0.0, "ft")
         event, at, exact = self._monitored(tcp_pose_for(*e, probe.z, yaw), lim.probe_speed, vertical=False)
+        if event is not None:  # back off along the swept path first: rising, the pad would drag the object
+            p = self.arm.tcp_pose()
+            self._move([p[0] - BACK_OFF * d[0], p[1] - BACK_OFF * d[1], *p[2:]], lim.transit_speed)
         self._retreat()
         if event is None:
             return ProbeOutcome(False, probe.length, None, probe.length / lim.probe_speed, "fsr")
