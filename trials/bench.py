@@ -1,5 +1,6 @@
 """The paper's simulation benchmark: objects x methods x episodes in the twin, on worker
-processes; the parent alone writes the log, so records never interleave."""
+processes; the parent alone writes the log, so records never interleave. A job is one
+(object, episode) for every method still to run there, sharing the episode's capture."""
 
 from __future__ import annotations
 
@@ -23,9 +24,19 @@ def parse_list(value: str, known, option: str) -> list[str]:
     return items
 
 
-def _job(args):
-    spec, episode, mem_dir = args
-    return run_episode(spec, episode, mem_dir)
+def _init_worker() -> None:
+    """One BLAS thread per worker: the workers already fill the cores, and OpenBLAS's own
+    threads spinning beside them made every episode about twice as slow on two cores."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
+
+
+def _job(args) -> list[dict]:
+    """One episode of one object for several methods, sharing its capture."""
+    specs, episode, mem_dir = args
+    captures: dict = {}
+    return [run_episode(spec, episode, mem_dir, captures=captures) for spec in specs]
 
 
 def run_bench(objects: list[str], methods: list[str], episodes: int, seed: int, workers: int, out: Path, *,
@@ -40,21 +51,28 @@ def run_bench(objects: list[str], methods: list[str], episodes: int, seed: int, 
     mem_dir = out / "memory"
     mem_dir.mkdir(exist_ok=True)
     done = log.done()
-    jobs = [(s, k, mem_dir) for k in range(episodes) for s in specs if (s.object, s.method, k) not in done]
-    bar = Progress(len(specs) * episodes, len(specs) * episodes - len(jobs)) if progress else None
-    if workers <= 1:
-        results = (_job(j) for j in jobs)
-        for rec in results:
+    jobs = []
+    for k in range(episodes):
+        for o in objects:
+            todo = [s for s in specs if s.object == o and (s.object, s.method, k) not in done]
+            if todo:
+                jobs.append((todo, k, mem_dir))
+    left = sum(len(j[0]) for j in jobs)
+    bar = Progress(len(specs) * episodes, len(specs) * episodes - left) if progress else None
+
+    def finished(records: list[dict]) -> None:
+        for rec in records:
             log.append(rec)
             bar and bar.update(rec)
             echo and echo(rec)
+
+    if workers <= 1:
+        for j in jobs:
+            finished(_job(j))
     else:
-        with ProcessPoolExecutor(workers) as pool:
+        with ProcessPoolExecutor(workers, initializer=_init_worker) as pool:
             for fut in as_completed([pool.submit(_job, j) for j in jobs]):
-                rec = fut.result()
-                log.append(rec)
-                bar and bar.update(rec)
-                echo and echo(rec)
+                finished(fut.result())
     if bar:
         bar.close()
     return log.records

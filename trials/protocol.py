@@ -54,6 +54,11 @@ class TrialSpec:
         """What must match for a resumed run to be the same run."""
         return {k: v for k, v in asdict(self).items() if k != "episodes"}
 
+    def capture_key(self, episode: int) -> tuple:
+        """What an episode's capture depends on (not the method, nor what happens after it)."""
+        skip = ("episodes", "method", "perturbation", "contact_model", "contact_position")
+        return (*(v for k, v in asdict(self).items() if k not in skip), episode)
+
 
 def parse_part_box(text: str) -> ImageBoxPart:
     """``NAME:CAMERA:u0,v0,u1,v1`` -> a part drawn on captured image CAMERA (0 or 1)."""
@@ -139,18 +144,29 @@ def grasp_error_modulo_turn(g, tg, axis_xy, fold: int) -> tuple[float, float]:
 
 
 def capture_memory(spec: TrialSpec, episode: int, cameras, grounder, instruction: str, limits: MotionLimits,
-                   rec: dict, memory_dir: Path | None):
-    """The episode's capture -> visual memory, noted in ``rec`` and saved under ``memory_dir``."""
-    cap = capture(cameras, instruction, grounder, workspace=limits.workspace[:4], seed=spec.seed)
-    rec["capture"] = {**cap.summary(), "part_boxes": list(spec.part_boxes)}
+                   rec: dict, memory_dir: Path | None, captures: dict | None = None):
+    """The episode's capture -> visual memory, noted in ``rec`` and saved under ``memory_dir``.
+    ``captures``: earlier captures by ``TrialSpec.capture_key``; the methods of a benchmark
+    episode see the same scene, so they share one (the memory holds only read-only caches)."""
+    key = spec.capture_key(episode)
+    shared = captures is not None and key in captures
+    if shared:
+        memory, summary, meta = captures[key]
+    else:
+        cap = capture(cameras, instruction, grounder, workspace=limits.workspace[:4], seed=spec.seed)
+        memory, summary = cap.memory, {**cap.summary(), "part_boxes": list(spec.part_boxes)}
+        meta = {"cameras": cap.cameras, "instruction": instruction, "part": cap.region.part}
+        if captures is not None:
+            captures[key] = (memory, summary, meta)
+    rec["capture"] = {**summary, "shared": shared}  # shared: this method reused an earlier one's
     if memory_dir is not None:
-        cap.memory.save(memory_dir / f"{rec['object']}-{spec.method}-{episode:04d}.npz", cameras=cap.cameras,
-                        instruction=instruction, part=cap.region.part)
-    return cap.memory
+        memory.save(memory_dir / f"{rec['object']}-{spec.method}-{episode:04d}.npz", **meta)
+    return memory
 
 
-def run_episode(spec: TrialSpec, episode: int, memory_dir: Path | None = None, viewer: bool = False) -> dict:
-    """One episode in the twin; returns its log record."""
+def run_episode(spec: TrialSpec, episode: int, memory_dir: Path | None = None, viewer: bool = False,
+                captures: dict | None = None) -> dict:
+    """One episode in the twin; returns its log record. ``captures``: see ``capture_memory``."""
     t0 = time.perf_counter()
     obj = resolve_object(spec)
     instruction = spec.instruction or obj.instruction
@@ -166,7 +182,7 @@ def run_episode(spec: TrialSpec, episode: int, memory_dir: Path | None = None, v
         grounder = PartNameGrounder([parse_part_box(b) for b in spec.part_boxes])
     else:
         grounder = twin_grounder(obj, NOMINAL, world.sim.cfg.table_z)
-    memory = capture_memory(spec, episode, world.cameras, grounder, instruction, limits, rec, memory_dir)
+    memory = capture_memory(spec, episode, world.cameras, grounder, instruction, limits, rec, memory_dir, captures)
     if spec.perturbation == "random":
         d = sample_perturbation(np.random.default_rng([spec.seed, episode, 3]))
     else:
