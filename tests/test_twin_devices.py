@@ -215,7 +215,46 @@ def test_kinematic_moves_end_where_simulated_ones_do_with_the_static_wrench():
         arm.move_linear(top_down(0.40, 0.10, 0.15, 0.3), 0.25, 1.0)
         sim.advance(0.5)
         ends.append((np.array(arm.tcp_pose()), np.array(arm.joint_positions()), sim.sensordata().copy()))
-        assert (sim.kinematic_steps > 0) == kinematic
+        assert (sim.kinematic_steps > 0) == kinematic and (sim.coasts > 0) == kinematic
     (p0, q0, s0), (p1, q1, s1) = ends
     assert np.abs(p0[:3] - p1[:3]).max() < 2e-4 and np.abs(q0 - q1).max() < 1e-3
     assert np.abs(s0 - s1).max() < 0.01  # N and N m: the gripper's weight at rest
+
+
+def test_a_coasted_move_takes_its_time_and_lets_the_clock_run():
+    """A move through free space coasts: it ends at the time the stepped one does, and
+    time-driven callbacks still run at their period on the way."""
+    from sim_twin.scene import SceneConfig
+
+    ends, calls = [], []
+    for kinematic in (True, False):
+        sim = TwinSim(SceneConfig(kinematic_free_space=kinematic))
+        arm = TwinArm(sim)
+        arm.connect()
+        sim.advance(0.1)
+        ticks = []
+        sim.every(0.05, lambda ticks=ticks: ticks.append(sim.t))
+        t0 = sim.t
+        arm.move_linear(top_down(0.45, -0.15, 0.2, 1.0), 0.25, 0.5)
+        ends.append(sim.t - t0)
+        calls.append(ticks)
+        assert (sim.coasts == 1) == kinematic
+    assert abs(ends[0] - ends[1]) <= 0.02 and ends[1] > 0.5
+    assert np.allclose(np.diff(calls[0]), 0.05) and abs(len(calls[0]) - len(calls[1])) <= 1
+
+
+def test_a_move_into_an_object_is_never_coasted():
+    """The path check must see the box below: the move presses on it and stops on its top,
+    it does not jump through it."""
+    sim = TwinSim(objects=[(BOX, (0.55, 0.0, 0.0))])
+    arm, grip = TwinArm(sim), TwinGripper(sim)
+    for dev in (arm, grip):
+        dev.connect()
+    grip.activate()
+    grip.move(0.0, 0.15, 20.0)  # closed: the fingertips land on the box's top (z = 0.04)
+    arm.move_linear(top_down(0.55, 0.0, 0.15, 0.0), 0.25, 1.0)
+    coasts, forces = sim.coasts, []
+    sim.every(0.008, lambda: forces.append(sim.gripper_contact_force()))
+    arm.move_linear(top_down(0.55, 0.0, 0.0, 0.0), 0.25, 1.0)
+    assert sim.coasts == coasts and max(forces) > 10.0
+    assert arm.tcp_pose()[2] > 0.025
