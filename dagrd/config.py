@@ -44,6 +44,10 @@ class ScoreWeights:
     lam_G: float = 1.0  # counterfactual coverage gain after a miss
     lam_t: float = 0.01  # per second of estimated motion time
     lam_r: float = 0.5  # per earlier probe that this one nearly repeats
+    # Not in the paper: + lam_E E(q), the coverage gain expected over the probe's outcomes (a
+    # miss, or a hit read within one reading_bin of travel or height); G_miss values a miss only.
+    lam_E: float = 4.0  # chosen on PI episodes 0-19 of every object (1, 2, 4, 8), checked on 20-39
+    reading_bin: float = 0.006  # m
 
 
 @dataclass(frozen=True)

@@ -79,6 +79,25 @@ def best_induced_coverage(g: np.ndarray, rep: np.ndarray, weights: np.ndarray,
     return np.where(tot > 0, cov.max(axis=1) / np.where(tot > 0, tot, 1.0), 0.0)
 
 
+def expected_coverage(g: np.ndarray, rep: np.ndarray, w: np.ndarray, hit: np.ndarray, reading: np.ndarray,
+                      cfg: CoverageConfig, bin_m: float) -> np.ndarray:
+    """The coverage each probe is expected to leave, ``(Q,)``: over its outcomes (a miss, or a
+    hit read within one ``bin_m`` bin of travel or height), the chance of the outcome times the
+    coverage of the belief that agrees with it (``hit``, ``reading``: ``(N, Q)``)."""
+    n, q = hit.shape
+    code = np.where(hit, np.floor(np.nan_to_num(reading) / bin_m), -1e9).astype(np.int64)
+    rows, owner = [], []
+    for k in range(q):
+        _, inv = np.unique(code[:, k], return_inverse=True)
+        r = np.zeros((int(inv.max()) + 1, n))
+        r[inv.ravel(), np.arange(n)] = w
+        rows.append(r)
+        owner.append(np.full(len(r), k))
+    weights, owner = np.concatenate(rows), np.concatenate(owner)
+    chance = weights.sum(axis=1) / w.sum()
+    return np.bincount(owner, weights=chance * best_induced_coverage(g, rep, weights, cfg), minlength=q)
+
+
 def _mean_grasp(g: np.ndarray, w: np.ndarray) -> np.ndarray:
     w = w / w.sum()
     yaw = 0.5 * np.arctan2(w @ np.sin(2 * g[:, 3]), w @ np.cos(2 * g[:, 3]))

@@ -161,15 +161,24 @@ class ProbeModel:
         A positive ``shrink`` makes the fingers smaller (free-space tests that may only reject
         what surely intersects); a negative one larger (tests that something is surely there).
         """
+        hit, patch, _ = self.outcomes(poses, probes, shrink, dense)
+        return hit, patch
+
+    def outcomes(self, poses: np.ndarray, probes: list, shrink: float = 0.0,
+                 dense: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``hits`` and, for each hit, what the probe would read, ``(N, Q)``: a sweep's travel
+        to the contact, a descent's contact height (world), m; nan where it misses."""
         hit = np.zeros((len(poses), len(probes)), bool)
         patch = np.full((len(poses), len(probes)), -1, np.int64)
+        reading = np.full((len(poses), len(probes)), np.nan)
         for cls, fn in ((HorizontalProbe, self.sweeps), (VerticalProbe, partial(self.descents, dense=dense))):
             ks = [k for k, p in enumerate(probes) if isinstance(p, cls)]
             if ks:
-                h, _, lab = fn(poses, [probes[k] for k in ks], shrink)
+                h, value, lab = fn(poses, [probes[k] for k in ks], shrink)
                 hit[:, ks] = h
                 patch[:, ks] = lab
-        return hit, patch
+                reading[:, ks] = np.where(h, value, np.nan)
+        return hit, patch, reading
 
     def match_contact(self, poses: np.ndarray, points: np.ndarray, radius: float,
                       z_range: tuple[float, float] | None) -> np.ndarray:

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .config import CandidateConfig, CoverageConfig, ScoreWeights
-from .coverage import best_induced_coverage, induced_grasps, representatives
+from .coverage import best_induced_coverage, expected_coverage, induced_grasps, representatives
 from .memory import VisualMemory
 from .se2 import wrap_angle, wrap_half_turn
 from .types import HorizontalProbe, Probe
@@ -21,13 +21,14 @@ class ScoreTerms:
     miss_mass: np.ndarray
     novelty: np.ndarray
     gain: np.ndarray
+    expected_gain: np.ndarray
     time_s: np.ndarray
     repeats: np.ndarray
     total: np.ndarray
 
     def row(self, k: int) -> dict:
         return {f: round(float(getattr(self, f)[k]), 4)
-                for f in ("miss_mass", "novelty", "gain", "time_s", "repeats", "total")}
+                for f in ("miss_mass", "novelty", "gain", "expected_gain", "time_s", "repeats", "total")}
 
 
 def is_repeat(a: Probe, b: Probe) -> bool:
@@ -47,7 +48,7 @@ def is_repeat(a: Probe, b: Probe) -> bool:
 def score_candidates(poses: np.ndarray, w: np.ndarray, memory: VisualMemory, probes: list[Probe],
                      explored: np.ndarray, history: list[Probe], from_xy: np.ndarray,
                      weights: ScoreWeights, cov: CoverageConfig, cand: CandidateConfig) -> ScoreTerms:
-    hit, patch = memory.model.hits(poses, probes)  # (N, Q)
+    hit, patch, reading = memory.model.outcomes(poses, probes)  # (N, Q)
     miss_mass = w @ hit
     unexplored = np.where(patch >= 0, 1.0 - explored[np.maximum(patch, 0)], 0.0)
     novelty = w @ (hit * unexplored)
@@ -57,11 +58,13 @@ def score_candidates(poses: np.ndarray, w: np.ndarray, memory: VisualMemory, pro
     w_miss = (w[None, :] * ~hit.T)
     after = best_induced_coverage(g, rep, w_miss, cov)
     gain = np.where(w_miss.sum(axis=1) > 1e-9, after - now, 0.0)
+    expected_gain = (expected_coverage(g, rep, w, hit, reading, cov, weights.reading_bin) - now
+                     if weights.lam_E else np.zeros(len(probes)))
     time_s = np.array([motion_time(p, from_xy, cand) for p in probes])
     repeats = np.array([sum(is_repeat(p, h) for h in history) for p in probes], float)
     total = (weights.lam_M * miss_mass + weights.lam_N * novelty + weights.lam_G * gain
-             - weights.lam_t * time_s - weights.lam_r * repeats)
-    return ScoreTerms(miss_mass, novelty, gain, time_s, repeats, total)
+             + weights.lam_E * expected_gain - weights.lam_t * time_s - weights.lam_r * repeats)
+    return ScoreTerms(miss_mass, novelty, gain, expected_gain, time_s, repeats, total)
 
 
 def explored_update(poses: np.ndarray, w: np.ndarray, memory: VisualMemory, probe: Probe,

@@ -65,3 +65,25 @@ def test_is_repeat_is_about_the_line_not_the_label():
     assert not is_repeat(p, HorizontalProbe(p.start, 0.0, 0.5, p.z + 0.0, "x") if False else
                          HorizontalProbe((p.start[0], 0.02), 0.0, 0.5, p.z))
     assert not is_repeat(p, HorizontalProbe(p.start, math.radians(30), 0.5, p.z))
+
+
+def test_expected_gain_counts_what_a_hit_reads_too():
+    """A sweep along the clusters' axis hits under both, so a miss teaches nothing (G_miss 0),
+    but where it hits tells them apart: the coverage it is expected to leave is all of it."""
+    from dataclasses import replace
+
+    m = memory_for("box")
+    poses, w = bimodal(m)
+    oy = m.origin_xy[1]
+    both = HorizontalProbe((m.origin_xy[0], oy - 0.2), math.pi / 2, 0.4, m.table_z + 0.01)
+    far = sweep_x(m, oy + 0.3)  # beside both clusters: always a miss, nothing learnt
+    def scored(lam_e):
+        return score_candidates(poses, w, m, [both, far], np.zeros(m.geometry.n_patches), [],
+                                np.asarray(m.origin_xy), replace(CFG.score, lam_E=lam_e), CFG.coverage,
+                                CFG.candidates)
+
+    t, without = scored(1.0), scored(0.0)
+    assert t.gain[0] == 0.0
+    assert math.isclose(t.expected_gain[0], 0.5, abs_tol=0.02)
+    assert abs(t.expected_gain[1]) < 1e-6
+    assert np.allclose(t.total - t.expected_gain, without.total)
