@@ -20,6 +20,7 @@ CONTROL_DT = 0.008  # CB3 RTDE rate
 COAST_PATH_STEP = 0.002  # m of gripper motion between the poses a coasted path is checked at
 COAST_IK_STEP = 0.03  # m of it between the IK's waypoints along a coasted path
 COAST_RETRY_S = 0.1  # a move that could not coast tries again after this long
+COAST_REACH = 0.3  # m, more than any gripper point's distance from the TCP: spaces a turning path's poses
 
 
 def _quat(r: Rotation) -> np.ndarray:
@@ -214,7 +215,8 @@ class TwinArm(Arm):
         s_now, _, _ = seg.at(sim.t)
         s_back = max(s_now - 3 * sim.servo_lag_s * seg.speed, 0.0)
         left = (seg.length - s_back) / max(seg.length, 1e-9)
-        span = left * (float(np.linalg.norm(seg.p1 - seg.p0)) + 2 * math.acos(min(abs(float(seg.q0 @ seg.q1)), 1.0)) * 0.3)
+        turn = 2 * math.acos(min(abs(float(seg.q0 @ seg.q1)), 1.0))
+        span = left * (float(np.linalg.norm(seg.p1 - seg.p0)) + turn * COAST_REACH)
         pos, quats = seg.poses(s_back, max(math.ceil(span / COAST_PATH_STEP), 1) + 1)
         if not sim.path_clear(self._tcp, pos, _quat_matrices(quats)):
             self._coast_try_t = sim.t + COAST_RETRY_S
