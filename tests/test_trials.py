@@ -71,6 +71,30 @@ def test_resume_reruns_a_killed_episode_and_never_duplicates(tmp_path):
         run_trial(TrialSpec("cube", "ag", 3, 9), out, resume=True, progress=False, echo=lambda s: None)
 
 
+def test_the_bench_shares_captures_streams_records_and_resumes(tmp_path):
+    """On two workers: every (object, method) episode once, each method's record what a
+    separate trial gives (the capture is shared, not changed), and a resumed bench runs only
+    what the log lacks."""
+    from trials.bench import run_bench
+
+    out = tmp_path / "bench"
+    recs = run_bench(["cube", "phone"], ["ag", "lgws"], 1, 4, 2, out, progress=False)
+    assert sorted((r["object"], r["method"]) for r in recs) == [
+        ("cube", "ag"), ("cube", "lgws"), ("phone", "ag"), ("phone", "lgws")]
+    assert sorted(r["capture"]["shared"] for r in recs) == [False, False, True, True]
+    alone = run_trial(TrialSpec("cube", "lgws", 1, 4), tmp_path / "alone", progress=False,
+                      echo=lambda s: None).records[0]
+    shared = [r for r in recs if r["object"] == "cube" and r["method"] == "lgws"][0]
+    for key in ("perturbation", "outcome", "probes", "executed_grasp", "true_task_grasp"):
+        assert shared[key] == alone[key]
+    log = out / "episodes.jsonl"
+    lines = log.read_text().splitlines()
+    log.write_text("\n".join(lines[:3]) + "\n")  # the last episode's record lost with the run
+    again = run_bench(["cube", "phone"], ["ag", "lgws"], 1, 4, 2, out, resume=True, progress=False)
+    assert len(again) == 4 and len(read_log(out)) == 4
+    assert [json.loads(x) for x in log.read_text().splitlines()[:3]] == [json.loads(x) for x in lines[:3]]
+
+
 def test_summary_means_probes_over_lifts_and_overall_over_objects():
     recs = [
         {"method": "m", "object": "a", "lift_success": True, "task_success": True, "probes": 4, "outcome": "task_success"},

@@ -1,10 +1,13 @@
 """The paper's simulation benchmark: objects x methods x episodes in the twin, on worker
 processes; the parent alone writes the log, so records never interleave. A job is one
-(object, episode) for every method still to run there, sharing the episode's capture."""
+(object, episode) for every method still to run there, sharing the episode's capture; its
+records reach the parent one by one as their episodes end."""
 
 from __future__ import annotations
 
-from concurrent.futures import ProcessPoolExecutor, as_completed
+import multiprocessing
+import queue
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 
@@ -24,19 +27,29 @@ def parse_list(value: str, known, option: str) -> list[str]:
     return items
 
 
-def _init_worker() -> None:
+_records = None  # a worker's queue to the parent
+
+
+def _init_worker(records) -> None:
     """One BLAS thread per worker: the workers already fill the cores, and OpenBLAS's own
     threads spinning beside them made every episode about twice as slow on two cores."""
+    global _records
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(1)
+    _records = records
 
 
-def _job(args) -> list[dict]:
-    """One episode of one object for several methods, sharing its capture."""
+def _job(args, emit=None) -> int:
+    """One episode of one object for several methods, sharing its capture. Each record goes
+    to the parent (``emit``, or the worker's queue) as soon as its episode ends, so a killed
+    job loses only the episode it was running."""
     specs, episode, mem_dir = args
+    emit = emit or _records.put
     captures: dict = {}
-    return [run_episode(spec, episode, mem_dir, captures=captures) for spec in specs]
+    for spec in specs:
+        emit(run_episode(spec, episode, mem_dir, captures=captures))
+    return len(specs)
 
 
 def run_bench(objects: list[str], methods: list[str], episodes: int, seed: int, workers: int, out: Path, *,
@@ -60,19 +73,27 @@ def run_bench(objects: list[str], methods: list[str], episodes: int, seed: int, 
     left = sum(len(j[0]) for j in jobs)
     bar = Progress(len(specs) * episodes, len(specs) * episodes - left) if progress else None
 
-    def finished(records: list[dict]) -> None:
-        for rec in records:
-            log.append(rec)
-            bar and bar.update(rec)
-            echo and echo(rec)
+    def finished(rec: dict) -> None:
+        log.append(rec)
+        bar and bar.update(rec)
+        echo and echo(rec)
 
     if workers <= 1:
         for j in jobs:
-            finished(_job(j))
+            _job(j, emit=finished)
     else:
-        with ProcessPoolExecutor(workers, initializer=_init_worker) as pool:
-            for fut in as_completed([pool.submit(_job, j) for j in jobs]):
-                finished(fut.result())
+        records = multiprocessing.get_context().Queue()
+        with ProcessPoolExecutor(workers, initializer=_init_worker, initargs=(records,)) as pool:
+            futures = [pool.submit(_job, j) for j in jobs]
+            for _ in range(left):
+                while True:
+                    try:
+                        finished(records.get(timeout=1.0))
+                        break
+                    except queue.Empty:
+                        for f in futures:  # a failed job says why instead of leaving us waiting
+                            if f.done() and f.exception() is not None:
+                                raise f.exception()
     if bar:
         bar.close()
     return log.records
