@@ -276,7 +276,7 @@ class Belief:
                 self._restore(previous)
             return
         free, contact, occupied = self._hit_evidence(probe, outcome)
-        n_free, n_occ = len(self.free), len(self.occupied)
+        n_free, _, n_occ = mark
         self.free.extend(free)
         self.occupied.extend(occupied)
         self.contacts.append(contact)
