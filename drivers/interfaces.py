@@ -33,14 +33,29 @@ class ConnectionLost(DeviceError):
     """The link to a device dropped and could not be re-established."""
 
 
+class SafetyStop(DeviceError):
+    """The arm is in a safety state other than normal (safeguard stop, fault, violation,
+    recovery or reduced mode): motion is refused until an operator clears it."""
+
+
 class MotionOutsideLimits(DeviceError):
     """A commanded motion left the configured workspace or exceeded a speed limit."""
 
 
+class StreamStalled(DeviceError):
+    """A sensor stream delivered no valid sample for longer than its stall limit: a guarded
+    motion on it must stop, since silence would read as "no contact"."""
+
+
 class SafetyState(enum.Enum):
     NORMAL = "normal"
+    REDUCED = "reduced"
     PROTECTIVE_STOP = "protective_stop"
+    SAFEGUARD_STOP = "safeguard_stop"
     EMERGENCY_STOP = "emergency_stop"
+    RECOVERY = "recovery"
+    VIOLATION = "violation"
+    FAULT = "fault"
 
 
 class Device(ABC):

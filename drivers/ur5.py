@@ -1,22 +1,39 @@
 """The lab's UR5 (CB3) over ur_rtde, behind the ``Arm`` interface.
 
 A CB3 has no moveUntilContact, so contact stops are the caller's loop: an asynchronous moveL,
-the contact detector polled at the sensor rate, ``stop()`` (stopL) - see
+the contact detector polled at the sensor rate, ``stop()`` - see
 ``trials.executor.DeviceExecutor``. This class adds what must hold for every motion whoever
-calls it: the workspace box and the speed/acceleration caps checked before the command is sent,
-protective and emergency stops raised as exceptions, reconnection with retries (reconnecting
-right after a protective stop often fails a few times), and the RTDE watchdog, kicked from a
-thread here, so the controller stops the arm if this process dies or the network drops.
+calls it, written against ur_rtde 1.6's control script and client:
+
+* the workspace box and the speed/acceleration caps, checked before a command is sent;
+* the start of an asynchronous move: the async register reads "not running" until the script
+  picks the command up, so a move counts as started only once the register's operation id
+  changes (a move too short to be seen running still changes it);
+* a script that dies without a protective stop leaves the register reading "running": every
+  poll also asks ``isProgramRunning()``, every move has a deadline from its length and speed,
+  and a move that ends away from its target (the script was restarted under it) is an error;
+* stops are asynchronous stopL calls polled until they end (a synchronous stopL runs the
+  script's joint-space stopj until an asynchronous stop has set the stop type to linear);
+* every safety mode the controller reports (protective, safeguard and emergency stops, faults,
+  violations, recovery and reduced mode) refuses motion with its own error;
+* the RTDE watchdog, which lives in the control script: armed after every script start
+  (connect, our reconnect, the unlock's re-upload, and ur_rtde's own reconnect, which the
+  kicker notices as the script running again) and re-armed every ``rearm_s`` besides;
+* each interface reconnected alone (reconnecting the control interface re-uploads the script,
+  which would kill a running move), and one lock per interface, so the watchdog kicker never
+  waits behind a slow call on another interface;
+* ur_rtde's ``RuntimeError`` turned into this project's ``DeviceError`` subclasses.
 """
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from dataclasses import dataclass
 
 from .interfaces import (Arm, ConnectionLost, DeviceError, EmergencyStop, MotionOutsideLimits, ProtectiveStop,
-                         SafetyState)
+                         SafetyState, SafetyStop)
 
 
 @dataclass(frozen=True)
@@ -40,6 +57,26 @@ class UR5Limits:
         if not 0 < accel <= self.max_accel:
             raise MotionOutsideLimits(f"{name}: acceleration {accel} m/s^2 outside (0, {self.max_accel}]")
 
+    def contains(self, pose) -> bool:
+        x0, x1, y0, y1, z0, z1 = self.workspace
+        return x0 <= pose[0] <= x1 and y0 <= pose[1] <= y1 and z0 <= pose[2] <= z1
+
+
+# getSafetyStatusBits(): bit -> state, the most severe first.
+_SAFETY_BITS = ((5, SafetyState.EMERGENCY_STOP), (6, SafetyState.EMERGENCY_STOP), (7, SafetyState.EMERGENCY_STOP),
+                (8, SafetyState.VIOLATION), (9, SafetyState.FAULT), (2, SafetyState.PROTECTIVE_STOP),
+                (4, SafetyState.SAFEGUARD_STOP), (3, SafetyState.RECOVERY), (1, SafetyState.REDUCED),
+                (0, SafetyState.NORMAL))
+_SAFETY_HINT = {
+    SafetyState.SAFEGUARD_STOP: "a safeguard input (light curtain, door) is open; close it and reset on the pendant",
+    SafetyState.FAULT: "the controller reports a fault; read the pendant's log and restart the arm",
+    SafetyState.VIOLATION: "a safety limit was violated; read the pendant's log and restart the arm",
+    SafetyState.RECOVERY: "the arm is in recovery mode (a joint past its limit); move it back on the pendant",
+    SafetyState.REDUCED: "reduced mode (a safety plane or the reduced-mode input) changes the speed limits the "
+                         "contact stop is tuned for; leave it first",
+}
+ARRIVAL_TOL_M = 0.005  # a finished move must end this close to its target
+
 
 def _ur_rtde():
     try:
@@ -51,23 +88,60 @@ def _ur_rtde():
     return rtde_control.RTDEControlInterface, rtde_receive.RTDEReceiveInterface, dashboard_client.DashboardClient
 
 
+@dataclass
+class _Move:
+    target: list
+    prev_op: int
+    sent: float
+    deadline: float
+    started: bool = False
+
+
 class UR5(Arm):
     """``factories`` (control, receive, dashboard constructors) default to ur_rtde's classes;
     tests pass fakes with the same methods and signatures."""
 
     def __init__(self, host: str, *, limits: UR5Limits | None = None, frequency: float = 125.0,
-                 connect_retries: int = 5, retry_delay_s: float = 1.0, watchdog_hz: float = 5.0, factories=None):
+                 connect_retries: int = 5, retry_delay_s: float = 1.0, watchdog_hz: float = 5.0, factories=None,
+                 start_timeout_s: float = 0.5, unlock_window_s: float = 8.0, script_start_timeout_s: float = 5.0,
+                 rearm_s: float = 2.0):
         self.host = host
         self.name = f"UR5 at {host}"
         self.limits = limits or UR5Limits()
         self.frequency = frequency
         self.connect_retries, self.retry_delay_s = connect_retries, retry_delay_s
         self.watchdog_hz = watchdog_hz
+        self.start_timeout_s, self.unlock_window_s = start_timeout_s, unlock_window_s
+        self.script_start_timeout_s, self.rearm_s = script_start_timeout_s, rearm_s
         self._factories = factories
         self._c = self._r = self._dash = None
-        self._lock = threading.RLock()  # ur_rtde's interfaces are not documented as thread-safe
+        # One lock per interface (ur_rtde's are not documented as thread-safe); none is held
+        # across a sleep, so the kicker waits at most for one call on the control interface.
+        self._c_lock, self._r_lock, self._d_lock = threading.RLock(), threading.RLock(), threading.RLock()
         self._kicker: threading.Thread | None = None
         self._quit = threading.Event()
+        self._move: _Move | None = None
+        self.watchdog_arms = 0  # how often the watchdog was set (each script start needs one)
+        self.kick_error: Exception | None = None  # the kicker's last failure, if any
+
+    # ----- calls on ur_rtde, with its RuntimeError mapped ----------------------------------------
+    def _ctl(self, method: str, *args):
+        with self._c_lock:
+            try:
+                return getattr(self._c, method)(*args)
+            except DeviceError:
+                raise
+            except RuntimeError as e:
+                raise ConnectionLost(f"{self.name}: RTDEControlInterface.{method} failed ({e})") from e
+
+    def _rcv(self, method: str, *args):
+        with self._r_lock:
+            try:
+                return getattr(self._r, method)(*args)
+            except DeviceError:
+                raise
+            except RuntimeError as e:
+                raise ConnectionLost(f"{self.name}: RTDEReceiveInterface.{method} failed ({e})") from e
 
     # ----- connection ------------------------------------------------------------------------
     def _retrying(self, what: str, make):
@@ -87,122 +161,219 @@ class UR5(Arm):
         self._c = self._retrying("connecting RTDE control", lambda: control(self.host, self.frequency))
         self._dash = dashboard(self.host)
         self._retrying("connecting the dashboard", self._dash.connect)
-        if not self._c.setWatchdog(self.watchdog_hz):
-            raise DeviceError(f"{self.name}: the controller refused the RTDE watchdog")
+        self._arm_watchdog()
         self._quit.clear()
         self._kicker = threading.Thread(target=self._kick, name=f"{self.name} watchdog", daemon=True)
         self._kicker.start()
 
+    def _arm_watchdog(self) -> None:
+        if not self._ctl("setWatchdog", self.watchdog_hz):
+            raise DeviceError(f"{self.name}: the controller refused the RTDE watchdog (is the control script running?)")
+        self.watchdog_arms += 1
+        self._armed_at = time.monotonic()
+
     def _kick(self) -> None:
+        """Kick at four times the watchdog's rate; arm it again whenever the script is seen
+        running after it was not (a restart nobody here asked for), and every ``rearm_s``."""
+        was_running = True
         while not self._quit.wait(0.25 / self.watchdog_hz):
-            with self._lock:
-                if self._c is not None and self._c.isConnected():
-                    self._c.kickWatchdog()
+            try:
+                if not self._ctl("isConnected"):
+                    was_running = False
+                    continue
+                running = self._ctl("isProgramRunning")
+                if running and (not was_running or time.monotonic() - self._armed_at > self.rearm_s):
+                    self._arm_watchdog()
+                if running:
+                    self._ctl("kickWatchdog")
+                was_running = running
+            except DeviceError as e:
+                self.kick_error = e
+                was_running = False
 
     @property
     def connected(self) -> bool:
         return self._c is not None
 
     def close(self) -> None:
+        """Stop the arm and the script and let go of every interface; closing never throws."""
         self._quit.set()
         if self._kicker is not None:
             self._kicker.join(1.0)
             self._kicker = None
-        with self._lock:
-            if self._c is not None:
-                if self._c.isConnected():
-                    self._c.stopL(self.limits.max_accel)
-                    self._c.stopScript()
-                self._c.disconnect()
-            if self._r is not None:
-                self._r.disconnect()
-            if self._dash is not None:
-                self._dash.disconnect()
-            self._c = self._r = self._dash = None
+        if self._c is None:
+            return
+        try:
+            if self._ctl("isConnected") and self._ctl("isProgramRunning"):
+                self._ctl("stopL", self.limits.max_accel, True)
+                self._ctl("stopScript")
+        except DeviceError:
+            pass  # the arm halts with the script or the link anyway
+        for lock, iface in ((self._c_lock, self._c), (self._r_lock, self._r), (self._d_lock, self._dash)):
+            with lock:
+                try:
+                    iface.disconnect()
+                except RuntimeError:
+                    pass
+        self._c = self._r = self._dash = None
+        self._move = None
 
-    def _live(self):
-        """The control interface, after checking the link and the safety state."""
+    def _live(self) -> None:
+        """Reconnect whichever interface dropped (only that one), then check the safety state."""
         self._require_connected()
-        if not (self._c.isConnected() and self._r.isConnected()):
-            if not (self._c.reconnect() and self._r.reconnect()):
-                raise ConnectionLost(f"{self.name}: the RTDE connection is lost and reconnecting failed")
-            self._c.setWatchdog(self.watchdog_hz)  # the restarted control script starts without one
+        if not self._rcv("isConnected"):
+            self._retrying("reconnecting RTDE receive", lambda: self._rcv("reconnect"))
+        if not self._ctl("isConnected"):
+            self._retrying("reconnecting RTDE control", lambda: self._ctl("reconnect"))
+            self._wait_for_script("after reconnecting")
+            self._arm_watchdog()
         self._raise_if_stopped()
-        return self._c
+
+    def _wait_for_script(self, when: str) -> None:
+        deadline = time.monotonic() + self.script_start_timeout_s
+        while not self._ctl("isProgramRunning"):
+            if time.monotonic() > deadline:
+                raise ConnectionLost(f"{self.name}: the RTDE control script did not start {when} "
+                                     f"(within {self.script_start_timeout_s} s)")
+            time.sleep(0.01)
 
     def _raise_if_stopped(self) -> None:
         state = self.safety_state()
+        if state is SafetyState.NORMAL:
+            return
         if state is SafetyState.EMERGENCY_STOP:
             raise EmergencyStop(f"{self.name}: emergency stop is engaged; release it on the pendant")
         if state is SafetyState.PROTECTIVE_STOP:
             raise ProtectiveStop(f"{self.name}: protective stop (clear it with clear_protective_stop())")
+        raise SafetyStop(f"{self.name}: {state.value.replace('_', ' ')}: {_SAFETY_HINT[state]}")
 
     # ----- Arm -------------------------------------------------------------------------------
     def tcp_pose(self) -> list[float]:
         self._require_connected()
-        with self._lock:
-            return list(self._r.getActualTCPPose())
+        return list(self._rcv("getActualTCPPose"))
 
     def joint_positions(self) -> list[float]:
         self._require_connected()
-        with self._lock:
-            return list(self._r.getActualQ())
+        return list(self._rcv("getActualQ"))
+
+    def program_running(self) -> bool:
+        self._require_connected()
+        return bool(self._ctl("isProgramRunning"))
+
+    def _op_id(self) -> int:
+        return self._ctl("getAsyncOperationProgressEx").operationId()
 
     def move_linear(self, pose, speed: float, accel: float, *, wait: bool = True) -> None:
         """Always an asynchronous moveL; ``wait=True`` polls it to the end, so the watchdog keeps
-        being kicked and a protective stop during the move is raised rather than slept through."""
+        being kicked and a stop or a dead script during the move is raised rather than slept through."""
         self.limits.check(self.name, pose, speed, accel)
-        with self._lock:
-            ok = self._live().moveL([float(v) for v in pose], speed, accel, True)
-        if not ok:
+        self._live()
+        start = self.tcp_pose()
+        prev = self._op_id()
+        if not self._ctl("moveL", [float(v) for v in pose], speed, accel, True):
             self._raise_if_stopped()
-            with self._lock:
-                running = self._c.isProgramRunning()
-            why = "" if running else " (the RTDE control script is not running: the watchdog or the pendant stopped it)"
+            why = "" if self._ctl("isProgramRunning") else \
+                " (the RTDE control script is not running: the watchdog or the pendant stopped it)"
             raise DeviceError(f"{self.name}: the controller refused moveL to {list(pose)}{why}")
+        dist = math.dist(start[:3], pose[:3])
+        turn = abs(math.dist(start[3:], pose[3:]))  # a rough bound on the tool's rotation (rad)
+        expect = dist / speed + 2 * speed / accel + turn / 0.5
+        now = time.monotonic()
+        self._move = _Move([float(v) for v in pose], prev, now, now + self.start_timeout_s + 1.5 * expect + 1.0)
         while wait and self.is_moving():
             time.sleep(1.0 / self.frequency)
 
-    def stop(self, decel: float = 2.0) -> None:
-        self._require_connected()
-        with self._lock:
-            self._c.stopL(min(decel, 10.0))
-
     def is_moving(self) -> bool:
-        """True while an asynchronous move runs; a protective stop or a lost link mid-move raises."""
-        with self._lock:
-            c = self._live()
-            return c.getAsyncOperationProgressEx().isAsyncOperationRunning()
+        """True from the moment a move is sent until it ends; raises if the script dies, a
+        safety stop or a lost link interrupts it, it does not start or outlasts its deadline,
+        or it ends away from its target."""
+        m = self._move
+        if m is None:
+            return False
+        try:
+            self._live()
+            if not self._ctl("isProgramRunning"):
+                raise DeviceError(f"{self.name}: the RTDE control script stopped during the move "
+                                  "(the pendant, the watchdog or a controller fault ended it)")
+            st = self._ctl("getAsyncOperationProgressEx")
+            now = time.monotonic()
+            if not m.started:
+                if st.operationId() == m.prev_op and not st.isAsyncOperationRunning():
+                    if now - m.sent > self.start_timeout_s:
+                        raise DeviceError(f"{self.name}: the control script did not start the move within "
+                                          f"{self.start_timeout_s} s")
+                    return True
+                m.started = True
+            if st.isAsyncOperationRunning():
+                if now > m.deadline:
+                    self._stop_now(2.0)
+                    raise DeviceError(f"{self.name}: the move to {m.target[:3]} did not end within "
+                                      f"{m.deadline - m.sent:.1f} s (no progress)")
+                return True
+            off = math.dist(self.tcp_pose()[:3], m.target[:3])
+            if off > ARRIVAL_TOL_M:
+                raise DeviceError(f"{self.name}: the move ended {off * 1000:.0f} mm from its target "
+                                  "(was the control script restarted under it?)")
+        except BaseException:
+            self._move = None
+            raise
+        self._move = None
+        return False
+
+    def stop(self, decel: float = 2.0) -> None:
+        """stopL as an asynchronous operation (a synchronous one may run stopj), polled until the
+        script reports it done; a script that is not running has halted the arm already."""
+        self._require_connected()
+        self._move = None
+        self._stop_now(decel)
+
+    def _stop_now(self, decel: float) -> None:
+        prev = self._op_id()
+        self._ctl("stopL", min(decel, 10.0), True)
+        deadline = time.monotonic() + self.limits.max_speed / max(decel, 0.1) + 1.0
+        while self._ctl("isProgramRunning"):
+            st = self._ctl("getAsyncOperationProgressEx")
+            if st.operationId() != prev and not st.isAsyncOperationRunning():
+                return
+            if time.monotonic() > deadline:
+                raise DeviceError(f"{self.name}: stopL did not finish within {deadline:.1f} s")
+            time.sleep(1.0 / self.frequency)
 
     def safety_state(self) -> SafetyState:
         self._require_connected()
-        with self._lock:
-            if self._r.isEmergencyStopped():
-                return SafetyState.EMERGENCY_STOP
-            if self._r.isProtectiveStopped():
-                return SafetyState.PROTECTIVE_STOP
-            return SafetyState.NORMAL
+        bits = int(self._rcv("getSafetyStatusBits"))
+        for bit, state in _SAFETY_BITS:
+            if bits >> bit & 1:
+                return state
+        mode = int(self._rcv("getSafetyMode"))
+        raise DeviceError(f"{self.name}: unknown safety status (bits 0x{bits:x}, mode {mode})")
 
     def freedrive(self, on: bool) -> None:
         """Hand-guiding (teach mode), for touching calibration points; switch it off before moving."""
-        with self._lock:
-            c = self._live()
-            ok = c.teachMode() if on else c.endTeachMode()
+        self._live()
+        ok = self._ctl("teachMode") if on else self._ctl("endTeachMode")
         if not ok:
             raise DeviceError(f"{self.name}: the controller refused {'teachMode' if on else 'endTeachMode'}")
 
     def clear_protective_stop(self) -> None:
-        """Unlock through the dashboard (the controller refuses it for 5 s after the stop), then
-        restart the RTDE control script, which the stop ended."""
+        """Unlock through the dashboard, which refuses for 5 s after the stop: tried until
+        ``unlock_window_s``, never once the robot is released. Then the control script, which
+        the stop ended, is uploaded again and waited for, and the watchdog armed in it."""
         self._require_connected()
-
-        def unlock():
-            with self._lock:
-                self._dash.unlockProtectiveStop()
-                if self._r.isProtectiveStopped():
-                    raise RuntimeError("still in protective stop")
-
-        self._retrying("unlocking the protective stop", unlock)
-        with self._lock:
-            if not self._c.isProgramRunning() and not self._c.reuploadScript():
-                raise ConnectionLost(f"{self.name}: the RTDE control script did not restart")
+        deadline = time.monotonic() + self.unlock_window_s
+        last = None
+        while self._rcv("isProtectiveStopped"):
+            if time.monotonic() > deadline:
+                raise ProtectiveStop(f"{self.name}: the protective stop was not released within "
+                                     f"{self.unlock_window_s} s ({last})")
+            with self._d_lock:
+                try:
+                    self._dash.unlockProtectiveStop()
+                except RuntimeError as e:  # "Cannot unlock protective stop until 5s after occurrence..."
+                    last = e
+            time.sleep(0.25)
+        if not self._ctl("isProgramRunning"):
+            if not self._ctl("reuploadScript"):
+                raise ConnectionLost(f"{self.name}: the RTDE control script could not be uploaded again")
+            self._wait_for_script("after the protective stop")
+        self._arm_watchdog()

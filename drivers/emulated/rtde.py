@@ -5,10 +5,23 @@ adapter is tested as it will talk to the robot.
 
 The controller is found by hostname, as the real classes find the robot. It moves a plant
 (``LinearPlant``: the TCP at the commanded speed in wall time, or the twin's arm through
-``sim_twin.emulated``) and keeps what a CB3 keeps: protective and emergency stops that end the
-control script and make commands fail, a dashboard unlock refused for a while after a stop,
-reconnects that fail a set number of times, and the RTDE watchdog, which stops the arm when the
-host stops kicking it.
+``sim_twin.emulated``) and behaves as ur_rtde 1.6's control script (``scripts/rtde_control.script``)
+and C++ client (``src/rtde_control_interface.cpp``, ``src/dashboard_client.cpp``) do:
+
+* an asynchronous moveL returns at once; the script picks the command up a couple of RTDE cycles
+  later, and only then does the async register (output int register 2: operation id in bits
+  24-30, write count 16-23, running bit 15, progress 0-14) show the operation running;
+* a script that dies without a protective stop (pendant stop, watchdog, a fault) leaves that
+  register as it was: a move that was running still reads running;
+* a synchronous stopL runs ``stopj`` until an asynchronous stop has once set the stop type to
+  linear (``exec_stopl_stopj``); an asynchronous stop is an operation of its own on the register;
+* every script start (constructor, ``reconnect``, ``reuploadScript``, ur_rtde's own reconnect
+  after a lost link) runs a script without the watchdog; ``reuploadScript`` returns before the
+  script runs; ``reconnect`` of the control interface kills a running script and uploads a new one;
+* safety modes and status bits as ``getSafetyMode``/``getSafetyStatusBits`` report them;
+* the dashboard refuses to unlock a protective stop for 5 s after it and throws unless the reply
+  is "Protective stop releasing";
+* failures of the link raise ``RuntimeError``, as pybind11 turns ur_rtde's C++ exceptions.
 """
 
 from __future__ import annotations
@@ -16,10 +29,31 @@ from __future__ import annotations
 import math
 import threading
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
 CONTROLLERS: dict[str, "FakeController"] = {}
+
+# getSafetyMode() values (UR's SafetyMode) and the getSafetyStatusBits() bit of each.
+SAFETY_NORMAL, SAFETY_REDUCED, SAFETY_PROTECTIVE_STOP, SAFETY_RECOVERY, SAFETY_SAFEGUARD_STOP = 1, 2, 3, 4, 5
+SAFETY_SYSTEM_EMERGENCY_STOP, SAFETY_ROBOT_EMERGENCY_STOP, SAFETY_VIOLATION, SAFETY_FAULT = 6, 7, 8, 9
+_STATUS_BIT = {SAFETY_NORMAL: 0, SAFETY_REDUCED: 1, SAFETY_PROTECTIVE_STOP: 2, SAFETY_RECOVERY: 3,
+               SAFETY_SAFEGUARD_STOP: 4, SAFETY_SYSTEM_EMERGENCY_STOP: 5, SAFETY_ROBOT_EMERGENCY_STOP: 6,
+               SAFETY_VIOLATION: 8, SAFETY_FAULT: 9}
+_STOPPED_BY_SAFETY = (SAFETY_PROTECTIVE_STOP, SAFETY_SAFEGUARD_STOP, SAFETY_SYSTEM_EMERGENCY_STOP,
+                      SAFETY_ROBOT_EMERGENCY_STOP, SAFETY_VIOLATION, SAFETY_FAULT)
+UNLOCK_REFUSED = ("Cannot unlock protective stop until 5s after occurrence. Always inspect cause of protective "
+                  "stop before unlocking")
+
+
+def safety_status_bits(mode: int) -> int:
+    bits = 1 << _STATUS_BIT[mode]
+    if mode in (SAFETY_SYSTEM_EMERGENCY_STOP, SAFETY_ROBOT_EMERGENCY_STOP):
+        bits |= 1 << 7  # "is emergency stopped"
+    if mode in _STOPPED_BY_SAFETY:
+        bits |= 1 << 10  # "is stopped due to safety"
+    return bits
 
 
 class LinearPlant:
@@ -69,18 +103,31 @@ class LinearPlant:
         """Nothing latches in this plant; the controller's own flag is cleared by the unlock."""
 
 
-class FakeController:
-    """One emulated robot controller at ``host``; ``close()`` unregisters it."""
+@dataclass
+class _PendingMove:
+    pose: list
+    speed: float
+    accel: float
+    pick_up_at: float
 
-    def __init__(self, host: str = "ur5-emulated", plant=None, *, unlock_delay_s: float = 0.0):
+
+class FakeController:
+    """One emulated robot controller at ``host``; ``close()`` unregisters it.
+
+    ``pickup_s`` is how long the script takes to pick up a command (two RTDE cycles on a CB3),
+    ``script_start_s`` how long an uploaded script takes to run, ``unlock_delay_s`` how long the
+    dashboard refuses to unlock a protective stop (5 s on a real controller)."""
+
+    def __init__(self, host: str = "ur5-emulated", plant=None, *, unlock_delay_s: float = 5.0,
+                 pickup_s: float = 0.016, script_start_s: float = 0.1):
         if host in CONTROLLERS:
             raise RuntimeError(f"fake controller: {host} is already taken")
         self.host = host
         self.plant = plant or LinearPlant()
-        self.unlock_delay_s = unlock_delay_s
-        self.protective = False
-        self.emergency = False
+        self.unlock_delay_s, self.pickup_s, self.script_start_s = unlock_delay_s, pickup_s, script_start_s
+        self.safety_mode = SAFETY_NORMAL
         self.program_running = False
+        self.script_starts = 0  # scripts started: every start runs without the watchdog
         self.reachable = True
         self.failed_reconnects_left = 0
         self.watchdog_hz: float | None = None
@@ -88,30 +135,82 @@ class FakeController:
         self.teach = False  # freedrive: the arm follows the operator's hand and refuses motion commands
         self.calls: list[tuple[str, str]] = []
         self.stop_calls: list[float] = []  # monotonic times stopL was called
+        self.stops: list[str] = []  # "stopl" or "stopj", as the script ran them
+        self.unlocks_when_released = 0
+        self.call_delay_s: dict[str, float] = {}  # method -> extra seconds it takes (a slow link)
+        self._stop_type = 0  # the script's global: 0 stopj, 1 stopl
+        self._op_id = self._wr_count = 0
+        self._running = False
+        self._pending: _PendingMove | None = None
+        self._moving = False
+        self._script_due: float | None = None
         self._stopped_at = 0.0
         self._last_kick = time.monotonic()
         self._connected: set[int] = set()
-        self._async = (False, 0)
+        self._ifaces: dict[int, str] = {}
         self.lock = threading.RLock()
         self._quit = threading.Event()
         self._monitor = threading.Thread(target=self._watch, name=f"fake controller {host}", daemon=True)
         self._monitor.start()
         CONTROLLERS[host] = self
 
+    # ----- the async register, as the script writes it --------------------------------------------
+    def _write_async(self, value: int) -> None:
+        self._wr_count = (self._wr_count + 1) % 128
+        if value == 0:
+            self._op_id = (self._op_id + 1) % 128
+        self._running = value >= 0
+
+    def async_register(self) -> int:
+        reg = self._op_id << 24 | self._wr_count << 16
+        return reg | (1 << 15) if self._running else reg
+
     # ----- what a test or an emulated lab does to the robot -------------------------------------
+    @property
+    def protective(self) -> bool:
+        return self.safety_mode == SAFETY_PROTECTIVE_STOP
+
+    @property
+    def emergency(self) -> bool:
+        return self.safety_mode in (SAFETY_SYSTEM_EMERGENCY_STOP, SAFETY_ROBOT_EMERGENCY_STOP)
+
     def trigger_protective_stop(self) -> None:
+        self.set_safety_mode(SAFETY_PROTECTIVE_STOP)
+
+    def set_safety_mode(self, mode: int) -> None:
+        """Any stopping mode halts the arm and ends the control script (a safeguard stop pauses
+        it, which ur_rtde's isProgramRunning also reads as not running); reduced mode only slows."""
         with self.lock:
-            self.plant.stop(10.0)
-            self.protective, self.program_running = True, False
-            self._stopped_at = time.monotonic()
+            self.safety_mode = mode
+            if mode in _STOPPED_BY_SAFETY:
+                self._halt_script()
+                self._stopped_at = time.monotonic()
+
+    def kill_script(self) -> None:
+        """The script ends without a safety stop (the pendant's stop button, an unreachable pose):
+        the arm halts, and the async register keeps whatever it last said."""
+        with self.lock:
+            self._halt_script()
+
+    def _halt_script(self) -> None:
+        self.plant.stop(10.0)
+        self._pending, self._moving, self.program_running, self._script_due = None, False, False, None
+        self.watchdog_hz = None  # the watchdog is the script's: it ends with it
 
     def drop_connection(self, failed_reconnects: int = 0) -> None:
-        """The network drops: every interface is disconnected; ``failed_reconnects`` tries fail."""
+        """The network drops: every interface is disconnected and the script stops;
+        ``failed_reconnects`` tries fail."""
         with self.lock:
             self._connected.clear()
             self.failed_reconnects_left = failed_reconnects
-            self.plant.stop(10.0)
-            self.program_running = False
+            self._halt_script()
+
+    def restart_script_internally(self) -> None:
+        """What ur_rtde's receive thread does when it loses the link for a moment: it reconnects
+        and uploads the control script again, which starts without the watchdog."""
+        with self.lock:
+            self._halt_script()
+            self._start_script(self.script_start_s)
 
     def close(self) -> None:
         self._quit.set()
@@ -119,43 +218,97 @@ class FakeController:
         CONTROLLERS.pop(self.host, None)
 
     # ----- the controller's own loop ------------------------------------------------------------
+    def _start_script(self, delay_s: float = 0.0) -> None:
+        if delay_s <= 0:
+            self.program_running, self.script_starts, self.watchdog_hz = True, self.script_starts + 1, None
+            self._stop_type, self._op_id, self._wr_count, self._running = 0, 0, 0, False
+            self._last_kick = time.monotonic()
+        else:
+            self._script_due = time.monotonic() + delay_s
+
     def _watch(self) -> None:
-        while not self._quit.wait(0.005):
+        while not self._quit.wait(0.002):
             with self.lock:
-                reason = self.plant.protective_stop_reason()
-                if reason and not self.protective:
+                now = time.monotonic()
+                if self._script_due is not None and now >= self._script_due and self.safety_mode in (
+                        SAFETY_NORMAL, SAFETY_REDUCED):
+                    self._script_due = None
+                    self._start_script()
+                if self.plant.protective_stop_reason() and not self.protective:
                     self.trigger_protective_stop()
+                if self.program_running and self._pending is not None and now >= self._pending.pick_up_at:
+                    self._pick_up()
+                if self.program_running and self._moving and not self.plant.moving():
+                    self._moving = False
+                    self._write_async(-1)
                 hz = self.watchdog_hz
-                if self.program_running and hz and time.monotonic() - self._last_kick > 1.0 / hz:
-                    self.plant.stop(10.0)
-                    self.program_running, self.watchdog_tripped = False, True
+                if self.program_running and hz and now - self._last_kick > 1.0 / hz:
+                    self._halt_script()
+                    self.watchdog_tripped = True
+
+    def _pick_up(self) -> None:
+        p, self._pending = self._pending, None
+        self.plant.move(p.pose, p.speed, p.accel)
+        self._moving = True
+        self._write_async(0)
 
     # ----- used by the fake interfaces ----------------------------------------------------------
-    def attach(self, who: int) -> None:
+    def attach(self, who: int, iface: str) -> None:
         with self.lock:
             if not self.reachable:
                 raise RuntimeError(f"fake controller {self.host}: connection refused")
             self._connected.add(who)
+            self._ifaces[who] = iface
 
-    def reconnect(self, who: int) -> bool:
+    def drop_link(self, iface: str) -> None:
+        """One interface's link drops (``"RTDEReceiveInterface"`` or ``"RTDEControlInterface"``);
+        a receive link carries no commands, so the script and the arm go on."""
+        with self.lock:
+            self._connected -= {who for who, name in self._ifaces.items() if name == iface}
+            if iface == "RTDEControlInterface":
+                self._halt_script()
+
+    def reconnect(self, who: int) -> None:
         with self.lock:
             if self.failed_reconnects_left > 0 or not self.reachable:
                 self.failed_reconnects_left -= 1
-                return False
+                raise RuntimeError(f"ur_rtde: could not connect to {self.host} (connection refused)")
             self._connected.add(who)
-            return True
 
     def is_connected(self, who: int) -> bool:
         return who in self._connected
 
     def record(self, iface: str, method: str) -> None:
         self.calls.append((iface, method))
+        delay = self.call_delay_s.get(method)
+        if delay:
+            time.sleep(delay)
 
     def kick(self) -> None:
         self._last_kick = time.monotonic()
 
     def can_move(self) -> bool:
-        return self.program_running and not (self.protective or self.emergency or self.teach)
+        return self.program_running and self.safety_mode in (SAFETY_NORMAL, SAFETY_REDUCED) and not self.teach
+
+    def move(self, pose, speed: float, accel: float) -> None:
+        self._pending = _PendingMove(list(pose), speed, accel, time.monotonic() + self.pickup_s)
+
+    def stop(self, a: float, asynchronous: bool) -> None:
+        """``exec_stopl_stopj`` for stopL: the move thread is killed (signalled finished), then
+        an asynchronous stop runs as an operation of its own with the stop type set to linear,
+        a synchronous one by the stop type the script has."""
+        if self._pending is not None:  # the script reads the moveL before this stop
+            self._pick_up()
+        if self._moving:
+            self._moving = False
+            self._write_async(-1)
+        if asynchronous:
+            self._stop_type = 1
+            self._write_async(0)
+        self.stops.append("stopl" if self._stop_type == 1 else "stopj")
+        self.plant.stop(a)
+        if asynchronous:
+            self._write_async(-1)
 
 
 def _controller(hostname: str) -> FakeController:
@@ -170,7 +323,7 @@ class _Interface:
 
     def __init__(self, hostname: str):
         self._ctl = _controller(hostname)
-        self._ctl.attach(id(self))
+        self._ctl.attach(id(self), self._iface)
 
     def _call(self, method: str):
         self._ctl.record(self._iface, method)
@@ -184,7 +337,8 @@ class _Interface:
 
     def reconnect(self) -> bool:
         self._ctl.record(self._iface, "reconnect")
-        return self._ctl.reconnect(id(self))
+        self._ctl.reconnect(id(self))
+        return True
 
     def disconnect(self) -> None:
         self._ctl.record(self._iface, "disconnect")
@@ -192,16 +346,29 @@ class _Interface:
 
 
 class FakeAsyncOperationStatus:
-    """``arg0`` is the operation's id while it runs, -1 once none runs."""
+    """ur_rtde's ``AsyncOperationStatus`` over the script's register value (the tests check it
+    against the installed class for every kind of value)."""
 
     def __init__(self, arg0: int):
-        self._value = arg0
+        self._value = arg0 & 0xFFFFFFFF
+
+    def value(self) -> int:
+        return self._value
 
     def isAsyncOperationRunning(self) -> bool:
-        return self._value >= 0
+        return bool(self._value >> 15 & 1)
 
     def operationId(self) -> int:
-        return max(self._value, 0)
+        return self._value >> 24 & 0x7F
+
+    def changeCount(self) -> int:
+        return self._value >> 16 & 0xFF
+
+    def progress(self) -> int:
+        return self._value & 0x7FFF if self.isAsyncOperationRunning() else -1
+
+    def equals(self, other: "FakeAsyncOperationStatus") -> bool:
+        return self._value == other._value
 
 
 class FakeRTDEControlInterface(_Interface):
@@ -211,58 +378,74 @@ class FakeRTDEControlInterface(_Interface):
                  rt_priority: int = 0):
         super().__init__(hostname)
         with self._ctl.lock:
-            if self._ctl.protective or self._ctl.emergency:
-                raise RuntimeError("ur_rtde: the control script cannot start during a safety stop")
-            self._ctl.program_running = True
-        self._op = 0
+            if self._ctl.safety_mode not in (SAFETY_NORMAL, SAFETY_REDUCED):
+                raise RuntimeError("ur_rtde: Failed to start control script, before timeout of 5 seconds")
+            if self._ctl.program_running:
+                self._ctl._halt_script()  # "A script was running on the controller, killing it!"
+            self._ctl._start_script()
 
     def reconnect(self) -> bool:
+        """ur_rtde's reconnect: the link comes back and the control script is uploaded again,
+        killing one that was running."""
         ok = super().reconnect()
-        if ok and not (self._ctl.protective or self._ctl.emergency):
-            self._ctl.program_running = True
+        with self._ctl.lock:
+            self._ctl._halt_script()
+            self._ctl._start_script()
         return ok
 
+    def _command(self, method: str):
+        """sendCommand: refused (False) while the script is not running or a safety stop holds."""
+        ctl = self._call(method)
+        return ctl if ctl.can_move() else None
+
     def moveL(self, pose: list[float], speed: float = 0.25, acceleration: float = 1.2, asynchronous: bool = False) -> bool:
-        ctl = self._call("moveL")
+        ctl = self._command("moveL")
+        if ctl is None:
+            return False
         with ctl.lock:
-            if not ctl.can_move():
-                return False
-            ctl.plant.move(pose, speed, acceleration)
-            self._op += 1
+            ctl.move(pose, speed, acceleration)
         if asynchronous:
             return True
         while True:
             with ctl.lock:
-                if not ctl.plant.moving():
-                    return ctl.can_move()
+                if not ctl.can_move():
+                    return False
+                if ctl._pending is None and not ctl._moving:
+                    return True
             time.sleep(0.002)
 
     def stopL(self, a: float = 10.0, asynchronous: bool = False) -> None:
-        ctl = self._call("stopL")
-        ctl.stop_calls.append(time.monotonic())
-        with ctl.lock:
-            ctl.plant.stop(a)
+        self._ctl.stop_calls.append(time.monotonic())
+        ctl = self._command("stopL")
+        if ctl is not None:
+            with ctl.lock:
+                ctl.stop(a, asynchronous)
 
     def getAsyncOperationProgressEx(self) -> FakeAsyncOperationStatus:
         ctl = self._call("getAsyncOperationProgressEx")
         with ctl.lock:
-            return FakeAsyncOperationStatus(self._op if ctl.can_move() and ctl.plant.moving() else -1)
+            return FakeAsyncOperationStatus(ctl.async_register())
 
     def setWatchdog(self, min_frequency: float = 10.0) -> bool:
-        ctl = self._call("setWatchdog")
+        ctl = self._command("setWatchdog")
+        if ctl is None:
+            return False
         ctl.watchdog_hz = min_frequency
         ctl.kick()
         return True
 
     def kickWatchdog(self) -> bool:
-        self._call("kickWatchdog").kick()
+        ctl = self._command("kickWatchdog")
+        if ctl is None:
+            return False
+        ctl.kick()
         return True
 
     def teachMode(self) -> bool:
-        ctl = self._call("teachMode")
+        ctl = self._command("teachMode")
+        if ctl is None:
+            return False
         with ctl.lock:
-            if not ctl.can_move():
-                return False
             ctl.plant.stop(10.0)
             ctl.teach = True
             return True
@@ -277,16 +460,18 @@ class FakeRTDEControlInterface(_Interface):
         return self._call("isProgramRunning").program_running
 
     def reuploadScript(self) -> bool:
+        """Kills a running script and sends the script again; returns before it runs."""
         ctl = self._call("reuploadScript")
         with ctl.lock:
-            if ctl.protective or ctl.emergency:
-                return False
-            ctl.program_running = True
-            ctl.kick()
-            return True
+            if ctl.program_running:
+                ctl._halt_script()
+            ctl._start_script(ctl.script_start_s)
+        return True
 
     def stopScript(self) -> None:
-        self._call("stopScript").program_running = False
+        ctl = self._call("stopScript")
+        with ctl.lock:
+            ctl._halt_script()
 
 
 class FakeRTDEReceiveInterface(_Interface):
@@ -312,6 +497,12 @@ class FakeRTDEReceiveInterface(_Interface):
     def isEmergencyStopped(self) -> bool:
         return self._call("isEmergencyStopped").emergency
 
+    def getSafetyMode(self) -> int:
+        return self._call("getSafetyMode").safety_mode
+
+    def getSafetyStatusBits(self) -> int:
+        return safety_status_bits(self._call("getSafetyStatusBits").safety_mode)
+
 
 class FakeDashboardClient:
     """The dashboard server (port 29999): connect, then plain commands."""
@@ -325,7 +516,7 @@ class FakeDashboardClient:
     def connect(self, timeout_ms: int = 2000) -> None:
         self._ctl.record(self._iface, "connect")
         if not self._ctl.reachable:
-            raise RuntimeError(f"dashboard: cannot connect to {self._ctl.host}")
+            raise RuntimeError("Timeout connecting to UR dashboard server.")
         self._up = True
 
     def disconnect(self) -> None:
@@ -336,11 +527,15 @@ class FakeDashboardClient:
         ctl = self._ctl
         ctl.record(self._iface, "unlockProtectiveStop")
         if not self._up:
-            raise RuntimeError("dashboard: not connected")
+            raise RuntimeError("Failed to send request to UR dashboard server, are you connected?")
         with ctl.lock:
-            if ctl.protective and time.monotonic() - ctl._stopped_at >= ctl.unlock_delay_s:
-                ctl.plant.clear_protective_stop()
-                ctl.protective = False
+            if not ctl.protective:
+                ctl.unlocks_when_released += 1
+                return
+            if time.monotonic() - ctl._stopped_at < ctl.unlock_delay_s:
+                raise RuntimeError(f"Unlock protective stop failure: {UNLOCK_REFUSED}")
+            ctl.plant.clear_protective_stop()
+            ctl.safety_mode = SAFETY_NORMAL
 
 
 FACTORIES = (FakeRTDEControlInterface, FakeRTDEReceiveInterface, FakeDashboardClient)
