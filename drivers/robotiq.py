@@ -8,6 +8,7 @@ calibration, because a real 2F-140 does not span 0..255 across its 140 mm stroke
 from __future__ import annotations
 
 import socket
+import threading
 import time
 from abc import abstractmethod
 from dataclasses import dataclass
@@ -20,7 +21,13 @@ MAX_WIDTH_M = 0.140
 SPEED_RANGE = (0.030, 0.250)  # m/s at counts 0 and 255 (2F-140 manual)
 FORCE_RANGE = (10.0, 125.0)  # N at counts 0 and 255
 
-# gFLT codes from the manual; 0x05-0x0A are minor (the command is refused), 0x0B-0x0F major.
+# gFLT codes and their classes, from the 2F-85/140 manual: priority faults refuse an action
+# (activation first), minor ones leave the gripper working, major ones need a reactivation
+# (the rising edge of rACT clears them).
+PRIORITY_FAULTS = (0x05, 0x07)
+MINOR_FAULTS = (0x08, 0x09)
+MAJOR_FAULTS = tuple(range(0x0A, 0x10))
+COMM_TIMEOUT_FAULT = 0x09
 FAULTS = {
     0x05: "action delayed: activation must complete first",
     0x07: "activation bit must be set before an action",
@@ -35,12 +42,18 @@ FAULTS = {
 }
 
 
+def fault_class(code: int) -> str:
+    return "priority" if code in PRIORITY_FAULTS else "minor" if code in MINOR_FAULTS else \
+        "major" if code in MAJOR_FAULTS else "unknown"
+
+
 class GripperFault(DeviceError):
-    """The gripper reported a fault (``code`` is its gFLT value)."""
+    """The gripper reported a fault (``code`` is its gFLT value, ``kind`` its class)."""
 
     def __init__(self, device: str, code: int):
-        self.code = code
-        super().__init__(f"{device}: fault 0x{code:02X}, {FAULTS.get(code, 'unknown fault code')}")
+        self.code, self.kind = code, fault_class(code)
+        hint = " (reactivate the gripper: activate(reset=True))" if self.kind == "major" else ""
+        super().__init__(f"{device}: {self.kind} fault 0x{code:02X}, {FAULTS.get(code, 'unknown fault code')}{hint}")
 
 
 @dataclass(frozen=True)
@@ -86,6 +99,7 @@ class Status:
     position_request: int  # echo of rPR
     position: int  # gPO
     current: int  # gCU (x 10 mA)
+    controller_fault: int = 0  # kFLT: the high nibble of byte 2 (a Robotiq universal controller's own)
 
 
 def _byte(name: str, v: int) -> int:
@@ -107,16 +121,18 @@ def decode_command(regs) -> Command:
 
 def encode_status(s: Status) -> list[int]:
     b0 = int(s.activated) | int(s.going) << 3 | (s.activation & 3) << 4 | (s.object & 3) << 6
-    return [b0 << 8, _byte("fault", s.fault) << 8 | _byte("position echo", s.position_request),
+    if not (0 <= s.fault <= 15 and 0 <= s.controller_fault <= 15):
+        raise ValueError(f"gripper status: gFLT {s.fault} and kFLT {s.controller_fault} are nibbles (0..15)")
+    return [b0 << 8, (s.controller_fault << 4 | s.fault) << 8 | _byte("position echo", s.position_request),
             _byte("position", s.position) << 8 | _byte("current", s.current)]
 
 
 def decode_status(regs) -> Status:
     if len(regs) != 3 or any(not 0 <= r <= 0xFFFF for r in regs):
         raise ValueError(f"gripper status: need three 16-bit registers, got {list(regs)}")
-    b0 = regs[0] >> 8
-    return Status(bool(b0 & 1), bool(b0 >> 3 & 1), b0 >> 4 & 3, b0 >> 6 & 3, regs[1] >> 8, regs[1] & 0xFF,
-                  regs[2] >> 8, regs[2] & 0xFF)
+    b0, b2 = regs[0] >> 8, regs[1] >> 8
+    return Status(bool(b0 & 1), bool(b0 >> 3 & 1), b0 >> 4 & 3, b0 >> 6 & 3, b2 & 0x0F, regs[1] & 0xFF,
+                  regs[2] >> 8, regs[2] & 0xFF, b2 >> 4)
 
 
 def _scale(name: str, value: float, lo: float, hi: float) -> int:
@@ -126,21 +142,55 @@ def _scale(name: str, value: float, lo: float, hi: float) -> int:
 
 
 class _Robotiq(Gripper):
-    """Activation, moves and status on top of a transport that writes a command and reads a status."""
+    """Activation, moves and status on top of a transport that writes a command and reads a
+    status. Every transaction holds one lock, because a keep-alive thread reads the status
+    every ``keepalive_s`` while connected: the gripper reports fault 0x09 after 1 s without
+    communication."""
 
-    def __init__(self, calibration: GripperCalibration | None, timeout_s: float, poll_s: float = 0.01):
+    def __init__(self, calibration: GripperCalibration | None, timeout_s: float, poll_s: float = 0.01,
+                 keepalive_s: float = 0.25):
         self.calibration = calibration or GripperCalibration()
         self.timeout_s = timeout_s
-        self.poll_s = poll_s
+        self.poll_s, self.keepalive_s = poll_s, keepalive_s
+        self.comm_timeouts = 0  # 0x09 reports seen (the keep-alive should keep this at 0)
+        self._lock = threading.RLock()
+        self._keepalive: threading.Thread | None = None
+        self._quit = threading.Event()
 
     @abstractmethod
     def _write(self, c: Command) -> None: ...
 
     @abstractmethod
-    def _status(self) -> Status: ...
+    def _read_status(self) -> Status: ...
+
+    def _status(self) -> Status:
+        with self._lock:
+            s = self._read_status()
+        if s.fault == COMM_TIMEOUT_FAULT:
+            self.comm_timeouts += 1
+        return s
+
+    def _start_keepalive(self) -> None:
+        self._quit.clear()
+        self._keepalive = threading.Thread(target=self._keep_alive, name=f"{self.name} keep-alive", daemon=True)
+        self._keepalive.start()
+
+    def _stop_keepalive(self) -> None:
+        self._quit.set()
+        if self._keepalive is not None:
+            self._keepalive.join(2.0)
+            self._keepalive = None
+
+    def _keep_alive(self) -> None:
+        while not self._quit.wait(self.keepalive_s):
+            try:
+                self._status()
+            except DeviceError:
+                pass  # the next command reports it
 
     def _check(self, s: Status) -> Status:
-        if s.fault:
+        """Raise for faults that stop the gripper; 0x09 (a past gap in communication) is only counted."""
+        if s.fault and s.fault != COMM_TIMEOUT_FAULT:
             raise GripperFault(self.name, s.fault)
         return s
 
@@ -148,20 +198,33 @@ class _Robotiq(Gripper):
         self._require_connected()
         return self._status()
 
-    def activate(self, timeout_s: float = 10.0) -> None:
-        """Per the manual: clear rACT, set it, and wait for gSTA = 3 (the fingers travel a full stroke)."""
+    def activate(self, timeout_s: float = 10.0, *, reset: bool = False) -> None:
+        """Per the manual: rACT=0, wait until the status shows gACT=0 and gSTA=0, rACT=1 (a rising
+        edge, which clears a major fault), wait for gSTA=3. An already active gripper without a
+        major fault is left alone unless ``reset``: the activation strokes the fingers fully and
+        would drop a held object."""
         self._require_connected()
+        s = self._status()
+        if s.activated and s.activation == 3 and s.fault not in MAJOR_FAULTS and not reset:
+            return
         self._write(Command(False, False, 0, 0, 0))
+        self._wait("the reset (gACT=0, gSTA=0)", lambda st: not st.activated and st.activation == 0, timeout_s)
         self._write(Command(True, False, 0, 0, 0))
+        s = self._wait("the activation (gSTA=3)", lambda st: st.activated and st.activation == 3, timeout_s)
+        self._check(s)
+
+    def _wait(self, what: str, done, timeout_s: float) -> Status:
+        """Poll until ``done(status)``; faults are not raised meanwhile (a cleared fault is still
+        reported for a moment), only if the wait runs out."""
         deadline = time.monotonic() + timeout_s
         while True:
             s = self._status()
-            if s.fault and s.fault not in (0x05, 0x07):  # transient while the reset takes effect
-                raise GripperFault(self.name, s.fault)
-            if s.activated and s.activation == 3:
-                return
+            if done(s):
+                return s
             if time.monotonic() > deadline:
-                raise DeviceError(f"{self.name}: activation did not complete within {timeout_s} s (gSTA={s.activation})")
+                fault = f", fault 0x{s.fault:02X} {FAULTS.get(s.fault, '')}" if s.fault else ""
+                raise DeviceError(f"{self.name}: {what} did not come within {timeout_s} s "
+                                  f"(gACT={int(s.activated)}, gSTA={s.activation}{fault})")
             time.sleep(self.poll_s)
 
     def move(self, width_m: float, speed: float = 0.1, force: float = 50.0) -> GripperState:
@@ -173,10 +236,11 @@ class _Robotiq(Gripper):
 
     def move_counts(self, position: int, speed: float = 0.1, force: float = 50.0) -> Status:
         """Go to a raw position (0..255) and return the status when the fingers stop; the
-        gripper calibration uses this to find the counts at the stops."""
+        gripper calibration uses this to find the counts at the stops. The object status is
+        read only once the gripper echoes this request (before that it is the last move's)."""
         self._require_connected()
         position = _byte("position", position)
-        s = self._status()
+        s = self._check(self._status())
         if not (s.activated and s.activation == 3):
             raise DeviceError(f"{self.name}: not activated (call activate() first)")
         self._write(Command(True, True, position, _scale("speed", speed, *SPEED_RANGE), _scale("force", force, *FORCE_RANGE)))
@@ -194,8 +258,9 @@ class _Robotiq(Gripper):
         return self._state(self._status())
 
     def _state(self, s: Status) -> GripperState:
+        fault = s.fault if s.fault != COMM_TIMEOUT_FAULT else 0
         return GripperState(self.calibration.width(s.position), s.object in (1, 2),
-                            FAULTS.get(s.fault, f"fault 0x{s.fault:02X}") if s.fault else None)
+                            FAULTS.get(fault, f"fault 0x{fault:02X}") if fault else None)
 
 
 class RobotiqGripper(_Robotiq):
@@ -219,16 +284,20 @@ class RobotiqGripper(_Robotiq):
                                     timeout=self.request_timeout_s, retries=0)
         if not client.connect():
             raise DeviceError(f"{self.name}: cannot open the port")
+        client.socket.reset_input_buffer()  # a reply left from an earlier session would answer our first request
         self._client = client
+        self._start_keepalive()
 
     @property
     def connected(self) -> bool:
         return self._client is not None
 
     def close(self) -> None:
-        if self._client is not None:
-            self._client.close()
-            self._client = None
+        self._stop_keepalive()
+        with self._lock:
+            if self._client is not None:
+                self._client.close()
+                self._client = None
 
     def _request(self, what: str, call):
         from pymodbus.exceptions import ModbusException
@@ -247,21 +316,27 @@ class RobotiqGripper(_Robotiq):
         raise DeviceError(f"{self.name}: {what} failed after {self.retries + 1} tries ({last})")
 
     def _write(self, c: Command) -> None:
-        self._request("writing the command registers",
-                      lambda: self._client.write_registers(COMMAND_REGISTER, encode_command(c), device_id=self.slave_id))
+        with self._lock:
+            self._request("writing the command registers",
+                          lambda: self._client.write_registers(COMMAND_REGISTER, encode_command(c), device_id=self.slave_id))
 
-    def _status(self) -> Status:
+    def _read_status(self) -> Status:
         r = self._request("reading the status registers",
                           lambda: self._client.read_input_registers(STATUS_REGISTER, count=3, device_id=self.slave_id))
         return decode_status(r.registers)
 
 
-SOCKET_VARS = ("ACT", "GTO", "STA", "OBJ", "FLT", "PRE", "POS", "COU")
+# The URCap's variables are ACT GTO ATR ARD FOR SPE OBJ STA FLT POS PRE (ur_rtde's
+# robotiq_gripper.cpp and Robotiq's own socket example); it has no current (gCU), so ``Status``
+# reads 0 there. These are the ones a status needs.
+SOCKET_VARS = ("ACT", "GTO", "STA", "OBJ", "FLT", "PRE", "POS")
 
 
 class RobotiqSocketGripper(_Robotiq):
     """The same gripper through the Robotiq URCap's socket on the UR controller (TCP 63352):
-    ``SET ACT 1 GTO 1 POS 100 SPE 255 FOR 80`` answered by ``ack``, ``GET POS`` by ``POS 100``."""
+    ``SET ACT 1 POS 100 SPE 255 FOR 80 GTO 1`` answered by ``ack``, ``GET POS`` by ``POS 100``.
+    The pairs of a SET reach the gripper in order, so GTO comes last (after the request it
+    starts), as ur_rtde's RobotiqGripper::move sends it."""
 
     def __init__(self, host: str, port: int = 63352, *, calibration: GripperCalibration | None = None,
                  timeout_s: float = 5.0, request_timeout_s: float = 1.0):
@@ -277,17 +352,27 @@ class RobotiqSocketGripper(_Robotiq):
             self._sock = socket.create_connection((self.host, self.port), timeout=self.request_timeout_s)
         except OSError as e:
             raise DeviceError(f"{self.name}: cannot connect ({e})") from e
+        self._rx = b""  # half a reply from a dropped connection must not answer the first request
+        self._start_keepalive()
 
     @property
     def connected(self) -> bool:
         return self._sock is not None
 
     def close(self) -> None:
+        if threading.current_thread() is not self._keepalive:
+            self._stop_keepalive()
+        with self._lock:
+            self._drop()
+
+    def _drop(self) -> None:
         if self._sock is not None:
             self._sock.close()
             self._sock = None
 
     def _ask(self, line: str) -> str:
+        if self._sock is None:
+            raise DeviceError(f"{self.name}: the connection was lost; connect again")
         try:
             self._sock.sendall(line.encode() + b"\n")
             while b"\n" not in self._rx:
@@ -296,14 +381,16 @@ class RobotiqSocketGripper(_Robotiq):
                     raise OSError("connection closed by the controller")
                 self._rx += chunk
         except OSError as e:
-            self.close()
+            self._drop()
             raise DeviceError(f"{self.name}: {line!r} failed ({e})") from e
         reply, self._rx = self._rx.split(b"\n", 1)
         return reply.decode(errors="replace").strip()
 
     def _write(self, c: Command) -> None:
-        line = f"SET ACT {int(c.act)} GTO {int(c.go)} POS {c.position} SPE {c.speed} FOR {c.force}"
-        if (reply := self._ask(line)) != "ack":
+        line = f"SET ACT {int(c.act)} POS {c.position} SPE {c.speed} FOR {c.force} GTO {int(c.go)}"
+        with self._lock:
+            reply = self._ask(line)
+        if reply != "ack":
             raise DeviceError(f"{self.name}: {line!r} answered {reply!r}, expected 'ack'")
 
     def _get(self, var: str) -> int:
@@ -313,6 +400,7 @@ class RobotiqSocketGripper(_Robotiq):
             raise DeviceError(f"{self.name}: GET {var} answered {reply!r}")
         return int(value)
 
-    def _status(self) -> Status:
+    def _read_status(self) -> Status:
         v = {k: self._get(k) for k in SOCKET_VARS}
-        return Status(bool(v["ACT"]), bool(v["GTO"]), v["STA"], v["OBJ"], v["FLT"], v["PRE"], v["POS"], v["COU"])
+        return Status(bool(v["ACT"]), bool(v["GTO"]), v["STA"], v["OBJ"], v["FLT"] & 0x0F, v["PRE"], v["POS"], 0,
+                      v["FLT"] >> 4)

@@ -18,7 +18,7 @@ from drivers.emulated.robotiq import ModbusGripperServer
 from drivers.emulated.rtde import FakeController
 from drivers.emulated.sensors import ArduinoEmulator, FT300Emulator
 from drivers.interfaces import Camera, RGBDFrame, SafetyState
-from drivers.robotiq import FORCE_RANGE, SPEED_RANGE, Command, GripperCalibration, Status
+from drivers.robotiq import FORCE_RANGE, SPEED_RANGE, Command, GripperCalibration, Status, encode_command
 
 from .world import TwinWorld
 
@@ -80,6 +80,9 @@ class TwinGripperPlant:
             elif c.act and not self._cmd.act:  # activation: the fingers open fully
                 g.command(g.max_opening, g.max_speed, 20.0)
             self._cmd, self._t_cmd = c, self.lab.world.sim.t
+
+    def command_registers(self) -> list[int]:
+        return encode_command(self._cmd)
 
     def status(self) -> Status:
         with self.lab.lock:

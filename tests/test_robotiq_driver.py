@@ -1,6 +1,8 @@
 """The 2F-140 driver against pymodbus's RTU server on a pty holding the gripper's register map,
 and against the URCap socket emulator: activation, moves, object detection, faults, CRC retries."""
 
+import time
+
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -20,15 +22,19 @@ def test_command_registers_round_trip(c):
     assert all(0 <= r <= 0xFFFF for r in regs) and decode_command(regs) == c
 
 
-@given(st.builds(Status, st.booleans(), st.booleans(), st.integers(0, 3), st.integers(0, 3), byte, byte, byte, byte))
+nibble = st.integers(0, 15)
+
+
+@given(st.builds(Status, st.booleans(), st.booleans(), st.integers(0, 3), st.integers(0, 3), nibble, byte, byte, byte,
+                 nibble))
 def test_status_registers_round_trip(s):
     assert decode_status(encode_status(s)) == s
 
 
 def test_status_bits_sit_where_the_manual_puts_them():
-    s = decode_status([0b11111001 << 8, 0x0E << 8 | 200, 180 << 8 | 7])
+    s = decode_status([0b11111001 << 8, 0xAE << 8 | 200, 180 << 8 | 7])
     assert (s.activated, s.going, s.activation, s.object) == (True, True, 3, 3)
-    assert (s.fault, s.position_request, s.position, s.current) == (0x0E, 200, 180, 7)
+    assert (s.fault, s.controller_fault, s.position_request, s.position, s.current) == (0x0E, 0x0A, 200, 180, 7)
     with pytest.raises(ValueError, match="three 16-bit registers"):
         decode_status([0, 0])
 
@@ -70,9 +76,9 @@ def test_a_fault_is_raised_by_name(modbus):
     with RobotiqGripper(modbus.port, calibration=UNIT) as g:
         g.activate()
         modbus.plant.fault = 0x0E
-        with pytest.raises(GripperFault, match="0x0E, overcurrent") as e:
+        with pytest.raises(GripperFault, match="major fault 0x0E, overcurrent") as e:
             g.move(0.1)
-        assert e.value.code == 0x0E and g.state().fault.startswith("overcurrent")
+        assert e.value.code == 0x0E and e.value.kind == "major" and g.state().fault.startswith("overcurrent")
 
 
 def test_out_of_range_requests_are_refused_before_sending(modbus):
@@ -175,3 +181,81 @@ def test_a_corrupted_reply_never_yields_a_wrong_status(noisy, flips):
     except DeviceError:
         return  # refused is fine; wrong is not
     assert got == want  # a corrupted reply was discarded (CRC) and the retry read the truth
+
+
+# ----- the gripper as the manual and peer drivers written against real units have it -------------
+
+def test_the_register_map_serves_partial_writes_fc03_and_fc23(modbus):
+    from pymodbus.client import ModbusSerialClient
+    from pymodbus.framer import FramerType
+
+    c = ModbusSerialClient(modbus.port, framer=FramerType.RTU, baudrate=115200, timeout=0.5)
+    assert c.connect()
+    try:
+        assert not c.write_registers(0x03E8, [0x0100], device_id=9).isError()  # rACT alone, one register
+        time.sleep(0.3)
+        s = decode_status(c.read_holding_registers(0x07D0, count=3, device_id=9).registers)  # FC03
+        assert s.activated and s.activation == 3
+        assert not c.write_registers(0x03E9, [100, 0xFF40], device_id=9).isError()  # position, speed/force
+        r = c.readwrite_registers(read_address=0x07D0, read_count=3, write_address=0x03E8, values=[0x0900],
+                                  device_id=9)  # FC23: rACT|rGTO and a status in one transaction
+        assert not r.isError()
+        time.sleep(0.5)
+        s = decode_status(c.read_input_registers(0x07D0, count=3, device_id=9).registers)
+        assert s.going and s.position_request == 100 and s.position == 100 and s.object == 3
+        assert c.write_registers(0x07D0, [0], device_id=9).isError()  # the status is read-only
+    finally:
+        c.close()
+
+
+def test_the_controller_fault_nibble_is_not_a_gripper_fault(modbus):
+    modbus.plant.controller_fault = 0x3  # kFLT, the high nibble of byte 2
+    with RobotiqGripper(modbus.port, calibration=UNIT) as g:
+        g.activate()
+        s = g.move(0.07, speed=0.25)
+        assert s.fault is None and g.status().controller_fault == 0x3
+
+
+def test_an_active_gripper_is_not_reset_and_keeps_its_object(modbus):
+    with RobotiqGripper(modbus.port, calibration=UNIT) as g:
+        g.activate()
+        modbus.plant.object_width_m = 0.05
+        assert g.move(0.0, speed=0.25).object_detected
+    with RobotiqGripper(modbus.port, calibration=UNIT) as g:  # a second session (lab check, then the trial)
+        g.activate()
+        assert modbus.plant.activations == 1 and g.state().object_detected  # no stroke, nothing dropped
+        g.activate(reset=True)  # asked for: it strokes
+        assert modbus.plant.activations == 2 and not g.state().object_detected
+
+
+def test_activation_clears_a_major_fault_that_lingers_in_the_status(modbus):
+    with RobotiqGripper(modbus.port, calibration=UNIT) as g:
+        g.activate()
+        modbus.plant.fault = 0x0D
+        with pytest.raises(GripperFault, match="major fault 0x0D.*reactivate"):
+            g.move(0.1)
+        g.activate()  # the rising edge clears it, though the status reports it for a moment after
+        assert g.status().fault == 0 and g.move(0.1, speed=0.25).fault is None
+
+
+def test_a_minor_over_temperature_fault_is_raised_but_silence_is_kept_alive(modbus):
+    with RobotiqGripper(modbus.port, calibration=UNIT) as g:
+        g.activate()
+        time.sleep(1.3)  # longer than the gripper's 1 s communication timeout
+        assert g.move(0.1, speed=0.25).fault is None and g.comm_timeouts == 0
+        modbus.plant.fault = 0x08
+        with pytest.raises(GripperFault, match="minor fault 0x08, over temperature") as e:
+            g.move(0.05)
+        assert e.value.kind == "minor"
+
+
+def test_the_urcap_serves_its_real_variables_and_the_driver_needs_no_others():
+    srv = URCapGripperServer(KinematicGripper(UNIT, speed_scale=4.0))
+    try:
+        assert srv.reply("SET ATR 0") == "ack" and srv.reply("GET COU") == "?"  # no COU on the URCap
+        assert srv.reply("GET ARD") == "ARD 0"
+        with RobotiqSocketGripper(srv.host, srv.port, calibration=UNIT) as g:
+            g.activate()
+            assert g.move(0.07, speed=0.25).width_m == pytest.approx(0.07, abs=1e-3)
+    finally:
+        srv.close()

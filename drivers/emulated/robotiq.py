@@ -1,6 +1,23 @@
-"""An emulated 2F-140: a plant that reacts like the gripper (activation stroke, motion at the
-commanded speed, stopping on an object, faults), behind a pymodbus RTU server holding the
-register map on a pty, or behind the URCap's ASCII socket."""
+"""An emulated 2F-140: a plant that reacts as the gripper does (per the 2F-85/140 manual), behind
+a pymodbus RTU server holding the gripper's register map on a pty, or behind the URCap's ASCII
+socket. Peer drivers written against real grippers (pyrobotiqgripper, pyrobotiqur, ur_rtde's
+RobotiqGripper) drive these as they drive the hardware.
+
+What the plant models:
+
+* activation: rACT=0 resets the gripper (gACT=0, gSTA=0), a rising edge of rACT starts the
+  activation (gSTA=1), which strokes the fingers, so a held object drops, and ends at gSTA=3;
+  the edge clears a major fault, which the status still reports for ``fault_clear_s`` after it
+  (as pyrobotiqgripper's activation loop, written against real grippers, allows for);
+  a go-to request during the activation is delayed (0x05) and runs when it ends;
+* a Modbus write takes effect within its transaction (the status an FC23 returns already shows
+  it); through the URCap a SET reaches the gripper ``relay_s`` after its ``ack``, so until then
+  PRE and OBJ are the previous request's (which is why ur_rtde waits for PRE);
+* faults in the low nibble of status byte 2 (gFLT), the controller's own in the high nibble
+  (kFLT): priority 0x05 (go-to during an activation) and 0x07 (go-to without rACT), minor 0x08
+  (over temperature) and 0x09 (no communication for 1 s, reported in the next reply), and the
+  major ones 0x0A-0x0F, which hold until the next activation.
+"""
 
 from __future__ import annotations
 
@@ -9,45 +26,100 @@ import socketserver
 import threading
 import time
 
-from ..robotiq import (COMMAND_REGISTER, SOCKET_VARS, SPEED_RANGE, STATUS_REGISTER, Command, GripperCalibration, Status,
-                       decode_command, encode_status)
+from ..robotiq import (COMMAND_REGISTER, SPEED_RANGE, STATUS_REGISTER, Command, GripperCalibration, Status,
+                       decode_command, encode_command, encode_status)
 from .pty import NullModem
+
+MAJOR_FAULTS = range(0x0A, 0x10)
+COMM_TIMEOUT_S = 1.0
 
 
 class KinematicGripper:
     """Fingers as one position (counts) moving at the commanded speed in wall time. ``object_width_m``
-    places an object between the fingers that stops them closing; ``fault`` forces a gFLT code."""
+    places an object between the fingers that stops them closing; ``fault`` forces a gFLT code
+    and ``controller_fault`` a kFLT code."""
 
     def __init__(self, calibration: GripperCalibration | None = None, activation_s: float = 0.2,
-                 speed_scale: float = 1.0, clock=time.monotonic):
+                 speed_scale: float = 1.0, clock=time.monotonic, fault_clear_s: float = 0.05):
         self.unit = calibration or GripperCalibration(3, 228)  # a real unit does not span 0..255
         self.activation_s, self.speed_scale, self.clock = activation_s, speed_scale, clock
+        self.fault_clear_s = fault_clear_s
         self.object_width_m: float | None = None
         self.fault = 0
+        self.controller_fault = 0
+        self.activations = 0  # full strokes made (each drops whatever was held)
         self._lock = threading.Lock()
         self._cmd = Command(False, False, 0, 0, 0)
+        self._act_seen = False  # rACT as the gripper last acted on it
+        self._fault_clear_at: float | None = None
         self._pos = float(self.unit.open_counts)
         self._sta, self._act_done_t = 0, None
         self._obj = 0
         self._t = clock()
+        self._last_request = clock()
+        self._comm_fault_pending = False
 
+    # ----- what the Modbus/socket front ends call ---------------------------------------------
     def command(self, c: Command) -> None:
         with self._lock:
+            self._touch()
             self._advance()
-            if c.act and not self._cmd.act:
-                self._sta, self._act_done_t, self.fault = 1, self.clock() + self.activation_s, 0
-            if not c.act:
-                self._sta, self._act_done_t = 0, None
-            if c.go and self._sta != 3:
-                self.fault = 0x07 if not c.act else 0x05
-            self._cmd = c
-            self._obj = 0
+            self._apply(c, self.clock())
+
+    def status(self) -> Status:
+        with self._lock:
+            self._touch()
+            self._advance()
+            c = self._cmd
+            pos = int(round(min(max(self._pos, 0), 255)))
+            fault = self.fault
+            if self._comm_fault_pending and not fault:
+                fault, self._comm_fault_pending = 0x09, False
+            active = self._sta == 3 and c.act
+            return Status(active, c.go, self._sta, self._obj if c.go else 0, fault, c.position, pos,
+                          30 if self._obj == 2 else 0, self.controller_fault)
+
+    def command_registers(self) -> list[int]:
+        with self._lock:
+            return encode_command(self._cmd)
+
+    # ----- the gripper's own cycle ---------------------------------------------------------------
+    def _touch(self) -> None:
+        now = self.clock()
+        if now - self._last_request > COMM_TIMEOUT_S and self._sta == 3:
+            self._comm_fault_pending = True
+        self._last_request = now
+
+    def _apply(self, c: Command, at: float) -> None:
+        if not c.act:
+            self._act_seen = False
+            self._sta, self._act_done_t = 0, None
+        elif not self._act_seen:  # the rising edge
+            self._act_seen = True
+            self._sta, self._act_done_t = 1, at + self.activation_s
+            if self.fault in MAJOR_FAULTS:
+                self._fault_clear_at = at + self.fault_clear_s
+            elif self.fault == 0x07:
+                self.fault = 0
+        if c.go and c.act and self._sta == 1:
+            self.fault = 0x05
+        elif c.go and not c.act:
+            self.fault = 0x07
+        elif self.fault in (0x05, 0x07) and self._sta == 3:
+            self.fault = 0
+        self._cmd = c
+        self._obj = 0
 
     def _advance(self) -> None:
         now = self.clock()
         dt, self._t = now - self._t, now
+        if self._fault_clear_at is not None and now >= self._fault_clear_at:
+            self.fault, self._fault_clear_at = 0, None
         if self._sta == 1 and now >= self._act_done_t:
             self._sta, self._pos = 3, float(self.unit.open_counts)
+            self.activations += 1
+            if self.fault == 0x05:
+                self.fault = 0
         c = self._cmd
         if self._sta != 3 or not c.go or self.fault:
             return
@@ -71,18 +143,12 @@ class KinematicGripper:
             self._pos += step if goal > self._pos else -step
             self._obj = 0
 
-    def status(self) -> Status:
-        with self._lock:
-            self._advance()
-            c = self._cmd
-            pos = int(round(min(max(self._pos, 0), 255)))
-            return Status(self._sta == 3 and c.act, c.go, self._sta, self._obj if c.go else 0, self.fault,
-                          c.position, pos, 30 if self._obj == 2 else 0)
-
 
 class ModbusGripperServer:
-    """pymodbus's RTU server on one end of a null modem, slave 9, the gripper's register map:
-    FC16 at 0x03E8 commands the plant, FC04 at 0x07D0 reads its status. Drivers open ``port``."""
+    """pymodbus's RTU server on one end of a null modem, slave 9, with the gripper's register
+    map: the three command registers at 0x03E8 (written whole or in part, by FC16 or FC23) and
+    the three status registers at 0x07D0 (read-only; FC03, FC04 or the read half of FC23).
+    Drivers open ``port``."""
 
     def __init__(self, plant=None, *, slave_id: int = 9, baudrate: int = 115200, tamper=None):
         from pymodbus.simulator import SimData, SimDevice
@@ -91,10 +157,9 @@ class ModbusGripperServer:
         self.plant = plant or KinematicGripper()
         self.modem = NullModem(tamper_b_to_a=tamper)
         self.port = self.modem.port_a
-        bits = [SimData(0, count=1, values=False, datatype=DataType.BITS)]
-        regs = ([SimData(COMMAND_REGISTER, count=3, values=0, datatype=DataType.REGISTERS)],
-                [SimData(STATUS_REGISTER, count=3, values=0, datatype=DataType.REGISTERS)])
-        self._device = SimDevice(slave_id, simdata=(bits, list(bits), *regs), action=self._action)
+        regs = [SimData(COMMAND_REGISTER, count=3, values=0, datatype=DataType.REGISTERS),
+                SimData(STATUS_REGISTER, count=3, values=0, datatype=DataType.REGISTERS, readonly=True)]
+        self._device = SimDevice(slave_id, simdata=regs, action=self._action)
         self._baud = baudrate
         self._loop = asyncio.new_event_loop()
         self._server = None
@@ -105,12 +170,20 @@ class ModbusGripperServer:
             raise RuntimeError("emulated gripper: the Modbus server did not start")
 
     async def _action(self, fc, start, address, count, registers, values):
-        if fc == 16 and address == COMMAND_REGISTER and values and len(values) == 3:
-            self.plant.command(decode_command(values))
-        elif fc == 4:
-            status = encode_status(self.plant.status())
-            for i in range(count):
-                registers[address - start + i] = status[address - STATUS_REGISTER + i]
+        cmd = range(COMMAND_REGISTER, COMMAND_REGISTER + 3)
+        if values is not None:  # a write (FC16, or FC23's write half): merge it into the command
+            if address in cmd and address + count <= cmd.stop:
+                merged = self.plant.command_registers()
+                merged[address - COMMAND_REGISTER:address - COMMAND_REGISTER + count] = list(values)
+                self.plant.command(decode_command(merged))
+            return None
+        status = encode_status(self.plant.status())
+        for i in range(count):
+            a = address + i
+            if a in range(STATUS_REGISTER, STATUS_REGISTER + 3):
+                registers[a - start] = status[a - STATUS_REGISTER]
+            elif a in cmd:
+                registers[a - start] = self.plant.command_registers()[a - COMMAND_REGISTER]
         return None
 
     def _run(self) -> None:
@@ -141,11 +214,18 @@ class ModbusGripperServer:
         return False
 
 
-class URCapGripperServer:
-    """The URCap's gripper socket (ASCII ``SET``/``GET`` lines) on localhost; ``port`` is the one bound."""
+URCAP_SET_VARS = ("ACT", "GTO", "ATR", "ARD", "FOR", "SPE", "POS")
+URCAP_VARS = URCAP_SET_VARS + ("OBJ", "STA", "FLT", "PRE")  # what the URCap serves, and nothing else
 
-    def __init__(self, plant=None, port: int = 0):
+
+class URCapGripperServer:
+    """The URCap's gripper socket (ASCII ``SET``/``GET`` lines) on localhost; ``port`` is the one
+    bound. Its variables are ACT GTO ATR ARD FOR SPE OBJ STA FLT POS PRE; a ``SET`` line's pairs
+    reach the gripper one after another, in the order written."""
+
+    def __init__(self, plant=None, port: int = 0, relay_s: float = 0.02):
         self.plant = plant or KinematicGripper()
+        self.relay_s = relay_s
         outer = self
 
         class Handler(socketserver.StreamRequestHandler):
@@ -158,25 +238,44 @@ class URCapGripperServer:
         self.host, self.port = self._server.server_address
         self._thread = threading.Thread(target=self._server.serve_forever, name="emulated URCap gripper", daemon=True)
         self._thread.start()
-        self._cmd = {"ACT": 0, "GTO": 0, "POS": 0, "SPE": 0, "FOR": 0}
+        self._cmd = dict.fromkeys(URCAP_SET_VARS, 0)
+        self._lock = threading.Lock()
+        self._relay: list[tuple[float, Command]] = []
+        self._quit = threading.Event()
+        self._relayer = threading.Thread(target=self._relay_loop, name="emulated URCap relay", daemon=True)
+        self._relayer.start()
+
+    def _relay_loop(self) -> None:
+        while not self._quit.wait(0.002):
+            with self._lock:
+                now = time.monotonic()
+                while self._relay and self._relay[0][0] <= now:
+                    self.plant.command(self._relay.pop(0)[1])
 
     def reply(self, line: str) -> str:
         words = line.split()
         if len(words) >= 3 and words[0] == "SET" and len(words) % 2 == 1:
-            pairs = dict(zip(words[1::2], words[2::2]))
-            if not all(k in self._cmd and v.isdigit() for k, v in pairs.items()):
+            pairs = list(zip(words[1::2], words[2::2]))
+            if not all(k in self._cmd and v.isdigit() and int(v) <= 255 for k, v in pairs):
                 return "?"
-            self._cmd.update({k: int(v) for k, v in pairs.items()})
-            c = self._cmd
-            self.plant.command(Command(bool(c["ACT"]), bool(c["GTO"]), c["POS"], c["SPE"], c["FOR"]))
+            with self._lock:
+                due = time.monotonic() + self.relay_s
+                for k, v in pairs:
+                    self._cmd[k] = int(v)
+                    c = self._cmd
+                    self._relay.append((due, Command(bool(c["ACT"]), bool(c["GTO"]), c["POS"], c["SPE"], c["FOR"],
+                                                     bool(c["ATR"]))))
             return "ack"
-        if len(words) == 2 and words[0] == "GET" and words[1] in SOCKET_VARS:
+        if len(words) == 2 and words[0] == "GET" and words[1] in URCAP_VARS:
             s = self.plant.status()
-            v = {"ACT": int(s.activated), "GTO": int(s.going), "STA": s.activation, "OBJ": s.object, "FLT": s.fault,
-                 "PRE": s.position_request, "POS": s.position, "COU": s.current}
+            v = {"ACT": int(s.activated), "GTO": int(s.going), "STA": s.activation, "OBJ": s.object,
+                 "FLT": s.controller_fault << 4 | s.fault, "PRE": s.position_request, "POS": s.position,
+                 **{k: self._cmd[k] for k in ("ATR", "ARD", "FOR", "SPE")}}
             return f"{words[1]} {v[words[1]]}"
         return "?"
 
     def close(self) -> None:
+        self._quit.set()
+        self._relayer.join(1.0)
         self._server.shutdown()
         self._server.server_close()
