@@ -6,8 +6,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import threading
+
 from .interfaces import Device, DeviceError, FSRSample
-from .stream import BufferedStream, SampleBuffer, StreamReader, serial_chunks
+from .stream import DEFAULT_STALL_S, BufferedStream, SampleBuffer, StreamReader, serial_chunks, set_low_latency
 
 MAX_COUNT = 1023
 _SEQ_MOD = 2 ** 32  # the firmware's unsigned long sequence counter
@@ -60,17 +62,26 @@ def parse_line(raw: bytes) -> FSRLine:
 
 
 class ArduinoFSR(BufferedStream, Device):
-    """``read(timeout_s)`` returns the oldest buffered sample, or None after the timeout."""
+    """``read(timeout_s)`` returns the oldest buffered sample, or None after the timeout; a
+    stream silent for longer than ``stall_s`` raises ``StreamStalled``.
 
-    def __init__(self, port: str, *, baudrate: int = 115200, channels: int = 2, buffer: int = 4096):
+    Opening the port resets an Uno or Nano (DTR): the board is silent for 1-2 s, then starts
+    again at sequence 0 with its clock at 0. ``connect()`` waits up to ``boot_timeout_s`` for
+    the first valid line; a restart later in the stream is counted in ``resets``, not as a gap."""
+
+    def __init__(self, port: str, *, baudrate: int = 115200, channels: int = 2, buffer: int = 4096,
+                 stall_s: float = DEFAULT_STALL_S, boot_timeout_s: float = 3.0):
         self.port, self.baudrate, self.channels = port, baudrate, channels
+        self.stall_s, self.boot_timeout_s = stall_s, boot_timeout_s
         self.name = f"Arduino FSR on {port}"
         self._buf = SampleBuffer(buffer)
         self._serial = None
         self._reader = StreamReader(self.name)
         self._pending = b""
-        self.lines_ok = self.lines_bad = self.seq_gaps = 0
-        self._last_seq: int | None = None
+        self.lines_ok = self.lines_bad = self.seq_gaps = self.resets = 0
+        self.low_latency = "not tried"
+        self._last: FSRLine | None = None
+        self._first = threading.Event()
 
     def connect(self) -> None:
         import serial
@@ -79,9 +90,18 @@ class ArduinoFSR(BufferedStream, Device):
             self._serial = serial.Serial(self.port, self.baudrate, timeout=0.02)
         except serial.SerialException as e:
             raise DeviceError(f"{self.name}: cannot open the port ({e})") from e
+        self.low_latency = set_low_latency(self._serial)
         self._serial.reset_input_buffer()
-        self._pending = b""
+        self._pending, self._last = b"", None
+        self._first.clear()
         self._reader.start(serial_chunks(self._serial), self._on_bytes)
+        if not self._first.wait(self.boot_timeout_s):
+            bad = self.lines_bad
+            self.close()
+            why = (f"; {bad} lines failed to parse (is the baud rate {self.baudrate}?)" if bad else
+                   " (the board resets when the port opens and should talk within 2 s: is the fsr_stream sketch flashed?)")
+            raise DeviceError(f"{self.name}: no valid line within {self.boot_timeout_s} s of opening the port{why}")
+        self._mark_alive()
 
     @property
     def connected(self) -> bool:
@@ -113,16 +133,21 @@ class ArduinoFSR(BufferedStream, Device):
             if raw.strip():
                 self.lines_bad += 1
             return
-        if self._last_seq is not None:
-            gap = (line.seq - self._last_seq - 1) % _SEQ_MOD
-            self.seq_gaps += gap if gap < _SEQ_MOD // 2 else 0
-        self._last_seq = line.seq
+        last = self._last
+        if last is not None:
+            if line.seq < last.seq and line.millis < last.millis:
+                self.resets += 1  # the board restarted (sequence and clock from 0), not a gap
+            else:
+                gap = (line.seq - last.seq - 1) % _SEQ_MOD
+                self.seq_gaps += gap if gap < _SEQ_MOD // 2 else 0
+        self._last = line
         self.lines_ok += 1
-        self._buf.push(FSRSample(line.seq, line.millis / 1000.0, t_host, line.counts))
+        self._push(FSRSample(line.seq, line.millis / 1000.0, t_host, line.counts))
+        self._first.set()
 
     def read(self, timeout_s: float = 0.1) -> FSRSample | None:
         self._require_connected_or_error()
-        return self._buf.pop(timeout_s)
+        return self._pop(timeout_s)
 
     def _require_connected_or_error(self) -> None:
         if self._reader.error is not None:

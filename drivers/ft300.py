@@ -14,11 +14,14 @@ import time
 import numpy as np
 
 from .interfaces import Device, DeviceError, Wrench
-from .stream import BufferedStream, SampleBuffer, StreamReader, serial_chunks, socket_chunks
+from .stream import (DEFAULT_STALL_S, BufferedStream, SampleBuffer, StreamReader, serial_chunks, set_low_latency,
+                     socket_chunks, stamp_frames)
 
 HEADER = b"\x20\x4e"
 FRAME_LEN = 16
 FORCE_SCALE, TORQUE_SCALE = 100.0, 1000.0  # counts per N and per N m
+STREAM_PERIOD_S = 0.01  # 100 Hz
+START_REGISTER, START_VALUE = 410, 0x0200
 
 
 def crc16(data: bytes) -> int:
@@ -34,7 +37,14 @@ def crc16(data: bytes) -> int:
 
 def start_command(slave: int = 9) -> bytes:
     """FC16: write 0x0200 to register 410, which starts the 100 Hz stream."""
-    pdu = bytes([slave, 0x10]) + struct.pack(">HHB", 410, 1, 2) + struct.pack(">H", 0x0200)
+    pdu = bytes([slave, 0x10]) + struct.pack(">HHB", START_REGISTER, 1, 2) + struct.pack(">H", START_VALUE)
+    return pdu + struct.pack("<H", crc16(pdu))
+
+
+def start_reply(slave: int = 9) -> bytes:
+    """The sensor's Modbus answer to the start command (FC16 echoes address and count), sent
+    before the first stream frame."""
+    pdu = bytes([slave, 0x10]) + struct.pack(">HH", START_REGISTER, 1)
     return pdu + struct.pack("<H", crc16(pdu))
 
 
@@ -86,9 +96,10 @@ class FrameParser:
 class _WrenchStream(BufferedStream, Device):
     """The buffer, reader thread, software zero and ``read`` shared by the serial and socket variants."""
 
-    def __init__(self, name: str, parser, buffer: int):
+    def __init__(self, name: str, parser, buffer: int, stall_s: float):
         self.name = name
         self.parser = parser
+        self.stall_s = stall_s
         self._buf = SampleBuffer(buffer)
         self._reader = StreamReader(name)
         self._zero = np.zeros(6)
@@ -102,16 +113,21 @@ class _WrenchStream(BufferedStream, Device):
         return self.parser.frames_bad
 
     def _on_bytes(self, chunk: bytes, t_host: float) -> None:
-        for force, torque in self.parser.feed(chunk):
-            self._buf.push(Wrench(t_host, force, torque))
+        for t, (force, torque) in stamp_frames(self.parser.feed(chunk), t_host, STREAM_PERIOD_S):
+            self._push(Wrench(t, force, torque))
+
+    def _start_reader(self, read_chunk) -> None:
+        self._mark_alive()
+        self._reader.start(read_chunk, self._on_bytes)
 
     def read(self, timeout_s: float = 0.1) -> Wrench | None:
-        """The oldest unread wrench less the software zero, or None after the timeout."""
+        """The oldest unread wrench less the software zero, or None after the timeout;
+        ``StreamStalled`` once the stream has been silent for longer than ``stall_s``."""
         if self._reader.error is not None:
             raise DeviceError(f"{self.name}: the stream stopped ({self._reader.error})")
         if not self._reader.running:
             raise DeviceError(f"{self.name}: not streaming (call start() first)")
-        w = self._buf.pop(timeout_s)
+        w = self._pop(timeout_s)
         if w is None:
             return None
         v = np.r_[w.force, w.torque] - self._zero
@@ -132,9 +148,18 @@ class _WrenchStream(BufferedStream, Device):
 
 
 class FT300(_WrenchStream):
-    def __init__(self, port: str, *, baudrate: int = 19200, slave: int = 9, buffer: int = 4096):
-        super().__init__(f"FT300 on {port}", FrameParser(), buffer)
+    """The sensor in stream mode. ``start()`` takes it out of any stream it was left in (about
+    0.5 s of 0xFF), leaves ``silence_s`` of quiet on the line (a Modbus frame needs 3.5
+    characters of silence before it, and the USB adapter's FIFO still holds the tail of the
+    burst when ``flush()`` returns; peer drivers sleep 0.1 s), sends the start command and
+    checks the sensor's answer to it."""
+
+    def __init__(self, port: str, *, baudrate: int = 19200, slave: int = 9, buffer: int = 4096,
+                 stall_s: float = DEFAULT_STALL_S, silence_s: float = 0.15, reply_timeout_s: float = 0.5):
+        super().__init__(f"FT300 on {port}", FrameParser(), buffer, stall_s)
         self.port, self.baudrate, self.slave = port, baudrate, slave
+        self.silence_s, self.reply_timeout_s = silence_s, reply_timeout_s
+        self.low_latency = "not tried"
         self._serial = None
 
     def connect(self) -> None:
@@ -144,6 +169,7 @@ class FT300(_WrenchStream):
             self._serial = serial.Serial(self.port, self.baudrate, timeout=0.02)
         except serial.SerialException as e:
             raise DeviceError(f"{self.name}: cannot open the port ({e})") from e
+        self.low_latency = set_low_latency(self._serial)
 
     @property
     def connected(self) -> bool:
@@ -156,12 +182,25 @@ class FT300(_WrenchStream):
         self._serial.flush()
 
     def start(self) -> None:
+        """Start the stream; a second call while it runs does nothing (one reader only)."""
         self._require_connected()
+        if self._reader.running:
+            return
         self._stop_burst()
+        time.sleep(self.silence_s)
         self._serial.reset_input_buffer()
         self._serial.write(start_command(self.slave))
         self._serial.flush()
-        self._reader.start(serial_chunks(self._serial), self._on_bytes)
+        want, got = start_reply(self.slave), b""
+        deadline = time.monotonic() + self.reply_timeout_s
+        while want not in got and time.monotonic() < deadline:
+            got += self._serial.read(max(1, self._serial.in_waiting))
+        if want not in got:
+            raise DeviceError(f"{self.name}: no answer to the start command within {self.reply_timeout_s} s "
+                              f"(got {got[:24].hex(' ') or 'nothing'}): check the wiring, the baud rate "
+                              f"{self.baudrate} and slave {self.slave}")
+        self.parser.feed(got[got.index(want) + len(want):])
+        self._start_reader(serial_chunks(self._serial))
 
     def stop(self) -> None:
         self._reader.stop()
@@ -213,8 +252,9 @@ class AsciiFrameParser:
 class FT300Socket(_WrenchStream):
     """The FT300 through Robotiq's URCap on the UR controller, which streams ASCII frames on TCP 63351."""
 
-    def __init__(self, host: str, port: int = 63351, *, buffer: int = 4096, timeout_s: float = 2.0):
-        super().__init__(f"FT300 (URCap) at {host}:{port}", AsciiFrameParser(), buffer)
+    def __init__(self, host: str, port: int = 63351, *, buffer: int = 4096, timeout_s: float = 2.0,
+                 stall_s: float = DEFAULT_STALL_S):
+        super().__init__(f"FT300 (URCap) at {host}:{port}", AsciiFrameParser(), buffer, stall_s)
         self.host, self.port, self.timeout_s = host, port, timeout_s
         self._sock = None
 
@@ -231,7 +271,8 @@ class FT300Socket(_WrenchStream):
 
     def start(self) -> None:
         self._require_connected()
-        self._reader.start(socket_chunks(self._sock), self._on_bytes)
+        if not self._reader.running:
+            self._start_reader(socket_chunks(self._sock))
 
     def stop(self) -> None:
         self._reader.stop()

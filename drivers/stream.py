@@ -1,11 +1,17 @@
 """The time-stamped buffer a background reader thread fills and a consumer drains in order;
-when it is full the oldest sample goes and is counted, so nothing is dropped silently."""
+when it is full the oldest sample goes and is counted, so nothing is dropped silently. A stream
+that delivers no valid sample for longer than its stall limit raises ``StreamStalled``: silence
+must never read as "no contact"."""
 
 from __future__ import annotations
 
 import collections
 import threading
 import time
+
+from .interfaces import StreamStalled
+
+DEFAULT_STALL_S = 0.1
 
 
 class SampleBuffer:
@@ -59,11 +65,59 @@ def socket_chunks(sock):
     return read
 
 
+def set_low_latency(port) -> str:
+    """Ask the kernel for low-latency mode on a USB-serial port (an FTDI chip otherwise batches
+    bytes for its 16 ms latency timer; ftdi_sio sets the timer to 1 ms). Returns what happened,
+    for the lab check to show; a port without the ioctl (a pty, a CDC-ACM board) says so."""
+    try:
+        port.set_low_latency_mode(True)
+    except (AttributeError, NotImplementedError, OSError, ValueError) as e:
+        return f"not set ({e})"
+    return "set"
+
+
+def stamp_frames(frames: list, t_chunk: float, period_s: float) -> list[tuple[float, object]]:
+    """Each of the frames that arrived in one chunk gets its own time: the last the chunk's, the
+    ones before it one stream period earlier each (they were sent a period apart and waited in
+    the adapter or the kernel together)."""
+    n = len(frames)
+    return [(t_chunk - (n - 1 - i) * period_s, f) for i, f in enumerate(frames)]
+
+
 class BufferedStream:
-    """What the stream devices share about their buffer: overruns and deliberate discards."""
+    """What the stream devices share about their buffer: overruns, deliberate discards, and the
+    stall limit (``stall_s``) after which a silent stream raises."""
 
     _buf: SampleBuffer
+    name: str
     discarded: int = 0
+    stall_s: float = DEFAULT_STALL_S
+    _last_valid: float = 0.0
+
+    def _push(self, sample) -> None:
+        self._last_valid = time.monotonic()
+        self._buf.push(sample)
+
+    def _mark_alive(self) -> None:
+        """The stall clock starts now (a stream that was just started has had no chance yet)."""
+        self._last_valid = time.monotonic()
+
+    def _pop(self, timeout_s: float):
+        """The oldest sample, waiting up to ``timeout_s``; None if none came, StreamStalled as
+        soon as the stream has been silent for longer than its stall limit."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            now = time.monotonic()
+            sample = self._buf.pop(max(0.0, min(deadline - now, self.stall_s)))
+            if sample is not None:
+                return sample
+            now = time.monotonic()
+            quiet = now - self._last_valid
+            if quiet > self.stall_s:
+                raise StreamStalled(f"{self.name}: no valid sample for {quiet:.2f} s (stall limit {self.stall_s} s): "
+                                    "the stream stalled")
+            if now >= deadline:
+                return None
 
     @property
     def overruns(self) -> int:

@@ -6,10 +6,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import threading
+
 from drivers.emulated.pty import PtyDevice
 from drivers.emulated.sensors import ArduinoEmulator
 from drivers.fsr import ArduinoFSR, format_line, parse_line
-from drivers.interfaces import DeviceError
+from drivers.interfaces import DeviceError, StreamStalled
 
 lines = st.builds(format_line, st.integers(0, 2 ** 32 - 1), st.integers(0, 2 ** 31),
                   st.lists(st.integers(0, 1023), min_size=2, max_size=2))
@@ -50,8 +52,23 @@ def emu():
     e.close()
 
 
+class Scripted(ArduinoFSR):
+    """The reader on a scripted pty: the 'board' says one line after the port opens (its boot),
+    which connect() waits for and which is then drained, so the test's bytes come next."""
+
+    def __init__(self, emu, **kw):
+        super().__init__(emu.port, stall_s=10.0, **kw)
+        self.emu = emu
+
+    def connect(self):
+        threading.Timer(0.05, self.emu.write, [format_line(2 ** 32 - 1, 0, (0, 0))]).start()
+        super().connect()
+        assert self.read(1.0).seq == 2 ** 32 - 1
+        self.lines_ok = 0
+
+
 def test_reader_keeps_order_counts_garbage_and_gaps(emu):
-    with ArduinoFSR(emu.port) as fsr:
+    with Scripted(emu) as fsr:
         time.sleep(0.05)
         stream = b"".join(format_line(k, 2 * k, (100 + k, 200)) for k in range(5))
         stream += b"\x00\xffnoise\r\n$FSR,5,10,1,2*00\r\n"  # garbage, then a bad checksum
@@ -67,7 +84,7 @@ def test_reader_keeps_order_counts_garbage_and_gaps(emu):
 
 
 def test_a_line_split_across_writes_is_one_sample(emu):
-    with ArduinoFSR(emu.port) as fsr:
+    with Scripted(emu) as fsr:
         time.sleep(0.05)
         line = format_line(42, 84, (512, 7))
         emu.write(line[:9])
@@ -78,7 +95,7 @@ def test_a_line_split_across_writes_is_one_sample(emu):
 
 
 def test_overruns_are_counted_not_silent(emu):
-    with ArduinoFSR(emu.port, buffer=10) as fsr:
+    with Scripted(emu, buffer=10) as fsr:
         time.sleep(0.05)
         emu.write(b"".join(format_line(k, k, (1, 2)) for k in range(25)))
         deadline = time.time() + 2
@@ -95,7 +112,7 @@ def test_missing_port_names_the_device():
 
 def test_the_emulated_firmware_streams_at_its_rate_without_gaps():
     counts = iter(range(10 ** 6))
-    emu = ArduinoEmulator(lambda: (next(counts) % 1024, 40), rate_hz=250.0)
+    emu = ArduinoEmulator(lambda: (next(counts) % 1024, 40), rate_hz=250.0, reset_s=0.2)
     try:
         with ArduinoFSR(emu.port) as fsr:
             got = [fsr.read(0.5) for _ in range(100)]
@@ -104,5 +121,65 @@ def test_the_emulated_firmware_streams_at_its_rate_without_gaps():
             span = got[-1].t_device_s - got[0].t_device_s
             assert span == pytest.approx(99 / 250.0, abs=0.02)
             assert fsr.lines_bad == 0 and fsr.seq_gaps == 0 and fsr.overruns == 0
+    finally:
+        emu.close()
+
+
+def test_connect_waits_out_the_reset_that_opening_the_port_causes():
+    emu = ArduinoEmulator(reset_s=1.0)  # an Uno: DTR resets it when the port opens
+    try:
+        time.sleep(0.1)
+        t0 = time.monotonic()
+        with ArduinoFSR(emu.port) as fsr:
+            assert time.monotonic() - t0 >= 0.9 and emu.resets == 1
+            first = fsr.read(0.05)  # the stream is there as soon as connect() returns
+            assert first is not None and first.seq == 0 and first.t_device_s < 0.05  # and starts afresh
+    finally:
+        emu.close()
+
+
+def test_a_board_that_never_talks_is_a_clear_error(emu):
+    t0 = time.monotonic()
+    with pytest.raises(DeviceError, match=r"Arduino FSR on .*: no valid line within 0.3 s .* sketch flashed"):
+        ArduinoFSR(emu.port, boot_timeout_s=0.3).connect()
+    assert time.monotonic() - t0 < 1.0
+
+
+def test_a_wrong_baud_rate_says_so(emu):
+    def noise():
+        for _ in range(20):
+            emu.write(b"\x8f\x13garbled\xfe\r\n")
+            time.sleep(0.01)
+
+    threading.Timer(0.05, noise).start()
+    with pytest.raises(DeviceError, match="lines failed to parse .*baud rate 115200"):
+        ArduinoFSR(emu.port, boot_timeout_s=0.5).connect()
+
+
+def test_a_restart_mid_stream_is_counted_as_a_reset_not_a_gap():
+    emu = ArduinoEmulator(reset_s=0.1)
+    try:
+        with ArduinoFSR(emu.port) as fsr:
+            for _ in range(20):
+                fsr.read(0.5)
+            emu.seq, emu._t0 = 0, time.monotonic()  # a brown-out: the sketch starts over
+            for _ in range(60):  # what was buffered before, then the restarted stream
+                fsr.read(0.5)
+            assert fsr.resets == 1 and fsr.seq_gaps == 0
+    finally:
+        emu.close()
+
+
+def test_a_stream_that_goes_silent_raises_stream_stalled():
+    emu = ArduinoEmulator(reset_s=0.1)
+    try:
+        with ArduinoFSR(emu.port, stall_s=0.1) as fsr:
+            assert fsr.read(0.5) is not None
+            emu.silent = True
+            t0 = time.monotonic()
+            with pytest.raises(StreamStalled, match=r"Arduino FSR on .*: no valid sample for .* \(stall limit 0.1 s\)"):
+                while True:
+                    fsr.read(0.05)
+            assert time.monotonic() - t0 < 0.5
     finally:
         emu.close()

@@ -9,8 +9,10 @@ from hypothesis import strategies as st
 
 from drivers.emulated.sensors import FT300Emulator, FT300SocketEmulator, ascii_frame
 from drivers.ft300 import (FT300, AsciiFrameParser, FT300Socket, FrameParser, crc16, decode_frame, encode_frame,
-                          start_command)
-from drivers.interfaces import DeviceError
+                          start_command, start_reply)
+import threading
+
+from drivers.interfaces import DeviceError, StreamStalled
 
 forces = st.tuples(*[st.floats(-300, 300)] * 3)
 torques = st.tuples(*[st.floats(-30, 30)] * 3)
@@ -112,3 +114,69 @@ def test_the_urcap_socket_variant_streams_wrenches():
         free = s.getsockname()[1]
     with pytest.raises(DeviceError, match="FT300 \\(URCap\\) at 127.0.0.1"):
         FT300Socket("127.0.0.1", free).connect()
+
+
+def test_a_start_command_glued_to_the_stop_burst_is_not_seen():
+    import serial
+
+    emu = FT300Emulator()
+    try:
+        with serial.Serial(emu.port, 19200, timeout=0.05) as port:
+            port.write(b"\xff" * 960 + start_command(9))  # no silence between: one garbled frame
+            time.sleep(0.2)
+            assert not emu.streaming.is_set() and emu.ignored_requests == 1
+            port.write(start_command(9))  # alone between silences: the sensor answers and streams
+            time.sleep(0.1)
+            assert emu.streaming.is_set() and port.read(8) == start_reply(9)
+    finally:
+        emu.close()
+
+
+def test_start_leaves_the_silence_checks_the_answer_and_starts_one_reader():
+    emu = FT300Emulator(lambda: ((0.0, 0.0, 2.0), (0.0, 0.0, 0.0)))
+    try:
+        with FT300(emu.port) as ft:
+            ft.start()
+            assert ft.read(1.0) is not None and emu.ignored_requests == 0
+            ft.start()  # again: nothing happens
+            assert sum(t.name == ft.name for t in threading.enumerate()) == 1
+            time.sleep(0.1)
+            assert ft.frames_bad == 0  # the start answer was read as an answer, not as garbage
+            assert ft.low_latency.startswith("not set (")  # a pty has no ASYNC_LOW_LATENCY; said, not hidden
+    finally:
+        emu.close()
+
+
+def test_a_sensor_that_does_not_answer_the_start_is_a_clear_error():
+    from drivers.emulated.pty import PtyDevice
+
+    dead = PtyDevice()
+    try:
+        with FT300(dead.port, reply_timeout_s=0.2) as ft:
+            with pytest.raises(DeviceError, match="no answer to the start command .* baud rate 19200"):
+                ft.start()
+    finally:
+        dead.close()
+
+
+def test_frames_that_arrive_together_get_their_own_times():
+    ft = FT300("/dev/null")
+    chunk = b"".join(encode_frame((float(k), 0.0, 0.0), (0.0, 0.0, 0.0)) for k in range(3))
+    ft._on_bytes(chunk, 10.0)  # three frames batched by the adapter into one read
+    got = [ft._buf.pop(0) for _ in range(3)]
+    assert [w.force[0] for w in got] == [0.0, 1.0, 2.0]
+    assert [w.t for w in got] == pytest.approx([9.98, 9.99, 10.0])
+
+
+def test_a_stream_that_stops_raises_stream_stalled():
+    emu = FT300Emulator()
+    try:
+        with FT300(emu.port, stall_s=0.1) as ft:
+            ft.start()
+            assert ft.read(1.0) is not None
+            emu.silent = True
+            with pytest.raises(StreamStalled, match="FT300 on .*: no valid sample"):
+                while True:
+                    ft.read(0.05)
+    finally:
+        emu.close()

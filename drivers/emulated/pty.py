@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import select
+import termios
 import threading
 import tty
 from typing import Callable
@@ -60,15 +61,40 @@ class NullModem:
 
 
 class PtyDevice:
-    """One pty: a driver opens ``port``; the emulator reads and writes the master fd."""
+    """One pty: a driver opens ``port``; the emulator reads and writes the master fd. Bytes
+    written while nobody reads are dropped once the pty's buffer is full (counted in
+    ``dropped``), as a device's bytes are when no host listens, instead of blocking the device."""
+
+    SENTINEL_SPEED = termios.B50  # no driver opens a port at 50 baud
 
     def __init__(self):
         self.master, self._slave = os.openpty()
         tty.setraw(self._slave)
+        os.set_blocking(self.master, False)
         self.port = os.ttyname(self._slave)
+        self.dropped = 0
+        self._arm_open_detector()
+
+    def _arm_open_detector(self) -> None:
+        attrs = termios.tcgetattr(self.master)
+        attrs[4] = attrs[5] = self.SENTINEL_SPEED
+        termios.tcsetattr(self.master, termios.TCSANOW, attrs)
+
+    def was_opened(self) -> bool:
+        """True once after a driver opened the port: opening it sets the line's speed (pyserial
+        always does), which the pty's master sees. The serial line's DTR, which resets an Uno on
+        open, does not exist on a pty; this is the event it would follow."""
+        if termios.tcgetattr(self.master)[4] == self.SENTINEL_SPEED:
+            return False
+        self._arm_open_detector()
+        return True
 
     def write(self, data: bytes) -> None:
-        os.write(self.master, data)
+        try:
+            n = os.write(self.master, data)
+        except BlockingIOError:
+            n = 0
+        self.dropped += len(data) - n
 
     def read_available(self) -> bytes:
         ready, _, _ = select.select([self.master], [], [], 0)

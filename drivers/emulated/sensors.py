@@ -1,17 +1,25 @@
 """Emulated sensor streams: the Arduino FSR firmware and the FT300 (serial stream mode, and the
 URCap's ASCII socket), each writing exactly the bytes the device writes, at its rate, with the
-values a ``source`` gives (constants, a scripted press, or the twin's contact forces)."""
+values a ``source`` gives (constants, a scripted press, or the twin's contact forces).
+
+Each models what its device does to a driver that gets it wrong: the Arduino resets when its port
+is opened (silent for ``reset_s``, then sequence and clock from 0); the FT300, a Modbus RTU device,
+frames a request by the silence around it, so a start command written straight after the 0xFF
+stop burst is part of one garbled frame and is ignored. ``silent = True`` makes either stop
+sending (a hung board, a sensor that lost power) for fault-injection tests."""
 
 from __future__ import annotations
 
+import os
+import select
 import socketserver
-from abc import ABC, abstractmethod
 import threading
 import time
+from abc import ABC, abstractmethod
 from typing import Callable
 
 from ..fsr import format_line
-from ..ft300 import encode_frame, start_command
+from ..ft300 import encode_frame, start_command, start_reply
 from .pty import PtyDevice
 
 
@@ -45,21 +53,32 @@ class _Paced(ABC):
 
 class ArduinoEmulator(_Paced):
     """The FSR sketch's line stream on a pty. ``source()`` gives the counts of the next sample;
-    ``on_write(seq, counts, t)`` (optional) is told when each line has been written."""
+    ``on_write(seq, counts, t)`` (optional) is told when each line has been written. Opening the
+    port resets the board: ``reset_s`` of silence (an Uno's bootloader waits 1-2 s), then the
+    sketch starts again at sequence 0 with ``millis()`` at 0."""
 
     def __init__(self, source: Callable[[], tuple[int, ...]] = lambda: (40, 40), rate_hz: float = 250.0,
-                 on_write=None):
+                 on_write=None, reset_s: float = 1.5):
         super().__init__(rate_hz, "emulated Arduino FSR")
         self.pty = PtyDevice()
         self.port = self.pty.port
         self.source, self.on_write = source, on_write
+        self.reset_s = reset_s
         self.seq = 0
+        self.resets = 0
+        self.silent = False
         self._t0 = time.monotonic()
         self._thread.start()
 
     def tick(self) -> None:
+        now = time.monotonic()
+        if self.pty.was_opened():
+            self.resets += 1
+            self.seq, self._t0 = 0, now + self.reset_s
+        if now < self._t0 or self.silent:
+            return
         counts = self.source()
-        millis = int((time.monotonic() - self._t0) * 1000) % 2 ** 32
+        millis = int((now - self._t0) * 1000) % 2 ** 32
         self.pty.write(format_line(self.seq, millis, counts))
         if self.on_write is not None:
             self.on_write(self.seq, counts, time.monotonic())
@@ -71,36 +90,67 @@ class ArduinoEmulator(_Paced):
 
 
 class FT300Emulator(_Paced):
-    """The FT300 on a pty: silent until the start command, then 16-byte frames at 100 Hz until a
-    burst of 0xFF. ``garbage`` is written once before the next frame (line-noise tests)."""
+    """The FT300 on a pty: silent until a start command that stands alone between two silences of
+    at least ``silence_s`` (the Modbus 3.5-character gap, with room for the pty's and threads'
+    jitter), which it answers before the first frame; then 16-byte frames at 100 Hz until a run
+    of 0xFF. ``garbage`` is written once before the next frame (line-noise tests);
+    ``ignored_requests`` counts byte runs it could not read as a request."""
 
     def __init__(self, source: Callable[[], tuple] = lambda: ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)), rate_hz: float = 100.0,
-                 slave: int = 9):
+                 slave: int = 9, silence_s: float = 0.02):
         super().__init__(rate_hz, "emulated FT300")
         self.pty = PtyDevice()
         self.port = self.pty.port
         self.source = source
+        self.silence_s = silence_s
         self.streaming = threading.Event()
         self.frames_sent = 0
         self.garbage = b""
-        self._start, self._got = start_command(slave), b""
+        self.silent = False
+        self.ignored_requests = 0
+        self._start, self._reply = start_command(slave), start_reply(slave)
+        self._write_lock = threading.Lock()
+        self._listener = threading.Thread(target=self._listen, name="emulated FT300 input", daemon=True)
+        self._listener.start()
         self._thread.start()
 
+    def _listen(self) -> None:
+        frame, last = bytearray(), 0.0
+        while not self._quit.is_set():
+            ready, _, _ = select.select([self.pty.master], [], [], 0.002)
+            now = time.monotonic()
+            if frame and now - last >= self.silence_s:
+                self._request(bytes(frame))
+                frame.clear()
+            if not ready:
+                continue
+            try:
+                data = os.read(self.pty.master, 4096)
+            except (BlockingIOError, OSError):
+                continue
+            frame += data
+            last = now
+            if self.streaming.is_set() and b"\xff" * 16 in frame:  # the stop burst, seen as it comes
+                self.streaming.clear()
+
+    def _request(self, frame: bytes) -> None:
+        if frame == self._start:
+            with self._write_lock:
+                self.pty.write(self._reply)
+                self.streaming.set()
+        elif frame.strip(b"\xff"):
+            self.ignored_requests += 1
+
     def tick(self) -> None:
-        self._got = (self._got + self.pty.read_available())[-64:]
-        if self._start in self._got:
-            self.streaming.set()
-            self._got = b""
-        if b"\xff" * 16 in self._got:
-            self.streaming.clear()
-            self._got = b""
-        if self.streaming.is_set():
-            self.pty.write(self.garbage + encode_frame(*self.source()))
+        if self.streaming.is_set() and not self.silent:
+            with self._write_lock:
+                self.pty.write(self.garbage + encode_frame(*self.source()))
             self.garbage = b""
             self.frames_sent += 1
 
     def close(self) -> None:
         super().close()
+        self._listener.join(1.0)
         self.pty.close()
 
 

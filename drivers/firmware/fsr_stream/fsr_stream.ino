@@ -4,6 +4,7 @@
 // 115200 baud 8N1 carries 11520 bytes/s; a line is at most 36 bytes, so 250 samples/s
 // (9 kB/s) leaves headroom while meeting the >= 200 samples/s the contact stop needs.
 
+// Opening the port resets an Uno/Nano (DTR): the host must expect 1-2 s of silence, then seq 0.
 const unsigned long PERIOD_US = 4000;  // 250 samples/s
 unsigned long seq = 0;
 unsigned long next_us;
@@ -24,11 +25,19 @@ static void emit(unsigned long s, unsigned long ms, int a, int b) {
   Serial.write(line);
 }
 
+// The ADC has one sample-and-hold behind a multiplexer: right after switching channels it still
+// holds part of the last channel's voltage (worse behind an FSR divider's high impedance), so
+// the first conversion on a channel is thrown away. Four conversions of ~112 us fit the 4 ms.
+static int read_channel(uint8_t pin) {
+  analogRead(pin);
+  return analogRead(pin);
+}
+
 void loop() {
   unsigned long now = micros();
   if ((long)(now - next_us) < 0) return;
   next_us += PERIOD_US;
-  int a = analogRead(A0);
-  int b = analogRead(A1);
+  int a = read_channel(A0);
+  int b = read_channel(A1);
   emit(seq++, millis(), a, b);
 }
