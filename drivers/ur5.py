@@ -280,8 +280,20 @@ class UR5(Arm):
         expect = dist / speed + 2 * speed / accel + turn / 0.5
         now = time.monotonic()
         self._move = _Move([float(v) for v in pose], prev, now, now + self.start_timeout_s + 1.5 * expect + 1.0)
-        while wait and self.is_moving():
-            time.sleep(1.0 / self.frequency)
+        try:
+            while wait and self.is_moving():
+                time.sleep(1.0 / self.frequency)
+        except BaseException:  # Ctrl-C, a dead script, a lost link: the arm must not go on alone
+            self._halt()
+            raise
+
+    def _halt(self) -> None:
+        """Best-effort stop on the way out of a failure (the failure is what gets reported)."""
+        self._move = None
+        try:
+            self._stop_now(self.limits.max_accel)
+        except DeviceError:
+            pass
 
     def is_moving(self) -> bool:
         """True from the moment a move is sent until it ends; raises if the script dies, a

@@ -65,6 +65,7 @@ class TwinGripperPlant:
 
     def __init__(self, lab: "EmulatedLab", unit: GripperCalibration = EMULATED_GRIPPER_UNIT):
         self.lab, self.g, self.unit = lab, lab.world.gripper, unit
+        self.fault = 0  # a gFLT code to report (fault-injection tests)
         self._cmd = Command(False, False, 0, 0, 0)
         self._t_cmd = 0.0
 
@@ -93,7 +94,7 @@ class TwinGripperPlant:
             obj = 0 if not (c.go and settled) else (2 if s.object_detected else 3)
             activation = 3 if c.act and (c.go or settled) else (1 if c.act else 0)
             pos = self.unit.counts(min(max(s.width_m, 0.0), self.unit.max_width_m))
-            return Status(activation == 3, c.go, activation, obj, 0, c.position, pos, 0)
+            return Status(activation == 3, c.go, activation, obj, self.fault, c.position, pos, 0)
 
 
 class PausedCamera(Camera):

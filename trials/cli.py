@@ -302,7 +302,18 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _sigterm_as_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
 def main(argv=None) -> int:
+    """Ctrl-C and SIGTERM end a command the same way: whatever moves is stopped by the code it
+    interrupts, one line says what happened and how to go on, exit status 130, no traceback."""
+    import signal
+    import threading
+
+    from .protocol import TrialInterrupted
+
     ap = build_parser()
     args = ap.parse_args(argv)
     if not getattr(args, "func", None):
@@ -310,7 +321,15 @@ def main(argv=None) -> int:
         return 2
     if getattr(args, "episodes", 1) < 1:
         ap.error("--episodes: must be at least 1")
-    return args.func(args)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
+    try:
+        return args.func(args)
+    except TrialInterrupted as e:
+        print(f"dagrd {args.command}: {e}", file=sys.stderr)
+    except KeyboardInterrupt:
+        print(f"dagrd {args.command}: interrupted", file=sys.stderr)
+    return 130
 
 
 if __name__ == "__main__":

@@ -74,7 +74,10 @@ def write_emulated_lab(lab: EmulatedLab, directory) -> object:
              'unit = "fsr-1"': f'unit = "{UNITS["fsr"]}"',
              "workspace_m = [0.2, 0.85, -0.4, 0.4, -0.005, 0.45]":
                  f"workspace_m = {[ws[0], ws[1], ws[2], ws[3], ws[4] + z, ws[5] + z]}",
-             "table_z_m = 0.0": f"table_z_m = {z}"}
+             "table_z_m = 0.0": f"table_z_m = {z}",
+             # the emulators share two cores with the twin: allow for a scheduling pause
+             "stall_s = 0.1                # no valid frame": "stall_s = 0.25               # no valid frame",
+             "stall_s = 0.1                # no valid line": "stall_s = 0.25               # no valid line"}
     text = TEMPLATE
     for old, new in edits.items():
         text = text.replace(old, new, 1)

@@ -97,22 +97,32 @@ class DeviceExecutor:
             self.detector.tare(fsr=self._read(self.fsr))
         self.arm.move_linear(pose, speed, min(self.limits.accel, self.limits.max_accel), wait=False)
         event, at, exact = None, None, None
-        while self.arm.is_moving():
-            if vertical:
-                w = self.wrench.read(0.05)
-                event = self.detector.update_wrench(w) if w is not None else None
-            else:
-                s = self.fsr.read(0.05)
-                event = self.detector.update_fsr(s) if s is not None else None
-            if event is not None:
-                at = self.arm.tcp_pose()
-                if not vertical and self.contact_position == "exact":
-                    exact = self.fsr.exact_contact_point(int(event.source[-1]))
-                self.arm.stop(self.limits.stop_decel)
-                break
-        while self.arm.is_moving():
-            (self.wrench if vertical else self.fsr).read(0.05)
+        try:
+            while self.arm.is_moving():
+                if vertical:
+                    w = self.wrench.read(0.05)
+                    event = self.detector.update_wrench(w) if w is not None else None
+                else:
+                    s = self.fsr.read(0.05)
+                    event = self.detector.update_fsr(s) if s is not None else None
+                if event is not None:
+                    at = self.arm.tcp_pose()
+                    if not vertical and self.contact_position == "exact":
+                        exact = self.fsr.exact_contact_point(int(event.source[-1]))
+                    self.arm.stop(self.limits.stop_decel)
+                    break
+            while self.arm.is_moving():
+                stream.read(0.05)
+        except BaseException:  # a stalled or lost stream, a dead script, Ctrl-C: an unwatched probe must not go on
+            self._halt()
+            raise
         return event, at or self.arm.tcp_pose(), exact
+
+    def _halt(self) -> None:
+        try:
+            self.arm.stop(self.limits.stop_decel)
+        except DeviceError:
+            pass  # the failure that brought us here is the one to report
 
     @staticmethod
     def _read(stream):

@@ -44,12 +44,14 @@ unit = "2f140-1"             # this unit's id: its calibration is gripper-<unit>
 connection = "serial"        # "serial" (stream mode) or "urcap" (ASCII stream on the controller, TCP 63351)
 port = "/dev/ttyUSB1"
 unit = "ft300-1"
+stall_s = 0.1                # no valid frame for this long stops a guarded move and aborts the episode
 
 [fsr]
 port = "/dev/ttyACM0"        # the Arduino running drivers/firmware/fsr_stream
 baudrate = 115200
 channels = 2
 unit = "fsr-1"
+stall_s = 0.1                # no valid line for this long stops a guarded move and aborts the episode
 
 [camera]
 serial = ""                  # RealSense serial number; "" takes the only one connected
@@ -72,8 +74,10 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "clear_height", "grasp_force", "grasp_speed")},
     "gripper": {"connection": (str, False), "port": (str, False), "host": (str, False), "slave_id": (int, False),
                 "baudrate": (int, False), "unit": (str, True)},
-    "ft300": {"connection": (str, False), "port": (str, False), "host": (str, False), "unit": (str, True)},
-    "fsr": {"port": (str, True), "baudrate": (int, False), "channels": (int, False), "unit": (str, True)},
+    "ft300": {"connection": (str, False), "port": (str, False), "host": (str, False), "unit": (str, True),
+              "stall_s": (_NUM, False)},
+    "fsr": {"port": (str, True), "baudrate": (int, False), "channels": (int, False), "unit": (str, True),
+            "stall_s": (_NUM, False)},
     "camera": {"serial": (str, False), "width": (int, False), "height": (int, False), "fps": (int, False),
                "unit": (str, True)},
     "calibration": {"dir": (str, True)},
@@ -140,6 +144,9 @@ def _check(path: Path, c: dict) -> None:
     for name in ("max_speed", "max_accel", "transit_speed", "probe_speed", "descend_speed", "grasp_speed"):
         if not c["limits"][name] > 0:
             raise LabConfigError(f"{path}: [limits] {name} must be > 0")
+    for section in ("fsr", "ft300"):
+        if not 0 < c[section]["stall_s"] <= 1.0:
+            raise LabConfigError(f"{path}: [{section}] stall_s must be in (0, 1] s (a probe moves blind for that long)")
     for name in ("transit_speed", "probe_speed", "descend_speed"):
         if c["limits"][name] > c["limits"]["max_speed"]:
             raise LabConfigError(f"{path}: [limits] {name} exceeds max_speed")

@@ -237,8 +237,35 @@ class RunDirError(ValueError):
     """The output directory cannot take this run (holds another, or is damaged)."""
 
 
+INTERRUPTED = "interrupted"
+
+
+class TrialInterrupted(Exception):
+    """Ctrl-C or SIGTERM during a trial: the arm was stopped, the running episode logged as
+    aborted with reason "interrupted" (``--resume`` runs it again) and the devices closed."""
+
+    def __init__(self, out: Path, episode: int):
+        self.out, self.episode = out, episode
+        super().__init__(f"interrupted during episode {episode}: the arm was stopped and the episode logged as "
+                         f"aborted; to go on, run the same command again with --resume (episode {episode} runs again)")
+
+
+def interrupted_record(spec: TrialSpec, episode: int, name: str, safety: str | None = None) -> dict:
+    """What is logged for an episode cut short by the operator: no outcome to score, kept in the
+    log (nothing is lost) but not counted, and run again by --resume."""
+    return {"method": spec.method, "object": name, "episode": episode, "seed": spec.seed, "outcome": "aborted",
+            "lift_success": False, "task_success": False, "probes": None, "executed_grasp": None, "steps": [],
+            "abort_reason": INTERRUPTED, "safety": safety, "perturbation": None}
+
+
+def is_interrupted(rec: dict) -> bool:
+    return rec.get("outcome") == "aborted" and rec.get("abort_reason") == INTERRUPTED
+
+
 class EpisodeLog:
-    """DIR/episodes.jsonl: one JSON object per finished episode, appended and fsynced."""
+    """DIR/episodes.jsonl: one JSON object per finished episode, appended and fsynced.
+    ``records`` are the episodes that count: an interrupted episode stays in the file but is
+    superseded by its rerun."""
 
     def __init__(self, out: Path, run: dict, resume: bool):
         run = json.loads(json.dumps(run))  # compare as stored (tuples become lists)
@@ -256,7 +283,7 @@ class EpisodeLog:
                         raise RunDirError(f"{out}: --resume of a different run ({k} was {old[k]!r}, now {v!r})")
         out.mkdir(parents=True, exist_ok=True)
         run_file.write_text(json.dumps(run, indent=2) + "\n")
-        self.records = self._read_valid()
+        self.records = [r for r in self._read_valid() if not is_interrupted(r)]
 
     def _read_valid(self) -> list[dict]:
         """Finished episodes; a last line cut off by a kill is dropped (that episode reruns)."""
@@ -282,7 +309,8 @@ class EpisodeLog:
             f.write(json.dumps(rec) + "\n")
             f.flush()
             os.fsync(f.fileno())
-        self.records.append(rec)
+        if not is_interrupted(rec):
+            self.records.append(rec)
 
 
 class Progress:
@@ -357,7 +385,13 @@ def run_trial(spec: TrialSpec, out: Path, *, resume: bool = False, progress: boo
     bar = Progress(spec.episodes, spec.episodes - len(todo)) if progress else None
     res = RunResult(log.records)
     for k in todo:
-        rec = run_episode(spec, k, mem_dir, viewer=viewer and display_available())
+        try:
+            rec = run_episode(spec, k, mem_dir, viewer=viewer and display_available())
+        except KeyboardInterrupt:  # the twin stops with this process: nothing moves on its own
+            log.append(interrupted_record(spec, k, name))
+            if bar:
+                bar.close()
+            raise TrialInterrupted(out, k) from None
         log.append(rec)
         res.ran += 1
         if bar:
@@ -371,7 +405,7 @@ def run_trial(spec: TrialSpec, out: Path, *, resume: bool = False, progress: boo
 
 
 def episode_line(rec: dict) -> str:
-    p = rec["perturbation"]
+    p = rec["perturbation"] or {"dx_m": 0.0, "dy_m": 0.0, "dyaw_rad": 0.0}
     probes = "-" if rec["probes"] is None else rec["probes"]
     err = rec.get("grasp_error_modulo_turn") or rec.get("grasp_error")
     err_s = f" grasp error {err['pos_m'] * 1000:5.1f} mm {math.degrees(err['yaw_rad']):4.1f} deg" if err else ""

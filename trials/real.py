@@ -32,8 +32,8 @@ from sim_twin.world import sample_perturbation
 
 from .executor import DeviceExecutor, MotionLimits
 from .lab import LabConfig
-from .protocol import TASK_POS_TOL, TASK_YAW_TOL, EpisodeLog, Progress, TrialSpec, capture_memory, episode_line, \
-    parse_part_box, planner_config, resolve_object, validate
+from .protocol import TASK_POS_TOL, TASK_YAW_TOL, EpisodeLog, Progress, TrialInterrupted, TrialSpec, capture_memory, \
+    episode_line, interrupted_record, parse_part_box, planner_config, resolve_object, validate
 
 
 def motion_limits(lab: LabConfig) -> MotionLimits:
@@ -163,9 +163,10 @@ def build_devices(lab: LabConfig, *, dry_run: bool = False, echo=print, rtde_fac
         gripper = RobotiqGripper(g["port"], slave_id=g["slave_id"], baudrate=g["baudrate"], calibration=gcal)
     else:
         gripper = RobotiqSocketGripper(g.get("host", r["host"]), calibration=gcal)
-    f = lab["ft300"]
-    wrench = FT300(f["port"]) if f["connection"] == "serial" else FT300Socket(f.get("host", r["host"]))
-    fsr = ArduinoFSR(lab["fsr"]["port"], baudrate=lab["fsr"]["baudrate"], channels=lab["fsr"]["channels"])
+    f, fs = lab["ft300"], lab["fsr"]
+    wrench = FT300(f["port"], stall_s=f["stall_s"]) if f["connection"] == "serial" else \
+        FT300Socket(f.get("host", r["host"]), stall_s=f["stall_s"])
+    fsr = ArduinoFSR(fs["port"], baudrate=fs["baudrate"], channels=fs["channels"], stall_s=fs["stall_s"])
     if cameras is None:
         c, cc = lab["camera"], cal["camera"].values
         cameras = [RealSenseCamera(c["serial"] or None, width=c["width"], height=c["height"], fps=c["fps"],
@@ -252,14 +253,9 @@ def run_lab_episode(spec: TrialSpec, episode: int, devices: LabDevices, operator
     policy = make_policy(spec.method, planner_config(spec, lim), np.random.default_rng([spec.seed, episode, 5]))
     try:
         result = run_recovery(policy, ex, memory)
-    except DeviceError as e:
-        try:
-            devices.arm.stop(lim.stop_decel)
-            state = devices.arm.safety_state().value
-        except DeviceError as e2:
-            state = f"unknown ({e2})"
+    except DeviceError as e:  # the message names the device (stream, gripper, arm)
         rec.update(outcome="aborted", lift_success=False, task_success=False, probes=None, executed_grasp=None,
-                   steps=[], abort_reason=str(e), safety=state)
+                   steps=[], abort_reason=str(e), safety=_stop_arm(devices))
     else:
         if spec.perturbation == "free":
             d = operator.measure_perturbation()
@@ -313,10 +309,17 @@ def run_lab_trial(spec: TrialSpec, lab: LabConfig, out: Path, operator, *, backe
     mem_dir = out / "memory"
     mem_dir.mkdir(exist_ok=True)
     bar = Progress(spec.episodes, spec.episodes - len(todo)) if progress else None
+    k = todo[0]
     try:
         devices.connect()
         for k in todo:
-            rec = run_lab_episode(spec, k, devices, operator, grounder, memory_dir=mem_dir)
+            try:
+                rec = run_lab_episode(spec, k, devices, operator, grounder, memory_dir=mem_dir)
+            except KeyboardInterrupt:
+                rec = interrupted_record(spec, k, name, _stop_arm(devices))
+                rec["backend"] = backend
+                log.append(rec)
+                raise TrialInterrupted(out, k) from None
             rec["backend"] = backend
             log.append(rec)
             if bar:
@@ -327,9 +330,22 @@ def run_lab_trial(spec: TrialSpec, lab: LabConfig, out: Path, operator, *, backe
             if rec["outcome"] == "aborted":
                 echo(f"stopped after episode {k}: {rec['abort_reason']}; fix the cause, then rerun with --resume")
                 break
+    except KeyboardInterrupt:  # while connecting: no episode was running
+        _stop_arm(devices)
+        raise TrialInterrupted(out, k) from None
     finally:
         if bar:
             bar.close()
         devices.close()
     return log.records
+
+
+def _stop_arm(devices: LabDevices) -> str:
+    """Stop the arm whatever state it is in; returns its safety state for the record."""
+    try:
+        if devices.arm.connected:
+            devices.arm.stop(devices.limits.stop_decel)
+        return devices.arm.safety_state().value if devices.arm.connected else "not connected"
+    except DeviceError as e:
+        return f"unknown ({e})"
 

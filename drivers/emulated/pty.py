@@ -101,5 +101,8 @@ class PtyDevice:
         return os.read(self.master, 4096) if ready else b""
 
     def close(self) -> None:
-        os.close(self.master)
-        os.close(self._slave)
+        """Closing twice is fine (a fault-injection test closes the device before the lab does)."""
+        if self.master is not None:
+            os.close(self.master)
+            os.close(self._slave)
+            self.master = None
