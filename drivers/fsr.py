@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import threading
+import time
 
 from .interfaces import Device, DeviceError, FSRSample
 from .stream import DEFAULT_STALL_S, BufferedStream, SampleBuffer, StreamReader, serial_chunks, set_low_latency
@@ -66,13 +66,13 @@ class ArduinoFSR(BufferedStream, Device):
     stream silent for longer than ``stall_s`` raises ``StreamStalled``.
 
     Opening the port resets an Uno or Nano (DTR): the board is silent for 1-2 s, then starts
-    again at sequence 0 with its clock at 0. ``connect()`` waits up to ``boot_timeout_s`` for
-    the first valid line; a restart later in the stream is counted in ``resets``, not as a gap."""
+    again at sequence 0 with its clock at 0. ``connect()`` waits up to ``boot_timeout_s`` for a
+    steady stream; a restart later in the stream is counted in ``resets``, not as a gap."""
 
     def __init__(self, port: str, *, baudrate: int = 115200, channels: int = 2, buffer: int = 4096,
-                 stall_s: float = DEFAULT_STALL_S, boot_timeout_s: float = 3.0):
+                 stall_s: float = DEFAULT_STALL_S, boot_timeout_s: float = 3.0, settle_s: float = 0.25):
         self.port, self.baudrate, self.channels = port, baudrate, channels
-        self.stall_s, self.boot_timeout_s = stall_s, boot_timeout_s
+        self.stall_s, self.boot_timeout_s, self.settle_s = stall_s, boot_timeout_s, settle_s
         self.name = f"Arduino FSR on {port}"
         self._buf = SampleBuffer(buffer)
         self._serial = None
@@ -81,7 +81,6 @@ class ArduinoFSR(BufferedStream, Device):
         self.lines_ok = self.lines_bad = self.seq_gaps = self.resets = 0
         self.low_latency = "not tried"
         self._last: FSRLine | None = None
-        self._first = threading.Event()
 
     def connect(self) -> None:
         import serial
@@ -93,15 +92,40 @@ class ArduinoFSR(BufferedStream, Device):
         self.low_latency = set_low_latency(self._serial)
         self._serial.reset_input_buffer()
         self._pending, self._last = b"", None
-        self._first.clear()
+        self.lines_ok = self.lines_bad = 0
         self._reader.start(serial_chunks(self._serial), self._on_bytes)
-        if not self._first.wait(self.boot_timeout_s):
-            bad = self.lines_bad
-            self.close()
-            why = (f"; {bad} lines failed to parse (is the baud rate {self.baudrate}?)" if bad else
-                   " (the board resets when the port opens and should talk within 2 s: is the fsr_stream sketch flashed?)")
-            raise DeviceError(f"{self.name}: no valid line within {self.boot_timeout_s} s of opening the port{why}")
         self._mark_alive()
+        self._wait_until_live()
+
+    def _wait_until_live(self) -> None:
+        """Return once valid lines have come without a stall-length gap for ``settle_s``. The
+        first valid line alone proves nothing: lines the sketch wrote just before the open reset
+        it can still be in the USB and tty buffers after the flush, and then the board is silent
+        while it boots. The samples seen until then are discarded."""
+        deadline = time.monotonic() + self.boot_timeout_s
+        run_start = None
+        while True:
+            now = time.monotonic()
+            if self.lines_ok and now - self._last_valid <= self.stall_s:
+                run_start = run_start or self._last_valid
+                if now - run_start >= self.settle_s:
+                    self.discard_pending()
+                    return
+            else:
+                run_start = None
+            if now > deadline:
+                break
+            time.sleep(0.01)
+        bad, ok = self.lines_bad, self.lines_ok
+        self.close()
+        if ok:
+            why = f": {ok} valid lines came, but not as a steady stream"
+        elif bad:
+            why = f"; {bad} lines failed to parse (is the baud rate {self.baudrate}?)"
+        else:
+            why = " (the board resets when the port opens and should talk within 2 s: is the fsr_stream sketch flashed?)"
+        raise DeviceError(f"{self.name}: no steady stream of valid lines within {self.boot_timeout_s} s of opening "
+                          f"the port{why}")
 
     @property
     def connected(self) -> bool:
@@ -135,7 +159,7 @@ class ArduinoFSR(BufferedStream, Device):
             return
         last = self._last
         if last is not None:
-            if line.seq < last.seq and line.millis < last.millis:
+            if line.seq <= last.seq and line.millis < last.millis:
                 self.resets += 1  # the board restarted (sequence and clock from 0), not a gap
             else:
                 gap = (line.seq - last.seq - 1) % _SEQ_MOD
@@ -143,7 +167,6 @@ class ArduinoFSR(BufferedStream, Device):
         self._last = line
         self.lines_ok += 1
         self._push(FSRSample(line.seq, line.millis / 1000.0, t_host, line.counts))
-        self._first.set()
 
     def read(self, timeout_s: float = 0.1) -> FSRSample | None:
         self._require_connected_or_error()

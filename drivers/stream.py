@@ -104,19 +104,20 @@ class BufferedStream:
 
     def _pop(self, timeout_s: float):
         """The oldest sample, waiting up to ``timeout_s``; None if none came, StreamStalled as
-        soon as the stream has been silent for longer than its stall limit."""
+        soon as the reader has watched the port for longer than the stall limit since the last
+        valid sample and seen none."""
         deadline = time.monotonic() + timeout_s
         while True:
             now = time.monotonic()
             sample = self._buf.pop(max(0.0, min(deadline - now, self.stall_s)))
             if sample is not None:
                 return sample
-            now = time.monotonic()
-            quiet = now - self._last_valid
-            if quiet > self.stall_s:
-                raise StreamStalled(f"{self.name}: no valid sample for {quiet:.2f} s (stall limit {self.stall_s} s): "
+            r = self._reader
+            silent = r.last_poll - max(self._last_valid, r.watched_since)
+            if silent > self.stall_s:
+                raise StreamStalled(f"{self.name}: no valid sample for {silent:.2f} s (stall limit {self.stall_s} s): "
                                     "the stream stalled")
-            if now >= deadline:
+            if time.monotonic() >= deadline:
                 return None
 
     @property
@@ -134,13 +135,21 @@ class BufferedStream:
 class StreamReader:
     """The background thread of a byte stream: reads whatever bytes have arrived, stamps them
     with the host's monotonic clock and hands them to ``on_bytes``; a lost port or socket ends the
-    thread and is kept in ``error`` for the consumer to report."""
+    thread and is kept in ``error`` for the consumer to report.
+
+    It also keeps when it last polled (``last_poll``) and since when it has polled without a
+    break (``watched_since``): a gap between polls longer than ``FREEZE_S`` means this process was
+    not running (a garbage collection, a loaded machine), and silence it did not watch is no
+    evidence that the device went quiet."""
+
+    FREEZE_S = 0.1  # several read timeouts
 
     def __init__(self, name: str):
         self.name = name
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self.error: Exception | None = None
+        self.last_poll = self.watched_since = time.monotonic()
 
     @property
     def running(self) -> bool:
@@ -149,6 +158,7 @@ class StreamReader:
     def start(self, read_chunk, on_bytes) -> None:
         self._stop.clear()
         self.error = None
+        self.last_poll = self.watched_since = time.monotonic()
         self._thread = threading.Thread(target=self._run, args=(read_chunk, on_bytes), name=self.name, daemon=True)
         self._thread.start()
 
@@ -162,7 +172,11 @@ class StreamReader:
         try:
             while not self._stop.is_set():
                 chunk = read_chunk()
+                now = time.monotonic()
+                if now - self.last_poll > self.FREEZE_S:
+                    self.watched_since = now
+                self.last_poll = now
                 if chunk:
-                    on_bytes(chunk, time.monotonic())
+                    on_bytes(chunk, now)
         except Exception as e:  # a lost port: the consumer raises it from read()
             self.error = e

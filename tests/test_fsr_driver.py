@@ -53,18 +53,25 @@ def emu():
 
 
 class Scripted(ArduinoFSR):
-    """The reader on a scripted pty: the 'board' says one line after the port opens (its boot),
-    which connect() waits for and which is then drained, so the test's bytes come next."""
+    """The reader on a scripted pty: the 'board' streams a few lines after the port opens (its
+    boot), which connect() waits for and which are then drained, so the test's bytes come next."""
 
     def __init__(self, emu, **kw):
         super().__init__(emu.port, stall_s=10.0, **kw)
         self.emu = emu
 
     def connect(self):
-        threading.Timer(0.05, self.emu.write, [format_line(2 ** 32 - 1, 0, (0, 0))]).start()
+        def boot():  # a steady stream for connect() to see
+            for k in range(20):
+                self.emu.write(format_line(2 ** 32 - 20 + k, 0, (0, 0)))
+                time.sleep(0.02)
+
+        threading.Timer(0.05, boot).start()
         super().connect()
-        assert self.read(1.0).seq == 2 ** 32 - 1
-        self.lines_ok = 0
+        time.sleep(0.2)
+        while self.read(0.05) is not None:
+            pass
+        self.lines_ok = self._buf.overruns = 0
 
 
 def test_reader_keeps_order_counts_garbage_and_gaps(emu):
@@ -116,7 +123,7 @@ def test_the_emulated_firmware_streams_at_its_rate_without_gaps():
     try:
         with ArduinoFSR(emu.port) as fsr:
             got = [fsr.read(0.5) for _ in range(100)]
-            assert all(s is not None for s in got)
+            assert all(s is not None for s in got) and emu.resets == 1
             assert [s.seq for s in got] == list(range(got[0].seq, got[0].seq + 100))
             span = got[-1].t_device_s - got[0].t_device_s
             assert span == pytest.approx(99 / 250.0, abs=0.02)
@@ -133,14 +140,14 @@ def test_connect_waits_out_the_reset_that_opening_the_port_causes():
         with ArduinoFSR(emu.port) as fsr:
             assert time.monotonic() - t0 >= 0.9 and emu.resets == 1
             first = fsr.read(0.05)  # the stream is there as soon as connect() returns
-            assert first is not None and first.seq == 0 and first.t_device_s < 0.05  # and starts afresh
+            assert first is not None and first.t_device_s < 0.5  # the sketch's fresh start, not a line from before
     finally:
         emu.close()
 
 
 def test_a_board_that_never_talks_is_a_clear_error(emu):
     t0 = time.monotonic()
-    with pytest.raises(DeviceError, match=r"Arduino FSR on .*: no valid line within 0.3 s .* sketch flashed"):
+    with pytest.raises(DeviceError, match=r"Arduino FSR on .*: no steady stream of valid lines within 0.3 s .* sketch flashed"):
         ArduinoFSR(emu.port, boot_timeout_s=0.3).connect()
     assert time.monotonic() - t0 < 1.0
 

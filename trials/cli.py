@@ -163,6 +163,36 @@ def _config_init(args) -> int:
     return 0
 
 
+def _lab_check(args) -> int:
+    import tempfile
+    from pathlib import Path
+
+    from .lab import LabConfigError, load_lab_config
+    from .labcheck import run_lab_check, summary_line
+
+    try:
+        if args.backend == "real":
+            if not args.config:
+                raise ValueError("--config: the lab check needs the lab config (write one with `dagrd config init`)")
+            if args.inject:
+                raise ValueError("--inject: faults are injected only into --backend emulated")
+            lab, devices, hooks = load_lab_config(args.config), None, None
+        else:
+            from .emulated import emulated_lab_check
+
+            if args.config:
+                raise ValueError("--config: --backend emulated writes its own lab.toml")
+            out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="dagrd-labcheck-"))
+            lab, devices, hooks = emulated_lab_check(out, args.inject)
+        print(f"dagrd lab check: {lab.path}" + (" (nothing moves more than a few mm)" if not args.move else ""))
+        lines = run_lab_check(lab, move=args.move, devices=devices, after_connect=hooks)
+    except (ValueError, LabConfigError) as e:
+        print(f"dagrd lab check: {e}", file=sys.stderr)
+        return 2
+    print(summary_line(lines))
+    return 0 if all(c.ok for c in lines) else 1
+
+
 def _bench(args) -> int:
     from pathlib import Path
 
@@ -286,6 +316,19 @@ def build_parser() -> argparse.ArgumentParser:
     init = csub.add_parser("init", help="write a commented lab.toml template")
     init.add_argument("path", nargs="?", default="lab.toml")
     init.set_defaults(func=_config_init)
+    labp = sub.add_parser("lab", help="the lab's bring-up")
+    lsub = labp.add_subparsers(dest="lab_cmd", required=True)
+    check = lsub.add_parser("check", help="check every device of lab.toml in turn: a table of what was measured, "
+                                          "pass/fail and a fix per line; exit 0 only if all pass")
+    check.add_argument("--config", metavar="lab.toml", help="the lab config (--backend real)")
+    check.add_argument("--backend", default="real", choices=("real", "emulated"),
+                       help="real: the devices of --config; emulated: the byte-level emulators (default: real)")
+    check.add_argument("--move", action="store_true",
+                       help="also move the arm and the fingers 20 mm (default: 2 mm)")
+    check.add_argument("--inject", choices=("missing-port", "silent-stream", "gripper-fault", "script-stopped"),
+                       help="emulated: inject one fault, to see the line it fails (default: none)")
+    check.add_argument("--out", metavar="DIR", help="emulated: where its lab.toml goes (default: a temporary dir)")
+    check.set_defaults(func=_lab_check)
     bench = sub.add_parser("bench", help="the paper's benchmark: objects x methods x episodes in the twin")
     bench.add_argument("--objects", default="all")
     bench.add_argument("--methods", default="all")

@@ -7,6 +7,8 @@ units, under ``DIR/emulated-lab/``, then builds the devices from them exactly as
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 
 from calibration.files import Calibration, file_name
@@ -102,17 +104,52 @@ def write_emulated_lab(lab: EmulatedLab, directory) -> object:
     return load_lab_config(path)
 
 
-def emulated_backend(spec: TrialSpec, out, *, speedup: float = 4.0, dry_run: bool = False, echo=print):
-    """The lab config, devices, operator and grounder of an emulated run (the devices own the lab)."""
-    obj = resolve_object(spec)
-    world = TwinWorld(obj, NOMINAL, TwinConfig(), seed=1000 * spec.seed)
+def _emulated_devices(obj, seed: int, out, *, speedup: float = 4.0, dry_run: bool = False, echo=print,
+                      edit_config=None):
+    """The emulated lab, its lab.toml (``edit_config`` may rewrite the text) and the devices
+    built from it (which own the lab and close it)."""
+    world = TwinWorld(obj, NOMINAL, TwinConfig(), seed=seed)
     elab = EmulatedLab(world, speedup=speedup)
     try:
         lab = write_emulated_lab(elab, out / "emulated-lab")
+        if edit_config is not None:
+            lab.path.write_text(edit_config(lab.path.read_text()))
+            lab = load_lab_config(lab.path)
         devices: LabDevices = build_devices(lab, dry_run=dry_run, echo=echo, rtde_factories=FACTORIES,
                                             cameras=elab.cameras())
     except BaseException:
         elab.close()
         raise
     devices._owned.append(elab)
-    return lab, devices, TwinOperator(elab, echo, spec.seed), twin_grounder(obj, NOMINAL, world.sim.cfg.table_z)
+    return lab, devices, elab
+
+
+def emulated_backend(spec: TrialSpec, out, *, speedup: float = 4.0, dry_run: bool = False, echo=print):
+    """The lab config, devices, operator and grounder of an emulated run (the devices own the lab)."""
+    obj = resolve_object(spec)
+    lab, devices, elab = _emulated_devices(obj, 1000 * spec.seed, out, speedup=speedup, dry_run=dry_run, echo=echo)
+    return lab, devices, TwinOperator(elab, echo, spec.seed), twin_grounder(obj, NOMINAL, elab.world.sim.cfg.table_z)
+
+
+INJECTIONS = ("missing-port", "silent-stream", "gripper-fault", "script-stopped")
+
+
+def emulated_lab_check(out, inject: str | None = None):
+    """The lab config, devices and after-connect hooks for ``dagrd lab check --backend emulated``,
+    with one fault injected if asked: the FSR's port missing from the machine, an FT300 that
+    answers the start but sends no frames, a gripper reporting an overcurrent fault, or the UR
+    control script stopped (from the pendant) after the arm connected."""
+    if inject is not None and inject not in INJECTIONS:
+        raise ValueError(f"--inject: {inject!r} is not one of {', '.join(INJECTIONS)}")
+    edit = (lambda text: re.sub(r'(\[fsr\]\nport = )"[^"]*"', r'\1"/dev/dagrd-no-such-port"', text)) \
+        if inject == "missing-port" else None
+    lab, devices, elab = _emulated_devices(resolve_object(TrialSpec("hammer", "da-grd-pi", 1)), 0, out,
+                                           edit_config=edit)
+    hooks = {}
+    if inject == "silent-stream":
+        hooks["ft300"] = lambda: setattr(elab.ft300, "silent", True)
+    elif inject == "gripper-fault":
+        elab.gripper.plant.fault = 0x0E
+    elif inject == "script-stopped":
+        hooks["arm"] = elab.robot.kill_script
+    return lab, devices, hooks

@@ -24,7 +24,12 @@ from .pty import PtyDevice
 
 
 class _Paced(ABC):
-    """A thread calling ``tick`` at ``rate_hz`` on an absolute schedule (no drift)."""
+    """A thread calling ``tick(t)`` at ``rate_hz`` on an absolute schedule, ``t`` the tick's
+    scheduled time. A device's clock does not stop when this process is paused: ticks missed
+    are made up at once (their bytes arrive late, together, as they would from a real device
+    whose host was busy), unless the pause was longer than ``MAX_CATCH_UP_S``."""
+
+    MAX_CATCH_UP_S = 1.0
 
     def __init__(self, rate_hz: float, name: str):
         self.rate_hz = rate_hz
@@ -35,16 +40,16 @@ class _Paced(ABC):
         period = 1.0 / self.rate_hz
         nxt = time.monotonic()
         while not self._quit.is_set():
-            self.tick()
+            self.tick(nxt)
             nxt += period
             delay = nxt - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-            else:
-                nxt = time.monotonic()  # fell behind: carry on from now
+            elif -delay > self.MAX_CATCH_UP_S:
+                nxt = time.monotonic()
 
     @abstractmethod
-    def tick(self) -> None: ...
+    def tick(self, t: float) -> None: ...
 
     def close(self) -> None:
         self._quit.set()
@@ -70,15 +75,14 @@ class ArduinoEmulator(_Paced):
         self._t0 = time.monotonic()
         self._thread.start()
 
-    def tick(self) -> None:
-        now = time.monotonic()
+    def tick(self, t: float) -> None:
         if self.pty.was_opened():
             self.resets += 1
-            self.seq, self._t0 = 0, now + self.reset_s
-        if now < self._t0 or self.silent:
+            self.seq, self._t0 = 0, t + self.reset_s
+        if t < self._t0 or self.silent:
             return
         counts = self.source()
-        millis = int((now - self._t0) * 1000) % 2 ** 32
+        millis = int((t - self._t0) * 1000) % 2 ** 32
         self.pty.write(format_line(self.seq, millis, counts))
         if self.on_write is not None:
             self.on_write(self.seq, counts, time.monotonic())
@@ -141,7 +145,7 @@ class FT300Emulator(_Paced):
         elif frame.strip(b"\xff"):
             self.ignored_requests += 1
 
-    def tick(self) -> None:
+    def tick(self, t: float) -> None:
         if self.streaming.is_set() and not self.silent:
             with self._write_lock:
                 self.pty.write(self.garbage + encode_frame(*self.source()))

@@ -1,0 +1,51 @@
+"""`dagrd lab check` against the emulated lab: every line passes as it is, and each injected fault
+fails exactly the line that names it (the rest still run, or are skipped for that device)."""
+
+import pytest
+
+from trials.cli import main
+from trials.emulated import emulated_lab_check
+from trials.lab import write_template
+from trials.labcheck import run_lab_check
+
+
+def _failed(lines):
+    return [(c.device, c.what) for c in lines if not c.ok]
+
+
+def test_the_emulated_lab_passes_every_check(tmp_path, capsys):
+    assert main(["lab", "check", "--backend", "emulated", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "lab check: all" in out and "FAIL" not in out
+    for line in ("fsr      sample rate", "ft300    frame rate", "gripper  activation", "arm      watchdog armed",
+                 "arm      TCP inside the workspace", "camera0  frames and intrinsics"):
+        assert line in out
+
+
+@pytest.mark.parametrize("inject, want", [
+    ("missing-port", [("fsr", "port opens, board talks")]),
+    ("silent-stream", [("ft300", "frame rate")]),
+    ("gripper-fault", [("gripper", "activation")]),
+    ("script-stopped", [("arm", "control script running")]),
+])
+def test_each_injected_fault_fails_its_own_line(tmp_path, inject, want):
+    lab, devices, hooks = emulated_lab_check(tmp_path, inject)
+    lines = run_lab_check(lab, devices=devices, after_connect=hooks, echo=None)
+    assert _failed(lines) == want, [(c.what, c.figure) for c in lines if not c.ok]
+    bad = next(c for c in lines if not c.ok)
+    assert bad.fix  # a one-line fix beside it
+    assert any(c.device == "camera0" for c in lines)  # the devices after it were still checked
+
+
+def test_the_cli_exit_status_says_whether_all_passed(tmp_path, capsys):
+    assert main(["lab", "check", "--backend", "emulated", "--inject", "gripper-fault", "--out", str(tmp_path)]) == 1
+    assert "FAILED (first: gripper activation)" in capsys.readouterr().out
+    assert main(["lab", "check", "--inject", "gripper-fault", "--config", "x.toml"]) == 2  # faults: emulated only
+
+
+def test_missing_calibration_files_fail_before_any_device_is_touched(tmp_path, capsys):
+    cfg = write_template(tmp_path / "lab.toml")
+    assert main(["lab", "check", "--config", str(cfg)]) == 1
+    out = capsys.readouterr().out
+    assert "files    fsr calibration                FAIL" in out and "dagrd calibrate fsr --backend real" in out
+    assert "fsr      port opens" not in out  # no device was opened
