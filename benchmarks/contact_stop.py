@@ -29,6 +29,7 @@ from drivers.emulated.rtde import FACTORIES, FakeController, LinearPlant
 from drivers.emulated.sensors import ArduinoEmulator, FT300Emulator
 from drivers.fsr import ArduinoFSR
 from drivers.ft300 import FT300
+from drivers.interfaces import StreamStalled
 from drivers.ur5 import UR5
 from trials.executor import DeviceExecutor, tcp_pose_for
 
@@ -96,8 +97,12 @@ def endurance(minutes: float) -> dict:
             if ft.read(0.5) is not None:
                 got += 1
         emu.streaming.clear()  # the sensor goes quiet; what is in flight must still arrive
-        while ft.read(0.3) is not None:
-            got += 1
+        try:
+            while True:
+                if ft.read(0.3) is not None:
+                    got += 1
+        except StreamStalled:  # silent for the stall limit: everything sent has been read
+            pass
         return {"sent": emu.frames_sent, "received": got, "frames_ok": ft.frames_ok, "frames_bad": ft.frames_bad,
                 "overruns": ft.overruns, "seconds": minutes * 60}
     finally:
