@@ -37,17 +37,27 @@ REST, PRESS = (40, 40), (400, 40)
 
 
 class Press:
-    """The FSR signal: at rest until ``press()``; notes when the first pressed line was written."""
+    """The FSR signal: at rest until ``press()``; notes when the first pressed line was written.
+    Only lines written after this trial's press count: the emulator's thread may still be writing
+    a line of the previous trial's press while the next trial resets."""
 
     def __init__(self):
         self.pressed = False
+        self.pressed_at = math.inf
         self.first_written: float | None = None
+
+    def reset(self) -> None:
+        self.pressed, self.pressed_at, self.first_written = False, math.inf, None
+
+    def press(self) -> None:
+        self.pressed_at = time.monotonic()
+        self.pressed = True
 
     def counts(self):
         return PRESS if self.pressed else REST
 
     def on_write(self, seq, counts, t):
-        if counts == PRESS and self.first_written is None:
+        if counts == PRESS and self.first_written is None and t >= self.pressed_at:
             self.first_written = t
 
 
@@ -66,10 +76,10 @@ def latency(trials: int, rate_hz: float, seed: int) -> tuple[list[float], int]:
         for k in range(trials):
             y0, y1 = (-0.2, 0.2) if k % 2 == 0 else (0.2, -0.2)
             arm.move_linear(tcp_pose_for(0.5, y0, 0.1, 0.0), 0.25, 1.0)
-            press.pressed, press.first_written = False, None
+            press.reset()
             time.sleep(0.05)  # let the last pressed lines of the previous trial pass (the tare reads one sample)
             n_stops = len(ctl.stop_calls)
-            timer = threading.Timer(rng.uniform(0.2, 0.6), lambda: setattr(press, "pressed", True))
+            timer = threading.Timer(rng.uniform(0.2, 0.6), press.press)
             timer.start()
             event, _, _ = ex._monitored(tcp_pose_for(0.5, y1, 0.1, 0.0), 0.05, vertical=False)
             timer.join()
