@@ -253,6 +253,17 @@ def load_part_annotation(path: pathlib.Path, scale: float, shift: np.ndarray) ->
     return tuple(out)
 
 
+MESH_SIZE_M = (0.01, 0.40)  # plausible for a table object the 2F-140 can grasp
+
+
+def _scale_hint(size: float, scale: float) -> str:
+    """The --mesh-scale that would bring the size into range, among the usual unit mix-ups."""
+    for factor, unit in ((0.001, "mm"), (0.01, "cm"), (1000.0, "m but scaled as mm"), (100.0, "m but scaled as cm")):
+        if MESH_SIZE_M[0] <= size * factor <= MESH_SIZE_M[1]:
+            return f"if the file is in {unit}, try --mesh-scale {scale * factor:g}"
+    return "check the file's units and --mesh-scale"
+
+
 def object_from_mesh(path, *, mass: float, scale: float = 1.0, name: str | None = None,
                      instruction: str | None = None) -> TwinObject:
     """A lab object from an STL/OBJ/PLY mesh: scaled, set on the table with O at its footprint
@@ -274,9 +285,11 @@ def object_from_mesh(path, *, mass: float, scale: float = 1.0, name: str | None 
     mesh = mesh.copy()
     mesh.apply_scale(scale)
     lo, hi = mesh.bounds
-    if np.max(hi - lo) > 0.3:
-        raise ValueError(f"{path}: {np.max(hi - lo):.3f} m across after scale {scale}: too big for the "
-                         "2F-140 workspace (is the file in mm? try --mesh-scale 0.001)")
+    size = float(np.max(hi - lo))
+    if not MESH_SIZE_M[0] <= size <= MESH_SIZE_M[1]:
+        raise ValueError(f"{path}: {size:.4g} m across after scale {scale}: a table object is "
+                         f"{MESH_SIZE_M[0] * 100:.0f}-{MESH_SIZE_M[1] * 100:.0f} cm across; "
+                         f"{_scale_hint(size, scale)}")
     foot = mesh.vertices[mesh.vertices[:, 2] < lo[2] + 0.25 * (hi[2] - lo[2])][:, :2].mean(axis=0)
     shift = np.array([-foot[0], -foot[1], -lo[2]])
     mesh.apply_translation(shift)

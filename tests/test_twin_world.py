@@ -147,8 +147,10 @@ def test_lab_meshes_load_with_clear_errors(tmp_path):
     assert w.evaluator.on_table()
     with pytest.raises(ValueError, match="no such mesh file"):
         object_from_mesh(tmp_path / "none.stl", mass=0.3)
-    with pytest.raises(ValueError, match="too big"):
+    with pytest.raises(ValueError, match=r"90 m across .*1-40 cm across; if the file is in mm, try --mesh-scale 1\b"):
         object_from_mesh(path, mass=0.3, scale=1000)
+    with pytest.raises(ValueError, match=r"9e-05 m across .*if the file is in m but scaled as mm, try --mesh-scale 1\b"):
+        object_from_mesh(path, mass=0.3, scale=0.001)
     bad = tmp_path / "x.txt"
     bad.write_text("nope")
     with pytest.raises(ValueError, match="not a mesh file"):
@@ -174,3 +176,19 @@ def test_a_part_annotation_next_to_a_mesh_names_its_parts(tmp_path):
     (tmp_path / "mallet.parts.toml").write_text('[[part]]\nname = "handle"\ncentre = [0, 0]\n')
     with pytest.raises(ValueError, match="part 1 \\(handle\\): field 'centre' must be three numbers"):
         object_from_mesh(path, mass=0.4, scale=0.001)
+
+
+@pytest.mark.parametrize("scale, hint", [(10.0, "check the file's units and --mesh-scale"), (0.05, "--mesh-scale")])
+def test_an_implausible_mesh_is_refused_before_anything_is_written(tmp_path, capsys, scale, hint):
+    import trimesh
+
+    from trials.cli import main
+
+    path = tmp_path / "cup.stl"
+    trimesh.creation.cylinder(radius=0.04, height=0.09).export(path)
+    out = tmp_path / "run"
+    assert main(["trial", "--object-mesh", str(path), "--mesh-scale", str(scale), "--episodes", "1",
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "cup.stl" in err and "m across after scale" in err and hint in err and err.count("\n") == 1
+    assert not out.exists()
