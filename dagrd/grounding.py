@@ -71,17 +71,37 @@ class PartNameGrounder(Grounder):
         if not self.parts:
             raise ValueError("grounder: no annotated parts for this object")
 
+    def check_image_boxes(self, image_sizes) -> None:
+        """Boxes drawn on captured images must name a camera of this capture and lie inside its
+        image (``image_sizes``: (width, height) per camera); the message names the box."""
+        for part in self.parts.values():
+            if not isinstance(part, ImageBoxPart):
+                continue
+            u0, v0, u1, v1 = part.box
+            text = f"--part-box {part.name}:{part.frame}:{u0},{v0},{u1},{v1}"
+            if part.frame >= len(image_sizes):
+                raise ValueError(f"{text}: camera {part.frame} does not exist (this capture has cameras "
+                                 f"0..{len(image_sizes) - 1})")
+            w, h = image_sizes[part.frame]
+            if not (0 <= u0 <= u1 < w and 0 <= v0 <= v1 < h):
+                raise ValueError(f"{text}: the box leaves camera {part.frame}'s {w} x {h} image "
+                                 f"(u in 0..{w - 1}, v in 0..{h - 1})")
+
     def ground(self, instruction: str, seg: Segmentation) -> GroundedRegion:
         name = match_part(instruction, list(self.parts))
         part = self.parts[name]
         if isinstance(part, BoxPart):
             mask = part.contains(seg.points)
+            where = f"part {name!r}"
         else:
             u0, v0, u1, v1 = part.box
             v, u = seg.pixels[:, 0], seg.pixels[:, 1]
             mask = (seg.frame_index == part.frame) & (u >= u0) & (u <= u1) & (v >= v0) & (v <= v1)
+            where = f"--part-box {name}:{part.frame}:{u0},{v0},{u1},{v1}"
         if not mask.any():
-            raise ValueError(f"grounding: part {name!r} covers none of the object's captured points")
+            seen = int((seg.frame_index == part.frame).sum()) if isinstance(part, ImageBoxPart) else len(seg.points)
+            raise ValueError(f"grounding: {where} covers none of the object's segmented points ({seen} of them "
+                             "in that view); draw it on the object")
         return GroundedRegion(name, mask)
 
 

@@ -169,3 +169,18 @@ def test_report_draws_one_episode_on_request(tmp_path, capsys):
         assert len(rec["final_belief"]["poses"]) == 256
     assert main(["report", str(out), "--episode", "cube:da-grd-pi:7"]) == 2
     assert "no logged episode" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("box, says", [
+    ("handle:5:10,10,40,40", "camera 5 does not exist (this capture has cameras 0..1)"),
+    ("handle:0:100,100,400,120", "leaves camera 0's 320 x 240 image"),
+    ("handle:0:0,0,8,8", "covers none of the object's segmented points"),
+])
+def test_a_bad_part_box_is_one_line_and_leaves_no_run_directory(tmp_path, capsys, box, says):
+    from trials.cli import main
+
+    out = tmp_path / "run"
+    rc = main(["trial", "--object", "hammer", "--episodes", "1", "--part-box", box, "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and says in err and f"--part-box {box}" in err and err.count("\n") == 1, err
+    assert not out.exists()

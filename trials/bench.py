@@ -62,7 +62,6 @@ def run_bench(objects: list[str], methods: list[str], episodes: int, seed: int, 
            **{k: v for k, v in base.run_key().items() if k not in ("object", "method", "seed")}}
     log = EpisodeLog(out, run, resume)
     mem_dir = out / "memory"
-    mem_dir.mkdir(exist_ok=True)
     done = log.done()
     jobs = []
     for k in range(episodes):

@@ -61,6 +61,8 @@ def capture(cameras, instruction: str, grounder: Grounder, *, workspace, finger:
             proposer: GraspProposer | None = None, seed: int = 0) -> Capture:
     t0 = time.perf_counter()
     frames = [cam.capture() for cam in cameras]
+    if isinstance(grounder, PartNameGrounder):
+        grounder.check_image_boxes([f.depth_m.shape[::-1] for f in frames])
     seg = segment_object(frames, workspace, np.random.default_rng(seed))
     region = grounder.ground(instruction, seg)
     table_z = seg.table.offset / seg.table.normal[2]

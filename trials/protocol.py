@@ -160,6 +160,7 @@ def capture_memory(spec: TrialSpec, episode: int, cameras, grounder, instruction
             captures[key] = (memory, summary, meta)
     rec["capture"] = {**summary, "shared": shared}  # shared: this method reused an earlier one's
     if memory_dir is not None:
+        memory_dir.mkdir(parents=True, exist_ok=True)
         memory.save(memory_dir / f"{rec['object']}-{spec.method}-{episode:04d}.npz", **meta)
     return memory
 
@@ -267,8 +268,10 @@ class EpisodeLog:
     ``records`` are the episodes that count: an interrupted episode stays in the file but is
     superseded by its rerun."""
 
-    def __init__(self, out: Path, run: dict, resume: bool):
+    def __init__(self, out: Path, run: dict, resume: bool, on_create=None):
+        """``on_create(out)`` writes what belongs beside the log once the directory exists."""
         run = json.loads(json.dumps(run))  # compare as stored (tuples become lists)
+        self._on_create = on_create
         self.out = out
         self.path = out / "episodes.jsonl"
         run_file = out / "run.json"
@@ -281,9 +284,18 @@ class EpisodeLog:
                 for k, v in run.items():
                     if k in old and old[k] != v:
                         raise RunDirError(f"{out}: --resume of a different run ({k} was {old[k]!r}, now {v!r})")
-        out.mkdir(parents=True, exist_ok=True)
-        run_file.write_text(json.dumps(run, indent=2) + "\n")
+        self._run, self._run_file = run, run_file
         self.records = [r for r in self._read_valid() if not is_interrupted(r)]
+        if resume and self.path.exists():
+            self._write_run()
+
+    def _write_run(self) -> None:
+        """The run directory and run.json appear with the first record: a run refused while it
+        starts (a bad part box, a mesh or a device that fails at the first capture) leaves none."""
+        self.out.mkdir(parents=True, exist_ok=True)
+        self._run_file.write_text(json.dumps(self._run, indent=2) + "\n")
+        if self._on_create is not None:
+            self._on_create(self.out)
 
     def _read_valid(self) -> list[dict]:
         """Finished episodes; a last line cut off by a kill is dropped (that episode reruns)."""
@@ -305,6 +317,8 @@ class EpisodeLog:
         return {(r["object"], r["method"], r["episode"]) for r in self.records}
 
     def append(self, rec: dict) -> None:
+        if not self._run_file.exists():
+            self._write_run()
         with open(self.path, "a") as f:
             f.write(json.dumps(rec) + "\n")
             f.flush()
@@ -377,7 +391,6 @@ def run_trial(spec: TrialSpec, out: Path, *, resume: bool = False, progress: boo
         raise ValueError("--perturbation: free needs an operator (--backend real or emulated)")
     log = EpisodeLog(out, {"kind": "trial", **spec.run_key()}, resume)
     mem_dir = out / "memory"
-    mem_dir.mkdir(exist_ok=True)
     name = resolve_object(spec).name
     todo = [k for k in range(spec.episodes) if (name, spec.method, k) not in log.done()]
     if viewer and not display_available():

@@ -288,16 +288,17 @@ def run_lab_trial(spec: TrialSpec, lab: LabConfig, out: Path, operator, *, backe
                              "(NAME:CAMERA:u0,v0,u1,v1); no VLM grounder is configured")
         grounder = PartNameGrounder([parse_part_box(b) for b in spec.part_boxes])
     devices = devices or build_devices(lab, dry_run=dry_run, echo=echo)  # config errors before any file is written
+    def save_lab_files(d: Path) -> None:
+        (d / "lab.toml").write_text(lab.path.read_text())
+        for c in devices.calibrations.values():
+            c.save(d / "calibration" / file_name(c.kind, c.unit))
+
     try:
-        log = EpisodeLog(out, {"kind": "trial", "backend": backend, "dry_run": dry_run, **spec.run_key()}, resume)
+        log = EpisodeLog(out, {"kind": "trial", "backend": backend, "dry_run": dry_run, **spec.run_key()}, resume,
+                         on_create=save_lab_files)
     except BaseException:
         devices.close()
         raise
-    (out / "lab.toml").write_text(lab.path.read_text())
-    cal_dir = out / "calibration"
-    cal_dir.mkdir(exist_ok=True)
-    for c in devices.calibrations.values():
-        c.save(cal_dir / file_name(c.kind, c.unit))
     name = resolve_object(spec).name
     todo = [k for k in range(spec.episodes) if (name, spec.method, k) not in log.done()]
     if not todo:
@@ -307,7 +308,6 @@ def run_lab_trial(spec: TrialSpec, lab: LabConfig, out: Path, operator, *, backe
         devices.close()
         return []
     mem_dir = out / "memory"
-    mem_dir.mkdir(exist_ok=True)
     bar = Progress(spec.episodes, spec.episodes - len(todo)) if progress else None
     k = todo[0]
     try:
