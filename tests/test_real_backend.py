@@ -143,3 +143,25 @@ def test_the_real_backend_needs_calibration_files_for_the_configured_units(tmp_p
     assert not (tmp_path / "o").exists()  # nothing written for a run that could not start
     rc = main(["trial", "--backend", "real", "--object", "hammer", "--out", str(tmp_path / "o")])
     assert rc == 2 and "--config" in capsys.readouterr().err
+
+
+def test_the_real_path_takes_any_object_label_and_logs_it_with_its_instruction(tmp_path):
+    from trials.protocol import validate
+
+    spec = TrialSpec("mallet", "da-grd-pi", episodes=1, seed=0, perturbation="none",
+                     part_boxes=("handle:0:0,0,319,239",))
+    validate(spec, any_label=True)  # no model of a mallet needed on the robot
+    with pytest.raises(ValueError, match=r"unknown object 'mallet'.*any label on --backend real"):
+        validate(spec)  # the twin needs one
+    with pytest.raises(ValueError, match="names no known part"):
+        validate(TrialSpec("mallet", "da-grd-pi", part_boxes=("head:0:0,0,9,9",), instruction="grasp the handle"),
+                 any_label=True)
+    # The lab's code path with a label: the emulated devices stand in for the robot (their plant
+    # happens to be a hammer), grounding comes from the drawn box only.
+    lab, devices, operator, _ = emulated_backend(TrialSpec("hammer", "da-grd-pi", 1), tmp_path)
+    records = run_lab_trial(spec, lab, tmp_path / "run", operator, backend="real", devices=devices,
+                            progress=False, echo=lambda *a: None)
+    rec = records[0]
+    assert rec["object"] == "mallet" and rec["instruction"] == "grasp the mallet by the handle"
+    assert rec["outcome"] in ("task_success", "lift_only", "failure") and rec["capture"]["region"]["part"] == "handle"
+    assert json.loads((tmp_path / "run" / "run.json").read_text())["object"] == "mallet"

@@ -184,3 +184,11 @@ def test_a_bad_part_box_is_one_line_and_leaves_no_run_directory(tmp_path, capsys
     err = capsys.readouterr().err
     assert rc == 2 and says in err and f"--part-box {box}" in err and err.count("\n") == 1, err
     assert not out.exists()
+
+
+def test_a_mesh_trial_is_logged_under_the_mesh_name():
+    from trials.cli import build_parser, trial_spec
+
+    spec = trial_spec(build_parser().parse_args(["trial", "--object-mesh", "lab/spray-bottle.stl", "--out", "X"]))
+    assert spec.object == "spray-bottle" and spec.run_key()["object"] == "spray-bottle"
+    assert spec.run_key()["mesh"] == "lab/spray-bottle.stl"

@@ -55,15 +55,25 @@ def _twin_demo(args) -> int:
     return 0
 
 
+def trial_spec(args):
+    """The trial's spec from its options; with --object-mesh the log names the mesh (its stem)."""
+    from pathlib import Path
+
+    from .protocol import TrialSpec
+
+    name = Path(args.object_mesh).stem if args.object_mesh else args.object
+    return TrialSpec(name, args.method, args.episodes, args.seed, args.perturbation, args.contact_model,
+                     args.contact_position, args.instruction, args.object_mesh, args.mesh_mass, args.mesh_scale,
+                     tuple(args.part_box or ()))
+
+
 def _trial(args) -> int:
     from pathlib import Path
 
-    from .protocol import RunDirError, TrialSpec, episode_line, run_trial
+    from .protocol import RunDirError, episode_line, run_trial
     from .report import summary_table, write_report
 
-    spec = TrialSpec(args.object, args.method, args.episodes, args.seed, args.perturbation, args.contact_model,
-                     args.contact_position, args.instruction, args.object_mesh, args.mesh_mass, args.mesh_scale,
-                     tuple(args.part_box or ()))
+    spec = trial_spec(args)
     out = Path(args.out)
     if args.backend != "sim":
         return _lab_trial(args, spec, out)
@@ -96,7 +106,7 @@ def _lab_trial(args, spec, out) -> int:
     from .report import summary_table, write_report
 
     try:
-        validate(spec)
+        validate(spec, any_label=args.backend == "real")
         if args.backend == "real":
             if not args.config:
                 raise ValueError("--config: --backend real needs the lab config (write one with `dagrd config init`)")
@@ -281,7 +291,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="sim: the MuJoCo twin; real: the lab's robot from --config; emulated: the real "
                             "drivers against byte-level device emulators with the twin as the plant")
     what = trial.add_mutually_exclusive_group()
-    what.add_argument("--object", choices=OBJECT_NAMES, default="hammer")
+    what.add_argument("--object", default="hammer", metavar="NAME",
+                      help=f"a twin object ({', '.join(OBJECT_NAMES)}); on --backend real any label (e.g. mug), "
+                           "whose parts are the --part-box boxes (default: hammer)")
     what.add_argument("--object-mesh", metavar="PATH", help="an STL/OBJ/PLY mesh of a lab object")
     trial.add_argument("--mesh-mass", type=float, default=0.2, help="kg, with --object-mesh")
     trial.add_argument("--mesh-scale", type=float, default=1.0, help="mesh units to metres, with --object-mesh")

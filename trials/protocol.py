@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import os
 import sys
 import time
@@ -77,6 +78,24 @@ def resolve_object(spec: TrialSpec):
     if spec.mesh:
         return object_from_mesh(spec.mesh, mass=spec.mesh_mass, scale=spec.mesh_scale, instruction=spec.instruction)
     return get_object(spec.object)
+
+
+@dataclass(frozen=True)
+class LabelObject:
+    """What the robot needs of an object it has no model of: a name for the log and an
+    instruction (by default the first drawn part's); its parts are the --part-box boxes."""
+
+    name: str
+    instruction: str
+
+
+def lab_object(spec: TrialSpec):
+    """The object of a lab trial: a twin object or mesh when one is named (the emulated lab needs
+    it as its plant), otherwise the label itself."""
+    if spec.mesh or spec.object in OBJECT_NAMES:
+        return resolve_object(spec)
+    part = parse_part_box(spec.part_boxes[0]).name if spec.part_boxes else "body"
+    return LabelObject(spec.object, spec.instruction or f"grasp the {spec.object} by the {part}")
 
 
 def planner_config(spec: TrialSpec, limits: MotionLimits) -> PlannerConfig:
@@ -363,11 +382,20 @@ class Progress:
         self.clear()
 
 
-def validate(spec: TrialSpec) -> None:
+def validate(spec: TrialSpec, *, any_label: bool = False) -> None:
+    """``any_label``: the real robot, which needs no model of the object (any --object label)."""
     if spec.method not in POLICIES:
         raise ValueError(f"--method: unknown method {spec.method!r}; choose one of {', '.join(POLICIES)}")
+    if any_label and spec.mesh is None:
+        if not spec.object or not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9 _.-]*", spec.object):
+            raise ValueError(f"--object: {spec.object!r} is not a label (letters, digits, space, _ . -)")
+        if spec.object not in OBJECT_NAMES:
+            names = [parse_part_box(b).name for b in spec.part_boxes]
+            match_part(lab_object(spec).instruction, names or ["body"])
+            return
     if spec.mesh is None and spec.object not in OBJECT_NAMES:
-        raise ValueError(f"--object: unknown object {spec.object!r}; choose one of {', '.join(OBJECT_NAMES)}")
+        raise ValueError(f"--object: unknown object {spec.object!r}; choose one of {', '.join(OBJECT_NAMES)} "
+                         "(any label on --backend real), or give --object-mesh")
     if spec.perturbation not in ("random", "none", "free"):
         raise ValueError(f"--perturbation: {spec.perturbation!r} is not random, none or free")
     if spec.episodes < 1:

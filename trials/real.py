@@ -33,7 +33,7 @@ from sim_twin.world import sample_perturbation
 from .executor import DeviceExecutor, MotionLimits
 from .lab import LabConfig
 from .protocol import TASK_POS_TOL, TASK_YAW_TOL, EpisodeLog, Progress, TrialInterrupted, TrialSpec, capture_memory, \
-    episode_line, interrupted_record, parse_part_box, planner_config, resolve_object, validate
+    episode_line, interrupted_record, lab_object, parse_part_box, planner_config, validate
 
 
 def motion_limits(lab: LabConfig) -> MotionLimits:
@@ -235,7 +235,7 @@ def _true_pose(memory, d):
 def run_lab_episode(spec: TrialSpec, episode: int, devices: LabDevices, operator, grounder, *,
                     memory_dir: Path | None = None) -> dict:
     t0 = time.perf_counter()
-    obj = resolve_object(spec)
+    obj = lab_object(spec)
     instruction = spec.instruction or obj.instruction
     rec = {"method": spec.method, "object": obj.name, "episode": episode, "seed": spec.seed,
            "instruction": instruction}
@@ -281,7 +281,7 @@ def run_lab_trial(spec: TrialSpec, lab: LabConfig, out: Path, operator, *, backe
                   devices: LabDevices | None = None, grounder=None) -> list[dict]:
     """Run (or resume) a trial on the lab's devices; the lab config and calibrations are saved
     beside the log. Returns the log's records, or [] if the operator declined the plan."""
-    validate(spec)
+    validate(spec, any_label=backend == "real")
     if grounder is None:
         if not spec.part_boxes:
             raise ValueError("--part-box: the real backend needs the part drawn on the camera image "
@@ -299,7 +299,7 @@ def run_lab_trial(spec: TrialSpec, lab: LabConfig, out: Path, operator, *, backe
     except BaseException:
         devices.close()
         raise
-    name = resolve_object(spec).name
+    name = lab_object(spec).name
     todo = [k for k in range(spec.episodes) if (name, spec.method, k) not in log.done()]
     if not todo:
         return log.records
