@@ -106,3 +106,32 @@ def test_ransac_ignores_an_object_and_finds_a_tilted_table():
     assert math.degrees(math.acos(plane.normal[2])) == pytest.approx(3, abs=0.2)
     assert np.abs(plane.height(table)).max() < 1e-6
     assert len(largest_cluster(box, 0.01)) == len(box)
+
+
+def test_dagrd_capture_writes_what_a_person_reads_part_boxes_from(tmp_path, capsys):
+    import json
+
+    import cv2
+
+    from trials.cli import main
+
+    out = tmp_path / "cap"
+    assert main(["capture", "--object", "stapler", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    info = json.loads((out / "capture.json").read_text())
+    assert info["points"] > 500 and len(info["cameras"]) == 2
+    for c in info["cameras"]:
+        k = c["camera"]
+        color = cv2.imread(str(out / f"camera{k}-color.png"))
+        depth = np.load(out / f"camera{k}-depth.npy")
+        over = cv2.imread(str(out / f"camera{k}-overlay.png"))
+        assert color.shape[:2] == depth.shape == (c["size"][1], c["size"][0])
+        assert over.shape[0] % color.shape[0] == 0 and over.shape[1] % color.shape[1] == 0  # drawn at a whole scale
+        u0, v0, u1, v1 = c["object_box"]
+        assert 0 <= u0 < u1 < c["size"][0] and 0 <= v0 < v1 < c["size"][1] and depth[v0:v1 + 1, u0:u1 + 1].max() > 0
+    import trimesh
+
+    assert len(trimesh.load(out / "cloud.ply").vertices) == info["points"]
+    hint = [line for line in printed.splitlines() if "--part-box" in line][0]
+    assert "dagrd trial --backend sim --object stapler" in hint and "--part-box PART:" in hint
+    assert main(["capture", "--object", "stapler", "--out", str(out)]) == 2  # never over an earlier capture

@@ -173,6 +173,76 @@ def _config_init(args) -> int:
     return 0
 
 
+def _capture(args) -> int:
+    """One capture on any backend, written for a person to read part boxes from."""
+    from pathlib import Path
+
+    from drivers.interfaces import DeviceError
+
+    from .capture_files import part_box_hint, write_capture
+    from .executor import MotionLimits
+
+    out = Path(args.out)
+    owned = []
+    try:
+        if out.exists() and any(out.iterdir()):
+            raise ValueError(f"--out: {out} is not empty; choose another directory")
+        if args.backend == "sim":
+            from sim_twin.world import TwinWorld
+
+            from .protocol import NOMINAL, TrialSpec, resolve_object
+
+            if args.config:
+                raise ValueError("--config: --backend sim needs no lab config")
+            spec = TrialSpec(Path(args.object_mesh).stem if args.object_mesh else args.object, "da-grd-pi",
+                             mesh=args.object_mesh, mesh_scale=args.mesh_scale)
+            world = TwinWorld(resolve_object(spec), NOMINAL, seed=args.seed)
+            cameras, workspace = world.cameras, MotionLimits().workspace[:4]
+            what = f"--backend sim {'--object-mesh ' + args.object_mesh if args.object_mesh else '--object ' + args.object}"
+        else:
+            from .real import build_devices
+
+            if args.object_mesh:
+                raise ValueError("--object-mesh: only --backend sim builds an object from a mesh")
+            if args.backend == "real":
+                from .lab import load_lab_config
+                from .real import motion_limits
+
+                if not args.config:
+                    raise ValueError("--config: --backend real needs the lab config")
+                lab = load_lab_config(args.config)
+                devices = build_devices(lab)
+                cameras, workspace = devices.cameras, motion_limits(lab).workspace[:4]
+                what = f"--backend real --config {args.config} --object {args.object}"
+            else:
+                import tempfile
+
+                from .emulated import emulated_lab_check
+
+                lab, devices, _ = emulated_lab_check(Path(tempfile.mkdtemp(prefix="dagrd-capture-")))
+                owned.append(devices)
+                cameras, workspace = devices.cameras, MotionLimits().workspace[:4]
+                what = f"--backend emulated --object {args.object}"
+        for cam in cameras:
+            cam.connect()
+        info = write_capture([cam.capture() for cam in cameras], workspace, out, seed=args.seed)
+        for cam in cameras:
+            cam.close()
+    except (ValueError, DeviceError) as e:
+        print(f"dagrd capture: {e}", file=sys.stderr)
+        return 2
+    finally:
+        for d in owned:
+            d.close()
+    for c in info["cameras"]:
+        print(f"camera {c['camera']}: {c['size'][0]} x {c['size'][1]}, object seen in {c['object_pixels']} pixels, "
+              f"box {c['object_box']}; overlay {out / ('camera%d-overlay.png' % c['camera'])}")
+    print(f"{info['points']} segmented points; colour, depth, cloud.ply and capture.json in {out}")
+    print("read a part's box off the overlay (the grid is in pixels), then run:")
+    print("  " + part_box_hint(info, f"{what} --out runs/NAME"))
+    return 0
+
+
 def _lab_check(args) -> int:
     import tempfile
     from pathlib import Path
@@ -328,6 +398,17 @@ def build_parser() -> argparse.ArgumentParser:
     init = csub.add_parser("init", help="write a commented lab.toml template")
     init.add_argument("path", nargs="?", default="lab.toml")
     init.set_defaults(func=_config_init)
+    cap = sub.add_parser("capture", help="capture the scene once and write images, depth, the segmented cloud and "
+                                         "overlays to read --part-box boxes from")
+    cap.add_argument("--backend", default="sim", choices=("sim", "emulated", "real"), help="default: sim")
+    cap.add_argument("--object", default="hammer", metavar="NAME",
+                     help="sim: the twin object to place (default: hammer); real: the label for the printed command")
+    cap.add_argument("--object-mesh", metavar="PATH", help="sim: an STL/OBJ/PLY mesh to place instead")
+    cap.add_argument("--mesh-scale", type=float, default=1.0, help="mesh units to metres (default: 1)")
+    cap.add_argument("--config", metavar="lab.toml", help="real: the lab config")
+    cap.add_argument("--seed", type=int, default=0, help="sim: camera noise seed (default: 0)")
+    cap.add_argument("--out", required=True, metavar="DIR", help="an empty or new directory")
+    cap.set_defaults(func=_capture)
     labp = sub.add_parser("lab", help="the lab's bring-up")
     lsub = labp.add_subparsers(dest="lab_cmd", required=True)
     check = lsub.add_parser("check", help="check every device of lab.toml in turn: a table of what was measured, "
