@@ -169,12 +169,12 @@ def test_the_fake_async_status_decodes_the_register_as_ur_rtde_does(v):
 
 
 def test_the_register_reads_not_running_until_the_script_picks_the_move_up(robot):
-    robot.pickup_s = 0.1
+    robot.pickup_s = 0.5
     c = FakeRTDEControlInterface("ur5-test")
     before = c.getAsyncOperationProgressEx()
     assert c.moveL(DOWN, 0.25, 1.0, True)
     assert not c.getAsyncOperationProgressEx().isAsyncOperationRunning()  # as ur_rtde's example expects
-    time.sleep(0.15)
+    time.sleep(0.6)
     now = c.getAsyncOperationProgressEx()
     assert now.isAsyncOperationRunning() and now.operationId() == before.operationId() + 1
 
@@ -213,7 +213,7 @@ def test_a_script_that_dies_without_a_stop_ends_the_move_with_an_error(robot):
     robot._start_script()
     arm._arm_watchdog()
     with pytest.raises(DeviceError, match="control script stopped"):
-        arm.move_linear(UP, 0.02, 1.0)  # a waited move too
+        arm.move_linear(DOWN, 0.02, 1.0)  # a waited move too (10 s long: the kill comes first)
     arm.close()
 
 
@@ -254,7 +254,9 @@ def test_every_script_start_gets_the_watchdog_again(robot):
     arm = connect(watchdog_hz=5.0)
     robot.restart_script_internally()  # ur_rtde reconnecting by itself after a dropped link
     assert robot.watchdog_hz is None
-    time.sleep(0.3)
+    deadline = time.monotonic() + 1.5  # the script starts 0.1 s later; the kicker sees it within a period
+    while robot.watchdog_hz is None and time.monotonic() < deadline:
+        time.sleep(0.01)
     assert robot.watchdog_hz == 5.0 and arm.watchdog_arms >= 2
     arm._quit.set()  # the host dies: the re-armed watchdog must stop the arm
     time.sleep(0.5)
