@@ -64,31 +64,30 @@ def format_line(c: Check) -> str:
     return line + (f"\n{'':<8} {'':<30}       fix: {c.fix}" if c.fix else "")
 
 
-def _rate(read, seconds: float) -> tuple[list, float]:
-    got, t0 = [], time.monotonic()
+def _rate(stream, seconds: float, into: list) -> float:
+    """Fresh samples for ``seconds`` (appended to ``into``); returns their rate (Hz)."""
+    stream.discard_pending()
+    t0 = time.monotonic()
     while time.monotonic() - t0 < seconds:
-        s = read(0.05)
+        s = stream.read(0.05)
         if s is not None:
-            got.append(s)
-    return got, time.monotonic() - t0
+            into.append(s)
+    return len(into) / (time.monotonic() - t0)
 
 
 def _check_fsr(ck: _Checks, fsr, cal) -> None:
     port_fix = ("check the Arduino's USB cable and [fsr] port in lab.toml (ls /dev/ttyACM* /dev/ttyUSB*); "
                 "flash drivers/firmware/fsr_stream; baud rate 115200")
     t0 = time.monotonic()
-    if not ck.run("fsr", "port opens, board talks", lambda: (True, f"{fsr.name}: first valid line "
+    if not ck.run("fsr", "port opens, board talks", lambda: (True, f"{fsr.name}: streaming "
                                                                    f"{_timed(fsr.connect, t0):.2f} s after opening "
                                                                    "(the board resets on open)"), port_fix):
         return
     ck.add("fsr", "USB low-latency mode", True, f"{fsr.low_latency}")
-    samples, dt = [], 1.0
+    samples = []
 
     def rate():
-        nonlocal samples, dt
-        fsr.discard_pending()
-        samples, dt = _rate(fsr.read, 1.0)
-        hz = len(samples) / dt
+        hz = _rate(fsr, 1.0, samples)
         return hz >= FSR_MIN_HZ, (f"{hz:.1f} samples/s (>= {FSR_MIN_HZ:.0f}); {fsr.lines_bad} bad lines, "
                                   f"{fsr.seq_gaps} lost")
 
@@ -119,13 +118,10 @@ def _check_ft(ck: _Checks, wrench, cal) -> None:
         return
     if hasattr(wrench, "low_latency"):
         ck.add("ft300", "USB low-latency mode", True, f"{wrench.low_latency}")
-    samples, dt = [], 1.0
+    samples = []
 
     def rate():
-        nonlocal samples, dt
-        wrench.discard_pending()
-        samples, dt = _rate(wrench.read, 1.0)
-        hz = len(samples) / dt
+        hz = _rate(wrench, 1.0, samples)
         return FT_HZ[0] <= hz <= FT_HZ[1], f"{hz:.1f} frames/s (100 expected); {wrench.frames_bad} bad frames"
 
     if not ck.run("ft300", "frame rate", rate, "no or few frames: the sensor is not streaming; power-cycle it, "
