@@ -53,7 +53,7 @@ def test_fake_methods_exist_on_ur_rtde_with_the_same_parameters(fake):
 
 @pytest.fixture
 def robot():
-    ctl = FakeController("ur5-test")
+    ctl = FakeController("ur5-test", unlock_delay_s=0.2)  # the 5 s refusal has its own test
     yield ctl
     ctl.close()
 
