@@ -227,7 +227,7 @@ class FakeController:
             self._script_due = time.monotonic() + delay_s
 
     def _watch(self) -> None:
-        while not self._quit.wait(0.002):
+        while not self._quit.wait(0.005):  # finer than the CB3's 8 ms RTDE cycle
             with self.lock:
                 now = time.monotonic()
                 if self._script_due is not None and now >= self._script_due and self.safety_mode in (
