@@ -126,22 +126,19 @@ class UR5(Arm):
 
     # ----- calls on ur_rtde, with its RuntimeError mapped ----------------------------------------
     def _ctl(self, method: str, *args):
-        with self._c_lock:
-            try:
-                return getattr(self._c, method)(*args)
-            except DeviceError:
-                raise
-            except RuntimeError as e:
-                raise ConnectionLost(f"{self.name}: RTDEControlInterface.{method} failed ({e})") from e
+        return self._call(self._c_lock, self._c, "RTDEControlInterface", method, args)
 
     def _rcv(self, method: str, *args):
-        with self._r_lock:
+        return self._call(self._r_lock, self._r, "RTDEReceiveInterface", method, args)
+
+    def _call(self, lock, iface, label: str, method: str, args):
+        with lock:
             try:
-                return getattr(self._r, method)(*args)
+                return getattr(iface, method)(*args)
             except DeviceError:
                 raise
             except RuntimeError as e:
-                raise ConnectionLost(f"{self.name}: RTDEReceiveInterface.{method} failed ({e})") from e
+                raise ConnectionLost(f"{self.name}: {label}.{method} failed ({e})") from e
 
     # ----- connection ------------------------------------------------------------------------
     def _retrying(self, what: str, make):
