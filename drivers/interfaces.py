@@ -86,6 +86,24 @@ class Device(ABC):
         return False
 
 
+class Tapped:
+    """A device whose samples can be watched as they arrive, whoever reads them: the raw
+    recordings and the live view see every sample, also those a probe discards. A tap runs on
+    the thread that took the sample and must be quick (append to a list)."""
+
+    _taps: tuple = ()
+
+    def add_tap(self, fn) -> None:
+        self._taps = (*self._taps, fn)
+
+    def remove_tap(self, fn) -> None:
+        self._taps = tuple(t for t in self._taps if t is not fn)
+
+    def _tap(self, sample) -> None:
+        for fn in self._taps:
+            fn(sample)
+
+
 class Arm(Device):
     name = "arm"
 
@@ -120,6 +138,19 @@ class GripperState:
     width_m: float
     object_detected: bool
     fault: str | None = None
+
+
+@dataclass(frozen=True)
+class GripperReading:
+    """One status of the gripper as its driver read it (``t`` host or sim time, s); the raw
+    register values where the device has them."""
+
+    t: float
+    width_m: float
+    object_detected: bool
+    fault: str | None = None
+    position_counts: int | None = None
+    object_status: int | None = None  # gOBJ: 0 moving, 1 contact opening, 2 contact closing, 3 at position
 
 
 class Gripper(Device):

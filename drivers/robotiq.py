@@ -13,7 +13,7 @@ import time
 from abc import abstractmethod
 from dataclasses import dataclass
 
-from .interfaces import DeviceError, Gripper, GripperState
+from .interfaces import DeviceError, Gripper, GripperReading, GripperState, Tapped
 
 COMMAND_REGISTER = 0x03E8  # FC16: action request, position, speed, force
 STATUS_REGISTER = 0x07D0  # FC04: status, fault, position echo, position, current
@@ -141,7 +141,7 @@ def _scale(name: str, value: float, lo: float, hi: float) -> int:
     return int(round((min(max(value, lo), hi) - lo) / (hi - lo) * 255))
 
 
-class _Robotiq(Gripper):
+class _Robotiq(Tapped, Gripper):
     """Activation, moves and status on top of a transport that writes a command and reads a
     status. Every transaction holds one lock, because a keep-alive thread reads the status
     every ``keepalive_s`` while connected: the gripper reports fault 0x09 after 1 s without
@@ -168,6 +168,9 @@ class _Robotiq(Gripper):
             s = self._read_status()
         if s.fault == COMM_TIMEOUT_FAULT:
             self.comm_timeouts += 1
+        if self._taps:
+            st = self._state(s)
+            self._tap(GripperReading(time.monotonic(), st.width_m, st.object_detected, st.fault, s.position, s.object))
         return s
 
     def _start_keepalive(self) -> None:

@@ -130,6 +130,9 @@ class _Move:
     started: bool = False
 
 
+RECORDED = ("timestamp", "actual_TCP_pose", "actual_q")  # RTDE output variables an episode's recording keeps
+
+
 class UR5(Arm):
     """``factories`` (control, receive, dashboard constructors) default to ur_rtde's classes;
     tests pass fakes with the same methods and signatures."""
@@ -285,6 +288,17 @@ class UR5(Arm):
     def joint_positions(self) -> list[float]:
         self._require_connected()
         return list(self._rcv("getActualQ"))
+
+    def start_recording(self, path) -> None:
+        """ur_rtde's own file recording: one CSV row per RTDE package, written by its receive
+        thread (a Python poller misses packages whenever the interpreter is busy)."""
+        self._require_connected()
+        if not self._rcv("startFileRecording", str(path), list(RECORDED)):
+            raise DeviceError(f"{self.name}: RTDEReceiveInterface.startFileRecording({path}) failed")
+
+    def stop_recording(self) -> None:
+        if self._r is not None:
+            self._rcv("stopFileRecording")
 
     def program_running(self) -> bool:
         self._require_connected()

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from drivers.interfaces import DeviceError, Gripper, GripperState
+from drivers.interfaces import DeviceError, Gripper, GripperReading, GripperState, Tapped
 
 from .sim import SimulatedDevice, TwinSim
 
@@ -14,7 +14,7 @@ STALL_SPEED = 0.002  # m/s: slower than this counts as stopped
 DETECT_GAP = 0.002  # stopped this far short of the target means an object is held
 
 
-class TwinGripper(SimulatedDevice, Gripper):
+class TwinGripper(Tapped, SimulatedDevice, Gripper):
     name = "twin gripper"
 
     def __init__(self, sim: TwinSim, *, max_speed: float = 0.15, max_force: float = 125.0,
@@ -86,6 +86,8 @@ class TwinGripper(SimulatedDevice, Gripper):
         still = 0
         while self.sim.t < t_end:
             self.sim.advance(CONTROL_DT)
+            if self._taps:  # the fingers' opening at every control tick of the move
+                self.state()
             slow = np.all(np.abs(self.sim.data.qvel[self._vadr]) < STALL_SPEED)
             still = still + 1 if slow else 0
             if still >= 5 and self.settled():
@@ -100,4 +102,7 @@ class TwinGripper(SimulatedDevice, Gripper):
         width = self.max_opening - float(self._travel().sum())
         short = float(np.max(self._target - self._travel()))
         slow = bool(np.all(np.abs(self.sim.data.qvel[self._vadr]) < STALL_SPEED))
-        return GripperState(width, bool(slow and short > DETECT_GAP), None)
+        state = GripperState(width, bool(slow and short > DETECT_GAP), None)
+        if self._taps:
+            self._tap(GripperReading(self.sim.t, state.width_m, state.object_detected))
+        return state

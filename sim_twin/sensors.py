@@ -18,7 +18,7 @@ from dataclasses import dataclass, replace
 import mujoco
 import numpy as np
 
-from drivers.interfaces import FSRSample, Wrench
+from drivers.interfaces import FSRSample, Tapped, Wrench
 
 from .sim import TwinSim
 
@@ -68,7 +68,7 @@ class Transport:
         return math.ceil(t / self.batch_s - 1e-9) * self.batch_s if self.batch_s > 0 else t
 
 
-class _Stream(ABC):
+class _Stream(Tapped, ABC):
     """Without a transport the twin samples on demand: a read advances to the next sample
     time. With one, samples are taken at their times and queued until delivered, so a read
     gets a sample as old as the transport makes it, and a batch's samples all at once."""
@@ -105,6 +105,12 @@ class _Stream(ABC):
     def _take(self):
         """The sample at the current time."""
 
+    def _sample(self):
+        s = self._take()
+        if self._taps:
+            self._tap(s)
+        return s
+
     def _read_delivered(self, timeout_s: float):
         """The oldest delivered sample, sampling on the way as time passes; None at the timeout."""
         sim, tr = self.sim, self.transport
@@ -121,7 +127,7 @@ class _Stream(ABC):
             sim.advance(max(due - sim.t, 0.0))
             if sim.t + 1e-12 >= self._next:
                 t = sim.t
-                self._queue.append((t, tr.delivery(t), self._take()))
+                self._queue.append((t, tr.delivery(t), self._sample()))
                 self._next += self.period
 
 
@@ -222,7 +228,7 @@ class TwinFSR(_Stream):
             return None if s is None else FSRSample(s.seq, s.t_device_s, self.sim.t, s.counts)
         if not self._wait_sample(timeout_s):
             return None
-        return self._take()
+        return self._sample()
 
     def exact_contact_point(self, channel: int) -> np.ndarray | None:
         """The force-weighted MuJoCo contact point on pad ``channel`` (world), if touched."""
@@ -288,4 +294,4 @@ class TwinWrench(_Stream):
             return self._read_delivered(timeout_s)
         if not self._wait_sample(timeout_s):
             return None
-        return self._take()
+        return self._sample()

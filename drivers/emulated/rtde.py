@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 CONTROLLERS: dict[str, "FakeController"] = {}
+CB3_RTDE_HZ = 125.0  # a CB3 controller sends an RTDE package every 8 ms
 
 # getSafetyMode() values (UR's SafetyMode) and the getSafetyStatusBits() bit of each.
 SAFETY_NORMAL, SAFETY_REDUCED, SAFETY_PROTECTIVE_STOP, SAFETY_RECOVERY, SAFETY_SAFEGUARD_STOP = 1, 2, 3, 4, 5
@@ -149,6 +150,7 @@ class FakeController:
         self._connected: set[int] = set()
         self._ifaces: dict[int, str] = {}
         self.lock = threading.RLock()
+        self.started = time.monotonic()  # getTimestamp counts from here
         self._quit = threading.Event()
         self._monitor = threading.Thread(target=self._watch, name=f"fake controller {host}", daemon=True)
         self._monitor.start()
@@ -474,12 +476,68 @@ class FakeRTDEControlInterface(_Interface):
             ctl._halt_script()
 
 
+class _FileRecording:
+    """The rows of ``startFileRecording``, written on a thread at the controller's cycle."""
+
+    VECTORS = {"actual_TCP_pose": lambda plant: plant.pose(), "actual_q": lambda plant: plant.q()}
+
+    def __init__(self, filename: str, names: list[str], ctl: "FakeController", period: float):
+        unknown = [n for n in names if n != "timestamp" and n not in self.VECTORS]
+        if unknown:
+            raise RuntimeError(f"ur_rtde RTDEReceiveInterface: cannot record {unknown} (this emulation records "
+                               f"timestamp, {', '.join(self.VECTORS)})")
+        self.names, self.ctl, self.period = names, ctl, period
+        self.file = open(filename, "w")
+        head = [n if n == "timestamp" else f"{n}_{k}" for n in names for k in (range(1) if n == "timestamp" else range(6))]
+        self.file.write(",".join(head) + "\n")
+        self._quit = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="ur_rtde file recording", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        ctl, period = self.ctl, self.period
+        k = math.floor((time.monotonic() - ctl.started) / period) + 1
+        while not self._quit.is_set():
+            due = ctl.started + k * period
+            delay = due - time.monotonic()
+            if delay > 0:
+                self._quit.wait(delay)
+                continue
+            with ctl.lock:
+                values = {n: f(ctl.plant) for n, f in self.VECTORS.items() if n in self.names}
+            row = [f"{k * period:.3f}" if n == "timestamp" else ",".join(f"{v:.6f}" for v in values[n]) for n in self.names]
+            self.file.write(",".join(row) + "\n")
+            k += 1
+
+    def close(self) -> None:
+        self._quit.set()
+        self._thread.join(1.0)
+        self.file.close()
+
+
 class FakeRTDEReceiveInterface(_Interface):
     _iface = "RTDEReceiveInterface"
 
     def __init__(self, hostname: str, frequency: float = -1.0, variables: list[str] = [], verbose: bool = False,
                  use_upper_range_registers: bool = False, rt_priority: int = 0):
         super().__init__(hostname)
+        self._period = 1.0 / (frequency if frequency > 0 else CB3_RTDE_HZ)
+
+    def startFileRecording(self, filename: str, variables: list[str] = []) -> bool:
+        """As ur_rtde's receive thread does, one CSV row per RTDE package: ``timestamp`` and each
+        vector variable as ``NAME_0..NAME_5``. Packages this process was too busy to sample are
+        made up at once with the pose of the moment (a controller sends every one)."""
+        ctl = self._call("startFileRecording")
+        self.stopFileRecording()
+        names = list(variables) or ["timestamp", "actual_TCP_pose", "actual_q"]
+        self._recording = _FileRecording(filename, names, ctl, self._period)
+        return True
+
+    def stopFileRecording(self) -> bool:
+        rec, self._recording = getattr(self, "_recording", None), None
+        if rec is not None:
+            rec.close()
+        return True
 
     def getActualTCPPose(self) -> list[float]:
         ctl = self._call("getActualTCPPose")
