@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Callable, Protocol
 
 from .memory import VisualMemory
 from .policies import Policy
@@ -60,18 +60,28 @@ class RecoveryResult:
                 "steps": [s.to_dict() for s in self.steps]}
 
 
-def run_recovery(policy: Policy, executor: Executor, memory: VisualMemory) -> RecoveryResult:
-    """Run one episode after the (hidden) perturbation. Probes count after the nominal attempt."""
+StepHook = Callable[[StepRecord, Policy], None]
+
+
+def run_recovery(policy: Policy, executor: Executor, memory: VisualMemory,
+                 on_step: StepHook | None = None) -> RecoveryResult:
+    """Run one episode after the (hidden) perturbation. Probes count after the nominal attempt.
+    ``on_step(step, policy)``: called as each step is recorded, the belief updated by its
+    outcome (a live view, the belief trace); it must not change the policy."""
     t0 = time.perf_counter()
     stale = memory.stale_grasp
     nominal = executor.execute_grasp(stale)
     steps = [StepRecord(0, "nominal", stale.to_dict(), nominal.to_dict())]
     if nominal.lifted or not policy.recovers:
+        if on_step is not None:
+            on_step(steps[0], policy)
         return RecoveryResult(policy.name, steps, stale, nominal, 0, time.perf_counter() - t0)
     tp = time.perf_counter()
     policy.begin(memory, nominal)
     steps[0].belief = policy.belief_summary()
     steps[0].plan_s = time.perf_counter() - tp
+    if on_step is not None:
+        on_step(steps[0], policy)
     probes = 0
     while True:
         tp = time.perf_counter()
@@ -89,6 +99,8 @@ def run_recovery(policy: Policy, executor: Executor, memory: VisualMemory) -> Re
             steps.append(StepRecord(len(steps), "grasp", decision.grasp.to_dict(), outcome.to_dict(),
                                     policy.belief_summary(), decision.coverage, decision.reason,
                                     {**decision.info, "landed_and_observed": True} if landed else decision.info, plan_s))
+            if on_step is not None:
+                on_step(steps[-1], policy)
             if not landed:
                 return RecoveryResult(policy.name, steps, decision.grasp, outcome, probes, time.perf_counter() - t0)
             continue
@@ -100,3 +112,5 @@ def run_recovery(policy: Policy, executor: Executor, memory: VisualMemory) -> Re
         steps.append(StepRecord(len(steps), "probe", decision.probe.to_dict(), outcome.to_dict(),
                                 policy.belief_summary(), decision.coverage, decision.reason,
                                 decision.info, plan_s))
+        if on_step is not None:
+            on_step(steps[-1], policy)

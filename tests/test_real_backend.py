@@ -41,6 +41,41 @@ def test_the_real_code_path_runs_episodes_against_emulated_devices(tmp_path):
     assert (tmp_path / "lab.toml").read_text().startswith("# written by dagrd")
     saved = sorted(p.name for p in (tmp_path / "calibration").iterdir())
     assert saved == ["fsr-emulated-fsr.toml", "ft-emulated-ft300.toml", "gripper-emulated-2f140.toml"]
+    for r in records:
+        check_recording(tmp_path, r)
+
+
+def check_recording(run, rec):
+    """Every raw sample of the episode, at each device's rate: the emulated Arduino's 250 lines/s
+    without a gap in its sequence, the FT300's 100 frames/s, one arm row per RTDE package (8 ms)."""
+    import time
+
+    import numpy as np
+
+    from trials.recording import read_recording
+
+    files = read_recording(run / rec["recording"]["dir"])
+    assert sorted(files) == ["arm", "fsr", "gripper", "wrench"]
+    col = lambda name, c: np.asarray(files[name][0].column(c).to_numpy(zero_copy_only=False))  # noqa: E731
+    seq, t_dev, t_host = col("fsr", "seq"), col("fsr", "t_device_s"), col("fsr", "t_host_s")
+    assert len(seq) > 500 and np.all(np.diff(seq) == 1)  # none lost, none twice
+    assert (len(seq) - 1) / (t_dev[-1] - t_dev[0]) == pytest.approx(250, rel=0.01)
+    assert (len(seq) - 1) / (t_host[-1] - t_host[0]) == pytest.approx(250, rel=0.05)
+    assert set(col("fsr", "ch0")) and col("fsr", "ch1").max() <= 1023
+    tw = col("wrench", "t_host_s")
+    assert (len(tw) - 1) / (tw[-1] - tw[0]) == pytest.approx(100, rel=0.05)
+    assert np.isfinite(col("wrench", "fz_n")).all()
+    tc, meta = col("arm", "t_controller_s"), files["arm"][1]
+    packages = round((tc[-1] - tc[0]) / 0.008) + 1
+    assert len(tc) == packages and meta["missed"] == 0  # ur_rtde's own recording keeps every package
+    assert np.all(np.diff(tc) > 0)
+    assert col("arm", "z_m").min() > 0 and np.ptp(col("arm", "q5_rad")) > 0  # the arm moved, the wrist turned
+    w = col("gripper", "width_m")
+    assert len(w) > 5 and 0 <= w.min() < w.max() <= 0.141
+    assert set(col("gripper", "object_status")) <= {0, 1, 2, 3}
+    assert rec["recording"]["samples"] == {name: t.num_rows for name, (t, _) in files.items()}
+    # the host clock turns into the wall clock through the files' metadata: the episode ran minutes ago
+    assert 0 < time.time() - (t_host[0] + files["fsr"][1]["epoch_minus_monotonic_s"]) < 300
 
 
 def test_a_protective_stop_mid_episode_aborts_it_safely_and_is_logged(tmp_path):

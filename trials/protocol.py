@@ -31,6 +31,7 @@ from .capture import capture, on_known_table, twin_grounder
 from .episode_log import INTERRUPTED, EpisodeLog
 from .evaluate import UPRIGHT_TILT, lift_success, lift_window_rise, registration_error, score_episode, scored_fold, tilt
 from .executor import DeviceExecutor, MotionLimits, transit_height
+from .trace import BeliefTrace, episode_stem, trace_path
 from .twin_setup import calibrated, episode_world, profile
 
 NOMINAL = (0.5, 0.0, 0.0)
@@ -180,13 +181,46 @@ def capture_memory(spec: TrialSpec, episode: int, cameras, grounder, instruction
     rec["capture"] = {**summary, "shared": shared}  # shared: this method reused an earlier one's
     if memory_dir is not None:
         memory_dir.mkdir(parents=True, exist_ok=True)
-        memory.save(memory_dir / f"{rec['object']}-{spec.method}-{episode:04d}.npz", **meta)
+        memory.save(memory_dir / f"{episode_stem(rec['object'], spec.method, episode)}.npz", **meta)
     return memory
 
 
+def step_observer(trace: BeliefTrace, view=None):
+    """The recovery loop's step hook: the belief trace, and the live view if one is open."""
+    def on_step(step, policy) -> None:
+        trace.on_step(step, policy)
+        if view is not None:
+            view.step(trace.t[-1], step.to_dict(), trace.poses[-1], trace.weights[-1])
+    return on_step
+
+
+def tap_view(view, fsr, wrench, gripper) -> list:
+    """Every sample of the devices to the live view; returns what ``untap`` takes back."""
+    taps = [(fsr, view.fsr), (wrench, view.wrench), (gripper, view.gripper)]
+    for dev, fn in taps:
+        dev.add_tap(fn)
+    return taps
+
+
+def untap(taps: list) -> None:
+    for dev, fn in taps:
+        dev.remove_tap(fn)
+
+
 def run_episode(spec: TrialSpec, episode: int, memory_dir: Path | None = None, viewer: bool = False,
-                captures: dict | None = None) -> dict:
-    """One episode in the twin; returns its log record. ``captures``: see ``capture_memory``."""
+                captures: dict | None = None, view=None) -> dict:
+    """One episode in the twin; returns its log record. ``captures``: see ``capture_memory``;
+    ``view``: a ``trials.view.ViewSinks`` the episode is streamed to."""
+    stream = None if view is None else view.open(f"{resolve_object(spec).name}:{spec.method}:{episode}")
+    try:
+        return _run_episode(spec, episode, memory_dir, viewer, captures, stream)
+    finally:
+        if stream is not None:
+            view.close(stream)
+
+
+def _run_episode(spec: TrialSpec, episode: int, memory_dir: Path | None, viewer: bool, captures: dict | None,
+                 stream) -> dict:
     t0 = time.perf_counter()
     obj = resolve_object(spec)
     instruction = spec.instruction or obj.instruction
@@ -253,6 +287,15 @@ def run_episode(spec: TrialSpec, episode: int, memory_dir: Path | None = None, v
         else:
             err = registration_error(measured, rec["perturbation"], scored_fold(obj.yaw_symmetry))
             rec["perturbation_measured"] = {**measured, "error": err}
+    ev = None
+    if stream is not None:
+        from .view import EpisodeView
+
+        ev = EpisodeView(stream, memory, "sim_time", truth=True)
+        ev.at(world.sim.t)
+        ev.scene(limits.workspace)
+    taps = tap_view(ev, world.fsr, world.wrench, world.gripper) if ev is not None else []
+    trace = BeliefTrace(lambda: world.sim.t, "sim_time")
     heights = [(world.sim.t, world.evaluator.object_height())]
     world.sim.every(0.05, lambda: heights.append((world.sim.t, world.evaluator.object_height())))
     inner = DeviceExecutor(world.arm, world.gripper, world.fsr, world.wrench, ContactDetector(thresholds), finger=memory.finger,
@@ -262,7 +305,7 @@ def run_episode(spec: TrialSpec, episode: int, memory_dir: Path | None = None, v
     policy = make_policy(spec.method, planner_config(spec, limits, memory), np.random.default_rng([spec.seed, episode, 5]))
     sim0 = world.sim.t
     try:
-        result = run_recovery(policy, ex, memory)
+        result = run_recovery(policy, ex, memory, on_step=step_observer(trace, ev))
     except DeviceError as e:
         rec.update(outcome="aborted", lift_success=False, task_success=False, probes=None,
                    executed_grasp=None, steps=[], abort_reason=str(e), safety=world.arm.safety_state().value)
@@ -281,6 +324,12 @@ def run_episode(spec: TrialSpec, episode: int, memory_dir: Path | None = None, v
                    probes=result.probes, executed_grasp=d_res["executed_grasp"], true_task_grasp=tg.to_dict(),
                    lift_rise_m=rise, true_pose=list(true_o), upright=tilt(world.evaluator.up_z()) <= UPRIGHT_TILT,
                    steps=d_res["steps"])
+    untap(taps)
+    if memory_dir is not None:
+        trace.save(trace_path(memory_dir.parent, obj.name, spec.method, episode))
+    if ev is not None:
+        ev.at(world.sim.t)
+        ev.outcome(rec)
     rec["mujoco_warnings"] = world.sim.warnings()
     rec["sim_s"] = round(world.sim.t - sim0, 3)
     rec["wall_s"] = round(time.perf_counter() - t0, 3)
@@ -308,39 +357,30 @@ def interrupted_record(spec: TrialSpec, episode: int, name: str, safety: str | N
 
 
 class Progress:
-    """One status line on stderr (a terminal only): episodes done, running lift and task
-    rates, time left. Output lines go above it."""
+    """One tqdm bar on stderr (a terminal only): episodes done, rate, time left, and the running
+    lift and task rates of the episodes run now. ``clear()`` before printing a line above it."""
 
-    def __init__(self, total: int, already: int = 0, stream=sys.stderr):
-        self.total, self.done, self.stream = total, already, stream
+    def __init__(self, total: int, already: int = 0, stream=sys.stderr, desc: str = "episodes"):
+        from tqdm import tqdm
+
         self.lift = self.task = self.n = 0
-        self.t0 = time.perf_counter()
-        self.live = bool(getattr(stream, "isatty", lambda: False)())
+        live = bool(getattr(stream, "isatty", lambda: False)())
+        self.bar = tqdm(total=total, initial=already, desc=desc, unit="ep", file=stream, disable=not live,
+                        dynamic_ncols=True, smoothing=0.1)
 
     def update(self, rec: dict) -> None:
-        self.done += 1
         self.n += 1
         self.lift += bool(rec["lift_success"])
         self.task += bool(rec["task_success"])
-        self.draw()
-
-    def draw(self) -> None:
-        if not self.live or self.n == 0:
-            return
-        el = time.perf_counter() - self.t0
-        eta = el / self.n * (self.total - self.done)
-        bar = "#" * int(30 * self.done / self.total)
-        self.stream.write(f"\r[{bar:<30}] {self.done}/{self.total} lift {100 * self.lift / self.n:3.0f}% "
-                          f"task {100 * self.task / self.n:3.0f}% eta {eta / 60:4.1f} min ")
-        self.stream.flush()
+        self.bar.set_postfix_str(f"lift {100 * self.lift / self.n:.0f}% task {100 * self.task / self.n:.0f}%",
+                                 refresh=False)
+        self.bar.update(1)
 
     def clear(self) -> None:
-        if self.live:
-            self.stream.write("\r\033[K")
-            self.stream.flush()
+        self.bar.clear()
 
     def close(self) -> None:
-        self.clear()
+        self.bar.close()
 
 
 @functools.lru_cache(maxsize=2)
@@ -393,7 +433,7 @@ class RunResult:
 
 
 def run_trial(spec: TrialSpec, out: Path, *, resume: bool = False, progress: bool = True,
-              echo=print, viewer: bool = False) -> RunResult:
+              echo=print, viewer: bool = False, view=None) -> RunResult:
     """Run (or resume) a trial of ``spec.episodes`` episodes, appending each to the log."""
     validate(spec)
     if spec.perturbation == "free":
@@ -402,13 +442,15 @@ def run_trial(spec: TrialSpec, out: Path, *, resume: bool = False, progress: boo
     mem_dir = out / "memory"
     name = resolve_object(spec).name
     todo = [k for k in range(spec.episodes) if (name, spec.method, k) not in log.done()]
+    if resume:
+        echo(log.resume_line([(name, spec.method, k) for k in todo]))
     if viewer and not display_available():
         print(NO_DISPLAY, file=sys.stderr)
     bar = Progress(spec.episodes, spec.episodes - len(todo)) if progress else None
     res = RunResult(log.records)
     for k in todo:
         try:
-            rec = run_episode(spec, k, mem_dir, viewer=viewer and display_available())
+            rec = run_episode(spec, k, mem_dir, viewer=viewer and display_available(), view=view)
         except KeyboardInterrupt:  # the twin stops with this process: nothing moves on its own
             log.append(interrupted_record(spec, k, name))
             if bar:

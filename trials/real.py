@@ -30,10 +30,12 @@ from drivers.ur5 import UR5, UR5Limits
 from sim_twin.world import sample_perturbation
 
 from .executor import DeviceExecutor, MotionLimits
+from .recording import SensorRecorder
+from .trace import BeliefTrace, episode_stem, trace_path
 from .lab import LabConfig
 from .evaluate import REGISTRATION_MAX_RESIDUAL, score_episode
 from .episode_log import EpisodeLog
-from .protocol import Progress, TrialInterrupted, TrialSpec, capture_memory, episode_line, \
+from .protocol import Progress, TrialInterrupted, TrialSpec, capture_memory, episode_line, step_observer, tap_view, untap, \
     interrupted_record, lab_object, measure_perturbation, owlv2_grounder, parse_part_box, planner_config, validate
 
 
@@ -180,13 +182,27 @@ class ConsoleOperator:
     """The person at the robot, asked on the terminal."""
 
     def __init__(self, ask=input, echo=print, assume_yes: bool = False):
-        self.ask, self.echo, self.assume_yes = ask, echo, assume_yes
+        self._input, self.echo, self.assume_yes = ask, echo, assume_yes
+        self.declined = "not started"  # the line run_lab_trial prints when the plan is not confirmed
+
+    def ask(self, question: str) -> str:
+        """A closed standard input mid-trial (a pipe that ran out, a terminal gone) is the operator
+        leaving: the trial stops as on Ctrl-C, the arm stopped and the episode logged."""
+        try:
+            return self._input(question)
+        except EOFError:
+            raise KeyboardInterrupt from None
 
     def confirm(self, text: str) -> bool:
         self.echo(text)
         if self.assume_yes:
             return True
-        return self.ask("Start the trial with this plan? [y/N] ").strip().lower() in ("y", "yes")
+        try:
+            answer = self._input("Start the trial with this plan? [y/N] ")
+        except EOFError:  # nobody to answer: no
+            self.declined = "not started: standard input is closed, so nobody confirmed the plan (--yes starts without asking)"
+            return False
+        return answer.strip().lower() in ("y", "yes")
 
     def place_object(self, name: str) -> None:
         self.ask(f"Place the {name} at its marked nominal pose, step back, press Enter ")
@@ -234,7 +250,18 @@ def _true_pose(memory, d):
 
 
 def run_lab_episode(spec: TrialSpec, episode: int, devices: LabDevices, operator, grounder, *,
-                    memory_dir: Path | None = None) -> dict:
+                    memory_dir: Path | None = None, recordings_dir: Path | None = None, view=None) -> dict:
+    """One episode on the lab's devices. ``recordings_dir``: every raw sample of the episode goes
+    to Parquet files there; ``view``: a ``trials.view.ViewSinks`` it is streamed to."""
+    stream = None if view is None else view.open(f"{lab_object(spec).name}:{spec.method}:{episode}")
+    try:
+        return _run_lab_episode(spec, episode, devices, operator, grounder, memory_dir, recordings_dir, stream)
+    finally:
+        if stream is not None:
+            view.close(stream)
+
+
+def _run_lab_episode(spec, episode, devices, operator, grounder, memory_dir, recordings_dir, stream) -> dict:
     t0 = time.perf_counter()
     obj = lab_object(spec)
     instruction = spec.instruction or obj.instruction
@@ -260,8 +287,22 @@ def run_lab_episode(spec: TrialSpec, episode: int, devices: LabDevices, operator
     ex = DeviceExecutor(devices.arm, devices.gripper, devices.fsr, devices.wrench, devices.detector,
                         finger=memory.finger, table_z=devices.table_z, limits=lim, object_height=memory.height)
     policy = make_policy(spec.method, planner_config(spec, lim, memory), np.random.default_rng([spec.seed, episode, 5]))
+    stem = episode_stem(rec["object"], spec.method, episode)
+    recorder = SensorRecorder(devices, recordings_dir / stem) if recordings_dir is not None else None
+    ev = None
+    if stream is not None:
+        from .view import EpisodeView
+
+        offset = time.time() - time.monotonic()
+        ev = EpisodeView(stream, memory, "wall_time", to_time=lambda t: t + offset)
+        ev.at(time.time())
+        ev.scene(lim.workspace)
+    taps = tap_view(ev, devices.fsr, devices.wrench, devices.gripper) if ev is not None else []
+    trace = BeliefTrace(time.time, "wall_time")
+    if recorder is not None:
+        recorder.start()
     try:
-        result = run_recovery(policy, ex, memory)
+        result = run_recovery(policy, ex, memory, on_step=step_observer(trace, ev))
     except DeviceError as e:  # the message names the device (stream, gripper, arm)
         rec.update(outcome="aborted", lift_success=False, task_success=False, probes=None, executed_grasp=None,
                    steps=[], abort_reason=str(e), safety=_stop_arm(devices))
@@ -285,6 +326,16 @@ def run_lab_episode(spec: TrialSpec, episode: int, devices: LabDevices, operator
                    judged_against="cameras" if by_camera else "operator", probes=result.probes,
                    executed_grasp=r["executed_grasp"], true_pose=list(_true_pose(memory, truth)), steps=r["steps"],
                    true_task_grasp=tg.to_dict())
+    finally:  # also when interrupted: what was recorded is kept
+        untap(taps)
+        if recorder is not None:
+            recorder.stop()
+            rec["recording"] = {"dir": str(Path(recordings_dir.name) / stem), **recorder.write()}
+        if memory_dir is not None:
+            trace.save(trace_path(memory_dir.parent, rec["object"], spec.method, episode))
+    if ev is not None:
+        ev.at(time.time())
+        ev.outcome(rec)
     rec["perturbation"] = {"dx_m": d[0], "dy_m": d[1], "dyaw_rad": d[2], "mode": spec.perturbation}
     rec["wall_s"] = round(time.perf_counter() - t0, 3)
     rec["sim_s"] = None
@@ -293,7 +344,7 @@ def run_lab_episode(spec: TrialSpec, episode: int, devices: LabDevices, operator
 
 def run_lab_trial(spec: TrialSpec, lab: LabConfig, out: Path, operator, *, backend: str = "real",
                   resume: bool = False, dry_run: bool = False, echo=print, progress: bool = True,
-                  devices: LabDevices | None = None, grounder=None) -> list[dict]:
+                  devices: LabDevices | None = None, grounder=None, view=None) -> list[dict]:
     """Run (or resume) a trial on the lab's devices; the lab config and calibrations are saved
     beside the log. Returns the log's records, or [] if the operator declined the plan."""
     validate(spec, any_label=backend == "real")
@@ -319,10 +370,12 @@ def run_lab_trial(spec: TrialSpec, lab: LabConfig, out: Path, operator, *, backe
         raise
     name = lab_object(spec).name
     todo = [k for k in range(spec.episodes) if (name, spec.method, k) not in log.done()]
+    if resume:
+        echo(log.resume_line([(name, spec.method, k) for k in todo]))
     if not todo:
         return log.records
     if not operator.confirm(plan_text(spec, lab, devices, dry_run)):
-        echo("not started")
+        echo(getattr(operator, "declined", "not started"))
         devices.close()
         return []
     mem_dir = out / "memory"
@@ -332,7 +385,8 @@ def run_lab_trial(spec: TrialSpec, lab: LabConfig, out: Path, operator, *, backe
         devices.connect()
         for k in todo:
             try:
-                rec = run_lab_episode(spec, k, devices, operator, grounder, memory_dir=mem_dir)
+                rec = run_lab_episode(spec, k, devices, operator, grounder, memory_dir=mem_dir,
+                                      recordings_dir=out / "recordings", view=view)
             except KeyboardInterrupt:
                 rec = interrupted_record(spec, k, name, _stop_arm(devices))
                 rec["backend"] = backend

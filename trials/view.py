@@ -1,0 +1,375 @@
+"""What the robot believes, as a rerun recording: live during a trial (``--view``, ``--view-save``,
+``--view-serve``) and replayed from a logged episode (``dagrd view``).
+
+Live and replay log through the same ``EpisodeView`` from the same step records, so a replay
+shows what the live view showed. Entities (world frame, metres):
+
+* ``world/table``, ``world/capture/cloud`` (the segmented cloud as captured), ``world/memory``
+  (the remembered footprint where it was seen);
+* ``belief/particles`` (O of each hypothesis, coloured by weight, yellow is heavy) with
+  ``belief/yaw`` (an arrow per particle), ``belief/best/K`` (the footprint of the K-th heaviest);
+* ``probes/N`` (the N-th probe's path; green hit, grey miss), ``contacts/N``;
+* ``grasps/candidates`` (the grasps the heaviest hypotheses induce), ``grasps/best`` (the
+  highest-coverage grasp, labelled), ``grasps/committed``;
+* ``signals/fsr/chK`` (counts), ``signals/wrench/fx..mz`` (N, N m), ``signals/gripper/width_m``,
+  and in a replay of a lab episode ``signals/tcp/x_m..z_m`` from its recording;
+* ``evaluator/true_pose`` and ``evaluator/true_task_grasp``: the twin's truth, the evaluator's only;
+* ``log``: one line per step.
+
+The timeline is ``sim_time`` in the twin and ``wall_time`` on the robot.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .trace import TIMELINES
+
+FIELDS_WRENCH = ("fx", "fy", "fz", "mx", "my", "mz")
+GREEN, GREY, RED, BLUE, PURPLE = (40, 170, 60), (150, 150, 150), (220, 40, 40), (40, 110, 220), (150, 60, 190)
+BEST = 3  # the heaviest hypotheses whose footprints are drawn
+CANDIDATES = 24  # the heaviest hypotheses whose induced grasps are drawn
+
+
+def _rr():
+    try:
+        import rerun as rr
+    except ImportError:  # an install without the extra
+        raise ValueError("--view: rerun is not installed (pip install 'dagrd[view]', or pip install rerun-sdk)") from None
+    return rr
+
+
+def _viridis(w: np.ndarray) -> np.ndarray:
+    from matplotlib import colormaps
+
+    w = np.asarray(w, float)
+    top = w.max() if len(w) and w.max() > 0 else 1.0
+    return (colormaps["viridis"](w / top)[:, :3] * 255).astype(np.uint8)
+
+
+def _grasp_segment(g: dict, z: float | None = None) -> list[list[float]]:
+    """The closing axis of a grasp, fingertip to fingertip."""
+    u = np.array([math.cos(g["yaw"]), math.sin(g["yaw"])]) * g["width"] / 2
+    zz = g["z"] if z is None else z
+    return [[g["x"] - u[0], g["y"] - u[1], zz], [g["x"] + u[0], g["y"] + u[1], zz]]
+
+
+def _finger_boxes(g: dict, thickness: float = 0.012, pad: float = 0.027) -> list[list[list[float]]]:
+    """The two fingertip rectangles of a grasp, as closed strips at its height."""
+    u = np.array([math.cos(g["yaw"]), math.sin(g["yaw"])])
+    v = np.array([-u[1], u[0]])
+    out = []
+    for sign in (1, -1):
+        c = np.array([g["x"], g["y"]]) + sign * (g["width"] / 2 + thickness / 2) * u
+        corners = [c + a * thickness / 2 * u + b * pad / 2 * v for a, b in ((-1, -1), (1, -1), (1, 1), (-1, 1), (-1, -1))]
+        out.append([[p[0], p[1], g["z"]] for p in corners])
+    return out
+
+
+class EpisodeView:
+    """One episode's recording stream. ``to_time``: a sample's clock to the timeline's (the
+    twin's sim time is the timeline; the robot's monotonic host clock goes to the epoch)."""
+
+    def __init__(self, stream, memory, timeline: str = "sim_time", *, to_time=None, truth: bool = False):
+        if timeline not in TIMELINES:
+            raise ValueError(f"view: timeline {timeline!r} is not one of {TIMELINES}")
+        self.rr, self.stream, self.memory = _rr(), stream, memory
+        self.timeline, self.truth = timeline, truth
+        self.to_time = to_time or (lambda t: t)
+        self.probes = 0
+        self._outline = memory.geometry.outline(0.003)[0] if memory is not None else None
+        self._signals: dict[str, tuple[list[float], list[float]]] = {}
+
+    # ----- time and signals --------------------------------------------------------------------
+    def at(self, t: float) -> None:
+        if self.timeline == "sim_time":
+            self.stream.set_time("sim_time", duration=float(t))
+        else:
+            self.stream.set_time("wall_time", timestamp=float(t))
+
+    def _series(self, path: str, t: float, v: float) -> None:
+        ts, vs = self._signals.setdefault(path, ([], []))
+        ts.append(t)
+        vs.append(v)
+
+    def fsr(self, s) -> None:
+        t = self.to_time(s.t_host_s)
+        for k, c in enumerate(s.counts):
+            self._series(f"signals/fsr/ch{k}", t, float(c))
+
+    def wrench(self, w) -> None:
+        t = self.to_time(w.t)
+        for name, v in zip(FIELDS_WRENCH, (*w.force, *w.torque)):
+            self._series(f"signals/wrench/{name}", t, float(v))
+
+    def gripper(self, r) -> None:
+        self._series("signals/gripper/width_m", self.to_time(r.t), float(r.width_m))
+
+    def series(self, path: str, t, v) -> None:
+        """A whole series at once (a replay from the recordings)."""
+        ts, vs = self._signals.setdefault(path, ([], []))
+        ts.extend(map(float, t))
+        vs.extend(map(float, v))
+
+    def flush_signals(self) -> None:
+        """Send the samples gathered so far, one column batch per series (a log call per sample
+        would cost more than the twin's physics)."""
+        rr = self.rr
+        for path, (ts, vs) in self._signals.items():
+            if not ts:
+                continue
+            if self.timeline == "sim_time":
+                index = rr.TimeColumn("sim_time", duration=np.asarray(ts))
+            else:
+                index = rr.TimeColumn("wall_time", timestamp=np.asarray(ts))
+            self.stream.send_columns(path, indexes=[index], columns=rr.Scalars.columns(scalars=np.asarray(vs)))
+            ts.clear()
+            vs.clear()
+
+    # ----- the scene ---------------------------------------------------------------------------
+    def _footprint(self, pose) -> np.ndarray:
+        from dagrd.se2 import to_world_frame
+
+        xy = to_world_frame(np.asarray(pose, float)[None], self._outline)[0]
+        return np.c_[xy, np.full(len(xy), self.memory.table_z + 0.001)]
+
+    def scene(self, workspace=None) -> None:
+        """The static scene: the table, the captured cloud, the remembered footprint."""
+        rr, m, s = self.rr, self.memory, self.stream
+        if workspace is not None:
+            x0, x1, y0, y1 = workspace[:4]
+            s.log("world/table", rr.Boxes3D(centers=[[(x0 + x1) / 2, (y0 + y1) / 2, m.table_z - 0.005]],
+                                             half_sizes=[[(x1 - x0) / 2, (y1 - y0) / 2, 0.005]],
+                                             colors=[(120, 100, 80)], fill_mode="solid"), static=True)
+        if m.capture_points is not None:
+            pts = m.capture_points + [m.origin_xy[0], m.origin_xy[1], m.table_z]
+            s.log("world/capture/cloud", rr.Points3D(pts, radii=0.0008, colors=[(160, 160, 200)]), static=True)
+        s.log("world/memory", rr.Points3D(self._footprint(m.nominal_pose), radii=0.001, colors=[GREY],
+                                          labels=None), static=True)
+        tg = m.stale_grasp.to_dict()
+        s.log("grasps/stale", rr.LineStrips3D(_finger_boxes(tg), colors=[GREY], radii=0.0006,
+                                              labels=["stale task grasp (as seen)", ""]), static=True)
+
+    # ----- the steps ---------------------------------------------------------------------------
+    def step(self, t: float, step: dict, poses: np.ndarray, weights: np.ndarray) -> None:
+        """A step of the recovery loop: its probe or grasp and the belief after it."""
+        rr, s, m = self.rr, self.stream, self.memory
+        self.at(t)
+        self.flush_signals()
+        a, o = step["action"], step["outcome"]
+        label = ""
+        if step["kind"] == "probe":
+            self.probes += 1
+            n = self.probes
+            hit = o["hit"]
+            if a["kind"] == "horizontal":
+                d = np.array([math.cos(a["heading"]), math.sin(a["heading"]), 0.0])
+                p0 = np.array([*a["start"][:2], a["z"]])
+                strips = [[p0.tolist(), (p0 + o["travel"] * d).tolist()]]
+            else:
+                g = a["grasp"]
+                stop = a["z_start"] - o["travel"]
+                strips = [[[g["x"], g["y"], a["z_start"]], [g["x"], g["y"], stop]]] + _finger_boxes({**g, "z": stop})
+            label = f"probe {n}: {'hit' if hit else 'miss'} ({a['kind']})"
+            s.log(f"probes/{n}", rr.LineStrips3D(strips, colors=[GREEN if hit else GREY], radii=0.0012,
+                                                 labels=[label] + [""] * (len(strips) - 1)))
+            if o.get("contact"):
+                s.log(f"contacts/{n}", rr.Points3D(o["contact"]["points"], colors=[RED], radii=0.003,
+                                                   labels=[f"contact {n}"] * len(o["contact"]["points"])))
+        elif step["kind"] in ("grasp", "nominal"):
+            desc = o.get("descent", {})
+            what = "nominal (stale) grasp" if step["kind"] == "nominal" else "grasp"
+            landed = desc.get("hit") and not o.get("caught")
+            label = f"{what}: {'lifted' if o.get('lifted') else 'landed on the object' if landed else 'not lifted'}"
+            s.log("grasps/committed", rr.LineStrips3D(_finger_boxes(a), colors=[GREEN if o.get("lifted") else RED],
+                                                      radii=0.0015, labels=[label, ""]))
+        if len(poses):
+            w = np.asarray(weights, float)
+            colours = _viridis(w)
+            z = m.table_z + 0.002
+            pos = np.c_[poses[:, :2], np.full(len(poses), z)]
+            s.log("belief/particles", rr.Points3D(pos, colors=colours, radii=0.0015))
+            vec = np.c_[np.cos(poses[:, 2]), np.sin(poses[:, 2]), np.zeros(len(poses))] * 0.008
+            s.log("belief/yaw", rr.Arrows3D(vectors=vec, origins=pos, colors=colours, radii=0.0003))
+            order = np.argsort(-w)
+            for k in range(BEST):
+                if k < len(order):
+                    i = order[k]
+                    s.log(f"belief/best/{k + 1}", rr.Points3D(self._footprint(poses[i]), radii=0.0008,
+                                                              colors=[tuple(colours[i])],
+                                                              labels=[f"hypothesis {k + 1}: w {w[i]:.3f}"] + [""] * (len(self._outline) - 1)))
+                else:
+                    s.log(f"belief/best/{k + 1}", rr.Clear(recursive=False))
+            top = order[:CANDIDATES]
+            induced = m.grasp_poses(np.asarray(poses[top], float))
+            segs = [_grasp_segment(m.task_grasp.in_world(p, m.table_z).to_dict()) for p in induced]
+            s.log("grasps/candidates", rr.LineStrips3D(segs, colors=colours[top], radii=0.0005))
+        choice = (step.get("info") or {}).get("choice")
+        cov = step.get("coverage")
+        if choice:
+            s.log("grasps/best", rr.LineStrips3D(_finger_boxes(choice["grasp"]), colors=[BLUE], radii=0.001,
+                                                 labels=[f"best grasp: coverage {choice['coverage']:.2f}", ""]))
+        text = f"step {step['index']}: {label or step['kind']}"
+        if step.get("reason"):
+            text += f"; {step['reason']}"
+        if cov is not None:
+            text += f"; coverage {cov:.2f}"
+        s.log("log", rr.TextLog(text))
+
+    def outcome(self, rec: dict) -> None:
+        """The episode's end: its outcome, and (twin) the evaluator's truth on its own entities."""
+        rr, s = self.rr, self.stream
+        self.flush_signals()
+        if self.truth and rec.get("true_pose") is not None and self.memory is not None:
+            s.log("evaluator/true_pose", rr.Points3D(self._footprint(rec["true_pose"]), colors=[RED], radii=0.001,
+                                                     labels=["true pose (the evaluator's)"] + [""] * (len(self._outline) - 1)),
+                  static=True)
+        if self.truth and rec.get("true_task_grasp"):
+            s.log("evaluator/true_task_grasp", rr.LineStrips3D(_finger_boxes(rec["true_task_grasp"]), colors=[RED],
+                                                               radii=0.0008, labels=["true task grasp", ""]), static=True)
+        probes = "-" if rec.get("probes") is None else rec["probes"]
+        reason = f" ({rec['abort_reason']})" if rec.get("outcome") == "aborted" else ""
+        s.log("log", rr.TextLog(f"episode {rec['episode']}: {rec['outcome']}{reason}, {probes} probes",
+                                level="WARN" if rec.get("outcome") in ("failure", "aborted") else "INFO"))
+
+
+class ViewSinks:
+    """Where a trial's episode recordings go: a spawned viewer (``spawn``), an .rrd file
+    (``save``: each episode appended as it ends, so an interrupted trial keeps what it showed)
+    and a gRPC server on localhost with a web viewer (``serve``)."""
+
+    def __init__(self, *, spawn: bool = False, save: str | Path | None = None, serve: bool = False, echo=print):
+        self.rr = _rr()
+        self.save = Path(save) if save else None
+        self.spawn, self.serve, self.echo = spawn, serve, echo
+        self._url: str | None = None
+        self._server = None
+        if self.save is not None:
+            if self.save.is_dir():
+                raise ValueError(f"--view-save: {self.save} is a directory; name the .rrd file to write")
+            self.save.parent.mkdir(parents=True, exist_ok=True)
+        if spawn:
+            if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+                raise ValueError("--view: no display to open the viewer on; use --view-save FILE.rrd "
+                                 "(open it later with `rerun FILE.rrd`) or --view-serve (a browser)")
+            self.rr.spawn(connect=False)
+            self._url = "rerun+http://127.0.0.1:9876/proxy"
+        if serve:
+            self._server = self.rr.RecordingStream("dagrd", recording_id="dagrd-server")
+            self._url = self._server.serve_grpc()
+            self.rr.serve_web_viewer(connect_to=self._url, open_browser=False)
+            self.echo(f"view: open http://localhost:9090/?url={self._url} in a browser on this machine")
+
+    def open(self, name: str):
+        """A recording stream for one episode, connected to every sink."""
+        rr = self.rr
+        stream = rr.RecordingStream("dagrd", recording_id=name.replace(":", "-") + f"-{time.time_ns()}")
+        sinks = []
+        if self.save is not None:
+            sinks.append(rr.FileSink(str(self._part())))
+        if self._url is not None:
+            sinks.append(rr.GrpcSink(self._url))
+        stream.set_sinks(*sinks)
+        stream.send_recording_name(name)
+        return stream
+
+    def _part(self) -> Path:
+        return self.save.with_name(self.save.name + ".part")
+
+    def close(self, stream) -> None:
+        """End one episode's recording; with ``save``, append it to the file."""
+        stream.flush()
+        stream.disconnect()
+        if self.save is not None:
+            part = self._part()
+            with open(self.save, "ab") as out, open(part, "rb") as src:
+                shutil.copyfileobj(src, out)
+            part.unlink()
+
+
+def replay(run_dir: Path, obj: str, method: str, episode: int, sinks: ViewSinks) -> dict:
+    """A logged episode into rerun, as its live view showed it: the scene, every step's belief
+    (from its belief trace), and on the robot every recorded sensor sample. Returns its record."""
+    from dagrd.memory import VisualMemory
+
+    from .episode_log import read_log
+    from .executor import MotionLimits
+    from .trace import BeliefTrace, episode_stem, trace_path
+
+    recs = [r for r in read_log(run_dir) if (r["object"], r["method"], r["episode"]) == (obj, method, episode)]
+    if not recs:
+        raise ValueError(f"--episode: {run_dir} has no logged episode {obj}:{method}:{episode}")
+    rec = recs[-1]
+    stem = episode_stem(obj, method, episode)
+    mem_path = run_dir / "memory" / f"{stem}.npz"
+    if not mem_path.exists():
+        raise ValueError(f"--episode: {obj}:{method}:{episode} has no visual memory ({mem_path}): "
+                         f"it ended before its capture ({rec.get('abort_reason', rec['outcome'])})")
+    memory, _ = VisualMemory.load(mem_path)
+    tp = trace_path(run_dir, obj, method, episode)
+    if not tp.exists():
+        raise ValueError(f"--episode: {tp} is missing (a run logged before belief traces were kept); "
+                         "`dagrd report --episode` still draws its final belief")
+    trace = BeliefTrace.load(tp)
+    lab = "backend" in rec  # real or emulated: wall time, recorded sensors
+    recording = None
+    if lab and rec.get("recording"):
+        from .recording import read_recording
+
+        recording = read_recording(run_dir / rec["recording"]["dir"])
+    offset = 0.0
+    if recording:
+        offset = next(iter(recording.values()))[1].get("epoch_minus_monotonic_s", 0.0)
+    stream = sinks.open(f"{obj}:{method}:{episode}")
+    try:
+        view = EpisodeView(stream, memory, trace.timeline, to_time=lambda t: t + offset, truth=not lab)
+        view.at(trace.t[0] if len(trace) else 0.0)
+        view.scene(MotionLimits().workspace if not lab else None)
+        if recording:
+            _recorded_series(view, recording, offset)
+        by_index = {i: k for k, i in enumerate(trace.steps)}
+        for step in rec["steps"]:
+            k = by_index.get(step["index"])
+            if k is None:
+                continue
+            view.step(trace.t[k], step, np.asarray(trace.poses[k], float), np.asarray(trace.weights[k], float))
+        if len(trace):
+            view.at(trace.t[-1])
+        view.outcome(rec)
+    finally:
+        sinks.close(stream)
+    return rec
+
+
+def _recorded_series(view: EpisodeView, recording: dict, offset: float) -> None:
+    """The recorded samples as the live view's series (host times to the wall clock)."""
+    def col(table, name):
+        return np.asarray(table.column(name).to_numpy(zero_copy_only=False), float)
+
+    if "fsr" in recording:
+        t, _ = recording["fsr"]
+        th = col(t, "t_host_s") + offset
+        for name in t.column_names:
+            if name.startswith("ch"):
+                view.series(f"signals/fsr/{name}", th, col(t, name))
+    if "wrench" in recording:
+        t, _ = recording["wrench"]
+        th = col(t, "t_host_s") + offset
+        for name, src in zip(FIELDS_WRENCH, ("fx_n", "fy_n", "fz_n", "mx_nm", "my_nm", "mz_nm")):
+            view.series(f"signals/wrench/{name}", th, col(t, src))
+    if "gripper" in recording:
+        t, _ = recording["gripper"]
+        view.series("signals/gripper/width_m", col(t, "t_host_s") + offset, col(t, "width_m"))
+    if "arm" in recording and recording["arm"][1].get("host_minus_controller_s") is not None:
+        t, meta = recording["arm"]
+        th = col(t, "t_controller_s") + meta["host_minus_controller_s"] + offset
+        for name in ("x_m", "y_m", "z_m"):
+            view.series(f"signals/tcp/{name}", th, col(t, name))
+    view.flush_signals()
