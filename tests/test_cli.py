@@ -70,3 +70,150 @@ def test_the_twins_world_options_are_checked_before_anything_runs(tmp_path, caps
     err = capsys.readouterr().err
     assert rc == 2 and says in err and err.count("\n") == 1, err
     assert not out.exists()
+
+
+# ----- the rough edges a new user met, each a one-line error or a clear line now -------------------
+@pytest.mark.parametrize("argv", [
+    ["trial", "--object", "hammer", "--episodes", "1"],
+    ["bench", "--objects", "cube", "--methods", "ag", "--episodes", "1"],
+])
+def test_out_naming_an_existing_file_is_a_one_line_error(tmp_path, capsys, argv):
+    f = tmp_path / "notes.txt"
+    f.write_text("mine\n")
+    assert main([*argv, "--out", str(f), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert f"--out: {f} is a file" in err and err.count("\n") == 1
+    assert f.read_text() == "mine\n"  # nothing lost
+
+
+def test_calibrate_out_under_or_at_an_existing_file_is_a_one_line_error(tmp_path, capsys):
+    f = tmp_path / "afile"
+    f.write_text("x")
+    for out, says in ((f, f"--out: {f} is a file"), (f / "fsr.toml", f"--out: {f} is a file, so")):
+        assert main(["calibrate", "fsr", "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert says in err and err.count("\n") == 1
+
+
+def test_a_plan_nobody_can_confirm_reads_as_no_in_one_line(tmp_path, monkeypatch):
+    """The real backend's operator at a prompt whose standard input is not a terminal and empty."""
+    import io
+
+    from trials.emulated import emulated_backend
+    from trials.protocol import TrialSpec
+    from trials.real import ConsoleOperator, run_lab_trial
+
+    spec = TrialSpec("hammer", "da-grd-pi", episodes=1)
+    lab, devices, _, grounder = emulated_backend(spec, tmp_path)
+    monkeypatch.setattr("sys.stdin", io.StringIO(""))
+    lines = []
+    op = ConsoleOperator(echo=lambda *a: None)  # it asks with input(), as on the robot
+    assert run_lab_trial(spec, lab, tmp_path / "run", op, backend="emulated", devices=devices, grounder=grounder,
+                         progress=False, echo=lines.append) == []
+    assert lines == ["not started: standard input is closed, so nobody confirmed the plan (--yes starts without asking)"]
+    assert not (tmp_path / "run" / "episodes.jsonl").exists()
+
+
+def test_an_obj_mesh_whose_text_is_not_utf8_loads(tmp_path):
+    from sim_twin.objects import object_from_mesh
+
+    path = tmp_path / "maquette.obj"
+    path.write_bytes("# modèle créé par José\n".encode("latin-1") + b"v 0 0 0\nv 0.06 0 0\nv 0 0.06 0\nv 0 0 0.06\n"
+                     b"f 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n")
+    obj = object_from_mesh(str(path), mass=0.1)
+    assert obj.name == "maquette"
+
+
+@pytest.mark.parametrize("value", ["0", "-2", "nan", "fast"])
+def test_speedup_must_be_a_positive_number(capsys, value):
+    with pytest.raises(SystemExit) as e:
+        main(["trial", "--backend", "emulated", "--object", "hammer", "--speedup", value, "--out", "x"])
+    assert e.value.code == 2 and "--speedup" in capsys.readouterr().err
+
+
+def test_a_trial_needs_an_object(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["trial", "--out", "x"])
+    assert e.value.code == 2 and "one of the arguments --object --object-mesh is required" in capsys.readouterr().err
+
+
+def test_version(capsys):
+    from importlib.metadata import version
+
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.strip() == f"dagrd {version('dagrd')}"
+
+
+def _parsers(parser):
+    import argparse
+
+    yield parser
+    for a in parser._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            for p in a.choices.values():
+                yield from _parsers(p)
+
+
+def test_every_option_has_help_that_says_its_default():
+    import argparse
+
+    from trials.cli import build_parser
+
+    for p in _parsers(build_parser()):
+        text = p.format_help()
+        for a in p._actions:
+            if isinstance(a, (argparse._HelpAction, argparse._VersionAction, argparse._SubParsersAction)):
+                continue
+            assert a.help, f"{p.prog} {a.dest}: no help"
+            if a.option_strings and a.default not in (None, False) and a.default is not argparse.SUPPRESS:
+                assert "default" in p._get_formatter()._get_help_string(a), f"{p.prog} {a.option_strings[0]}"
+        assert "(default: None)" not in text and "(default: False)" not in text, p.prog
+
+
+def test_the_bench_perturbation_help_names_only_its_choices():
+    from trials.cli import build_parser
+
+    bench = next(p for p in _parsers(build_parser()) if p.prog.endswith(" bench"))
+    action = next(a for a in bench._actions if a.dest == "perturbation")
+    assert action.choices == ("random", "none") and "free" not in action.help
+
+
+def test_resume_says_what_it_skipped_and_what_it_runs_again(tmp_path, capsys):
+    import json
+
+    from trials.episode_log import INTERRUPTED
+
+    out = tmp_path / "run"
+    base = ["trial", "--object", "cube", "--method", "ag", "--perturbation", "none", "--out", str(out), "--quiet"]
+    assert main([*base, "--episodes", "1"]) == 0
+    with open(out / "episodes.jsonl", "a") as f:  # episode 1 was cut short by Ctrl-C
+        f.write(json.dumps({"method": "ag", "object": "cube", "episode": 1, "seed": 0, "outcome": "aborted",
+                            "lift_success": False, "task_success": False, "probes": None,
+                            "abort_reason": INTERRUPTED}) + "\n")
+    capsys.readouterr()
+    assert main([*base, "--episodes", "3", "--resume"]) == 0
+    line = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("--resume"))
+    assert line == ("--resume: 1 episode(s) logged already, skipped; 2 to run, 1 of them again after an "
+                    "interruption (cube:ag:1)")
+
+
+def test_progress_is_a_bar_with_rate_and_time_left():
+    import io
+
+    from trials.protocol import Progress
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    term = Terminal()
+    bar = Progress(4, already=1, stream=term)
+    bar.update({"lift_success": True, "task_success": False})
+    bar.close()
+    text = term.getvalue()
+    assert "2/4" in text and "ep/s" in text or "s/ep" in text
+    assert "<" in text and "lift 100% task 0%" in text  # elapsed<remaining, and the running rates
+    quiet = io.StringIO()  # not a terminal: no bar in a log file
+    Progress(4, stream=quiet).close()
+    assert quiet.getvalue() == ""

@@ -116,10 +116,10 @@ def test_summary_means_probes_over_lifts_and_overall_over_objects():
     (["trial", "--object-mesh", "missing.stl", "--out", "X"], "no such mesh file"),
     (["report", "nowhere"], "no episodes.jsonl"),
     (["bench", "--objects", "cube,teapot", "--episodes", "1", "--out", "X"], "--objects"),
-    (["trial", "--backend", "real", "--out", "X"], "--config: --backend real needs the lab config"),
-    (["trial", "--backend", "real", "--config", "missing.toml", "--out", "X"], "lab config not found"),
-    (["trial", "--dry-run", "--out", "X"], "--dry-run is for --backend real or emulated"),
-    (["trial", "--perturbation", "free", "--out", "X"], "free needs an operator"),
+    (["trial", "--object", "hammer", "--backend", "real", "--out", "X"], "--config: --backend real needs the lab config"),
+    (["trial", "--object", "hammer", "--backend", "real", "--config", "missing.toml", "--out", "X"], "lab config not found"),
+    (["trial", "--object", "hammer", "--dry-run", "--out", "X"], "--dry-run is for --backend real or emulated"),
+    (["trial", "--object", "hammer", "--perturbation", "free", "--out", "X"], "free needs an operator"),
 ])
 def test_bad_input_is_a_one_line_error(tmp_path, args, needle):
     args = [str(tmp_path / a) if a == "X" else a for a in args]

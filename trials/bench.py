@@ -59,8 +59,9 @@ def _job(args, emit=None) -> int:
 
 def run_bench(objects: list[str], methods: list[str], episodes: int, seed: int, workers: int, out: Path, *,
               resume: bool = False, base: TrialSpec | None = None, progress: bool = True, echo=None,
-              meshes: dict[str, str] | None = None) -> list[dict]:
-    """``meshes``: object name -> mesh file, for objects built from meshes (the lab set)."""
+              meshes: dict[str, str] | None = None, echo_line=None) -> list[dict]:
+    """``meshes``: object name -> mesh file, for objects built from meshes (the lab set);
+    ``echo(rec)`` sees each record as it is logged, ``echo_line`` the lines to print (--resume's)."""
     base = base or TrialSpec(object=objects[0], method=methods[0], episodes=episodes, seed=seed)
     meshes = meshes or {}
     specs = [replace(base, object=o, method=m, episodes=episodes, seed=seed, mesh=meshes.get(o))
@@ -79,6 +80,8 @@ def run_bench(objects: list[str], methods: list[str], episodes: int, seed: int, 
             if todo:
                 jobs.append((todo, k, mem_dir))
     left = sum(len(j[0]) for j in jobs)
+    if resume:
+        (echo_line or print)(log.resume_line([(s.object, s.method, k) for j in jobs for s in j[0] for k in (j[1],)]))
     bar = Progress(len(specs) * episodes, len(specs) * episodes - left) if progress else None
 
     def finished(rec: dict) -> None:

@@ -47,6 +47,21 @@ def _demo(args) -> int:
     return 0
 
 
+def out_error(path, *, file_ok: bool = False) -> str | None:
+    """Why ``--out`` cannot be written, or None: an existing file where a directory is wanted
+    (``file_ok``: a file path is wanted where the name has a suffix), or a file among its parents."""
+    from pathlib import Path
+
+    p = Path(path)
+    wants_file = file_ok and bool(p.suffix) and not p.is_dir()
+    if p.exists() and not p.is_dir() and not wants_file:
+        return f"--out: {p} is a file; name a directory (new or empty, or a run's with --resume)"
+    for parent in (p.parent, *p.parent.parents) if wants_file else (p, *p.parents):
+        if parent.exists() and not parent.is_dir():
+            return f"--out: {parent} is a file, so {p} cannot be made under it"
+    return None
+
+
 def _twin_demo(args) -> int:
     from .twin_demo import run_twin_demo
 
@@ -73,6 +88,38 @@ def twin_options(args) -> tuple:
     return args.realism, args.realism_file, factors, args.calibration
 
 
+def view_sinks(args):
+    """--view, --view-save, --view-serve -> where the episodes' recordings go (None: no view)."""
+    if not (args.view or args.view_save or args.view_serve):
+        return None
+    from .view import ViewSinks
+
+    return ViewSinks(spawn=args.view, save=args.view_save, serve=args.view_serve)
+
+
+def _view(args) -> int:
+    from pathlib import Path
+
+    from .view import replay
+
+    if not (args.view_save or args.view_serve):
+        args.view = True  # no file, no server: a viewer
+    try:
+        obj, method, k = _parse_episode(args.episode)
+        rec = replay(Path(args.dir), obj, method, k, view_sinks(args))
+    except ValueError as e:
+        print(f"dagrd view: {e}", file=sys.stderr)
+        return 2
+    where = f"written to {args.view_save} (open it with `rerun {args.view_save}`)" if args.view_save else "sent"
+    print(f"{obj}:{method}:{k} ({rec['outcome']}, {len(rec['steps'])} steps) {where}")
+    if args.view_serve:
+        try:
+            input("serving the view; press Enter to stop ")
+        except EOFError:
+            pass
+    return 0
+
+
 def _twin_only(args) -> str | None:
     """The twin's options given to a run on the lab's robot (or its emulation): which."""
     given = [o for o, v in (("--realism", args.realism != "nominal"), ("--realism-file", args.realism_file),
@@ -89,6 +136,9 @@ def _trial(args) -> int:
 
     spec = trial_spec(args)
     out = Path(args.out)
+    if (err := out_error(out)) is not None:
+        print(f"dagrd trial: {err}", file=sys.stderr)
+        return 2
     if args.backend != "sim":
         if _twin_only(args):
             given = _twin_only(args)
@@ -102,7 +152,8 @@ def _trial(args) -> int:
               file=sys.stderr)
         return 2
     try:
-        res = run_trial(spec, out, resume=args.resume, progress=not args.quiet, echo=print, viewer=args.viewer)
+        res = run_trial(spec, out, resume=args.resume, progress=not args.quiet, echo=print, viewer=args.viewer,
+                        view=view_sinks(args))
     except (ValueError, RunDirError) as e:
         print(f"dagrd trial: {e}", file=sys.stderr)
         return 2
@@ -141,7 +192,8 @@ def _lab_trial(args, spec, out) -> int:
             out.mkdir(parents=True, exist_ok=True)
             lab, devices, operator, grounder = emulated_backend(spec, out, speedup=args.speedup, dry_run=args.dry_run)
         records = run_lab_trial(spec, lab, out, operator, backend=args.backend, resume=args.resume,
-                                dry_run=args.dry_run, progress=not args.quiet, devices=devices, grounder=grounder)
+                                dry_run=args.dry_run, progress=not args.quiet, devices=devices, grounder=grounder,
+                                view=view_sinks(args))
     except (ValueError, RunDirError, LabConfigError, CalibrationError, DeviceError) as e:
         print(f"dagrd trial: {e}", file=sys.stderr)
         return 2
@@ -162,6 +214,8 @@ def _calibrate(args) -> int:
     from .lab import LabConfigError, load_lab_config
 
     try:
+        if args.out and (err := out_error(args.out, file_ok=True)) is not None:
+            raise ValueError(err)
         if args.backend == "sim":
             if args.config:
                 raise ValueError("--config: --backend sim calibrates the twin's rig and needs no lab config")
@@ -328,6 +382,8 @@ def _bench(args) -> int:
     from .report import summary_table, write_report
 
     try:
+        if (err := out_error(args.out)) is not None:
+            raise ValueError(err)
         known = LAB_OBJECT_NAMES if args.object_set == "lab" else KNOWN_OBJECTS
         objects = parse_list(args.objects, known, "--objects")
         methods = parse_list(args.methods, KNOWN_METHODS, "--methods", METHOD_GROUPS)
@@ -361,19 +417,30 @@ def _objects(args) -> int:
 def _report(args) -> int:
     from pathlib import Path
 
-    from .report import summary_table, write_report
+    from .report import compare, compare_csv, compare_table, episode_figure, summary_table, write_report
 
-    from .report import episode_figure
-
+    dirs = [Path(d) for d in args.dir]
     try:
-        summary = write_report(Path(args.dir))
-        for spec in args.episode or ():
-            obj, method, k = _parse_episode(spec)
-            print(f"episode figure: {episode_figure(Path(args.dir), obj, method, k)}")
+        if len(dirs) == 1:
+            summary = write_report(dirs[0])
+            for spec in args.episode or ():
+                obj, method, k = _parse_episode(spec)
+                print(f"episode figure: {episode_figure(dirs[0], obj, method, k, strip=args.strip)}")
+            print(summary_table(summary))
+            if args.csv:
+                compare_csv(compare(dirs), Path(args.csv))
+                print(f"csv: {args.csv}")
+            return 0
+        if args.episode:
+            raise ValueError("--episode: draw an episode from one run at a time")
+        cmp = compare(dirs)
     except ValueError as e:
         print(f"dagrd report: {e}", file=sys.stderr)
         return 2
-    print(summary_table(summary))
+    print(compare_table(cmp), end="")
+    if args.csv:
+        compare_csv(cmp, Path(args.csv))
+        print(f"csv: {args.csv}")
     return 0
 
 
@@ -386,15 +453,40 @@ def _parse_episode(text: str) -> tuple[str, str, int]:
 
 
 def _add_run_options(p, perturbations=("random", "none")) -> None:
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seeds the perturbations, the twin's noise and the planner")
+    helps = {"random": "random: drawn from the seed, shown to the operator (real) or applied hidden (twin)",
+             "none": "none: the object is not moved",
+             "free": "free: the operator moves the object and enters the measured displacement afterwards "
+                     "(real/emulated)"}
     p.add_argument("--perturbation", default="random", choices=perturbations,
-                   help="random: shown to the operator (real) or applied hidden (twin); free: the operator "
-                        "moves the object and enters the measured displacement afterwards (real/emulated)")
-    p.add_argument("--contact-model", default=PlannerConfig().belief.contact_model, choices=CONTACT_MODELS)
+                   help="; ".join(helps[c] for c in perturbations))
+    p.add_argument("--contact-model", default=PlannerConfig().belief.contact_model, choices=CONTACT_MODELS,
+                   help="how the belief matches contacts: projected to xy (the paper's) or with heights")
     p.add_argument("--contact-position", default="pad", choices=CONTACT_POSITIONS,
                    help="what a lateral contact reports: the pad centre (as the hardware) or the exact point")
-    p.add_argument("--resume", action="store_true", help="continue the run logged in --out")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run logged in --out: logged episodes are skipped, interrupted ones run again")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not v > 0 or math.isinf(v):
+        raise argparse.ArgumentTypeError(f"{text} must be a positive number")
+    return v
+
+
+def _add_view_options(p, view_help: str) -> None:
+    g = p.add_argument_group("the rerun view")
+    g.add_argument("--view", action="store_true", help=view_help)
+    g.add_argument("--view-save", metavar="FILE.rrd",
+                   help="write the recording to this file instead (episodes appended as they end; open it with "
+                        "`rerun FILE.rrd`)")
+    g.add_argument("--view-serve", action="store_true",
+                   help="serve the recording on localhost to a browser (prints the address)")
 
 
 def _add_twin_options(p) -> None:
@@ -411,14 +503,43 @@ def _add_twin_options(p) -> None:
                         "baselines and noise, the contact detector their thresholds")
 
 
+class _Help(argparse.HelpFormatter):
+    """Every option's help ends with its default, unless it has none or says it already."""
+
+    def _get_help_string(self, action):
+        h = action.help or ""
+        nothing = action.default is None or action.default is False or action.default == argparse.SUPPRESS
+        if "default" in h or nothing or not action.option_strings:
+            return h
+        return h + " (default: %(default)s)"
+
+
+class _Parser(argparse.ArgumentParser):
+    """The parser of every command and subcommand (argparse makes subparsers of the parent's class)."""
+
+    def __init__(self, *a, **kw):
+        kw.setdefault("formatter_class", _Help)
+        super().__init__(*a, **kw)
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("dagrd")
+    except PackageNotFoundError:  # run from a checkout that was never installed
+        return "unknown (not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="dagrd", description="DA-GRD lab stack: tactile grasp recovery.")
+    ap = _Parser(prog="dagrd", description="DA-GRD lab stack: tactile grasp recovery.")
+    ap.add_argument("--version", action="version", version=f"dagrd {_version()}")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
     demo = sub.add_parser("demo", help="run the recovery loop on a synthetic shape (geometric oracle, no physics)")
-    demo.add_argument("--shape", default="hammer-t", choices=sorted(SHAPES))
-    demo.add_argument("--method", default="da-grd-pi", choices=list(POLICIES))
-    demo.add_argument("--episodes", type=int, default=5)
-    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--shape", default="hammer-t", choices=sorted(SHAPES), help="the synthetic shape")
+    demo.add_argument("--method", default="da-grd-pi", choices=list(POLICIES), help="the recovery method")
+    demo.add_argument("--episodes", type=int, default=5, help="how many episodes")
+    demo.add_argument("--seed", type=int, default=0, help="seeds the perturbations and the planner")
     demo.add_argument("--contact-report", default="exact", choices=CONTACT_REPORTS,
                       help="what the oracle's sensor reports: the exact contact point or only the pad centre")
     demo.add_argument("--contact-model", default=PlannerConfig().belief.contact_model, choices=CONTACT_MODELS,
@@ -427,9 +548,10 @@ def build_parser() -> argparse.ArgumentParser:
     demo.set_defaults(func=_demo)
     twin = sub.add_parser("twin-demo", help="in the MuJoCo twin: capture, hide a perturbation, one sweep and "
                                             "one grasp, and print what was sensed")
-    twin.add_argument("--object", default="hammer", choices=OBJECT_NAMES)
-    twin.add_argument("--seed", type=int, default=0)
-    twin.add_argument("--perturbation", default="random", choices=("random", "none"))
+    twin.add_argument("--object", default="hammer", choices=OBJECT_NAMES, help="the twin object")
+    twin.add_argument("--seed", type=int, default=0, help="seeds the perturbation and the twin's noise")
+    twin.add_argument("--perturbation", default="random", choices=("random", "none"),
+                      help="random: a hidden displacement drawn from the seed; none: the object is not moved")
     twin.add_argument("--contact-position", default="pad", choices=CONTACT_POSITIONS,
                       help="what a lateral contact reports: the pad centre (as the hardware) or the exact point")
     twin.add_argument("--viewer", action="store_true", help="open MuJoCo's passive viewer (needs a display)")
@@ -438,10 +560,10 @@ def build_parser() -> argparse.ArgumentParser:
     trial.add_argument("--backend", default="sim", choices=("sim", "real", "emulated"),
                        help="sim: the MuJoCo twin; real: the lab's robot from --config; emulated: the real "
                             "drivers against byte-level device emulators with the twin as the plant")
-    what = trial.add_mutually_exclusive_group()
-    what.add_argument("--object", default="hammer", metavar="NAME",
+    what = trial.add_mutually_exclusive_group(required=True)
+    what.add_argument("--object", metavar="NAME",
                       help=f"a twin object ({', '.join(OBJECT_NAMES)}); on --backend real any label (e.g. mug), "
-                           "whose parts are the --part-box boxes (default: hammer)")
+                           "whose parts are the --part-box boxes")
     what.add_argument("--object-mesh", metavar="PATH", help="an STL/OBJ/PLY mesh of a lab object")
     trial.add_argument("--mesh-mass", type=float, help="kg, with --object-mesh (default: the parts file's "
                                                           "mass_kg, else 0.2)")
@@ -456,23 +578,27 @@ def build_parser() -> argparse.ArgumentParser:
     trial.add_argument("--grounder-model", metavar="DIR",
                        help="owlv2: a transformers save_pretrained directory (default: google/owlv2-base-patch16-ensemble "
                             "from the local model cache; nothing is downloaded)")
-    trial.add_argument("--method", default="da-grd-pi", choices=list(POLICIES))
-    trial.add_argument("--episodes", type=int, default=10)
+    trial.add_argument("--method", default="da-grd-pi", choices=list(POLICIES), help="the recovery method")
+    trial.add_argument("--episodes", type=int, default=10, help="how many episodes")
     trial.add_argument("--config", metavar="lab.toml", help="the lab config (--backend real)")
     trial.add_argument("--dry-run", action="store_true",
                        help="real/emulated: print every arm and gripper motion instead of moving")
     trial.add_argument("--yes", action="store_true", help="real: start without asking to confirm the plan")
-    trial.add_argument("--speedup", type=float, default=4.0,
-                       help="emulated: the twin runs this many times faster than the wall clock")
-    trial.add_argument("--out", required=True, metavar="DIR")
+    trial.add_argument("--speedup", type=_positive, default=4.0,
+                       help="emulated: the twin runs this many times faster than the wall clock (> 0)")
+    trial.add_argument("--out", required=True, metavar="DIR",
+                       help="the run directory: episodes.jsonl, memory/, recordings/ (lab), summary and plots")
     trial.add_argument("--viewer", action="store_true", help="watch each episode in MuJoCo's passive viewer "
                                                               "(needs a display)")
+    _add_view_options(trial, "stream each episode to a rerun viewer: belief, probes, contacts, grasps, sensor "
+                             "signals (spawns one, or uses the one running)")
     _add_run_options(trial, perturbations=("random", "none", "free"))
     _add_twin_options(trial)
     trial.set_defaults(func=_trial)
     cal = sub.add_parser("calibrate", help="calibrate contact thresholds, the gripper or the camera registration")
-    cal.add_argument("kind", choices=("fsr", "ft", "gripper", "camera"))
-    cal.add_argument("--backend", default="sim", choices=("sim", "real"))
+    cal.add_argument("kind", choices=("fsr", "ft", "gripper", "camera"), help="what to calibrate")
+    cal.add_argument("--backend", default="sim", choices=("sim", "real"),
+                     help="sim: the twin's rig; real: the lab's devices from --config")
     cal.add_argument("--config", metavar="lab.toml", help="the lab config (--backend real)")
     cal.add_argument("--out", metavar="PATH", help="the calibration file, or a directory for <kind>-<unit>.toml "
                                                    "(default: the lab's calibration dir; the current directory in sim)")
@@ -482,7 +608,7 @@ def build_parser() -> argparse.ArgumentParser:
     config = sub.add_parser("config", help="lab config files")
     csub = config.add_subparsers(dest="config_cmd", required=True)
     init = csub.add_parser("init", help="write a commented lab.toml template")
-    init.add_argument("path", nargs="?", default="lab.toml")
+    init.add_argument("path", nargs="?", default="lab.toml", help="where to write it")
     init.set_defaults(func=_config_init)
     cap = sub.add_parser("capture", help="capture the scene once and write images, depth, the segmented cloud and "
                                          "overlays to read --part-box boxes from")
@@ -502,7 +628,7 @@ def build_parser() -> argparse.ArgumentParser:
     cap.set_defaults(func=_capture)
     objs = sub.add_parser("objects", help="write the lab-like mesh object set (STL + parts.toml each) to run "
                                           "with --object-mesh, and list it")
-    objs.add_argument("--out", required=True, metavar="DIR")
+    objs.add_argument("--out", required=True, metavar="DIR", help="where the meshes and parts files go")
     objs.set_defaults(func=_objects)
     labp = sub.add_parser("lab", help="the lab's bring-up")
     lsub = labp.add_subparsers(dest="lab_cmd", required=True)
@@ -526,17 +652,29 @@ def build_parser() -> argparse.ArgumentParser:
                        help="comma-separated methods; all: the five methods and the paper's two DA-GRD variants "
                             "(da-grd-pi-paper, da-grd-ps-paper); ablation: DA-GRD-PI with each of its additions "
                             "off in turn, and the paper variant (default: all)")
-    bench.add_argument("--episodes", type=int, default=100)
-    bench.add_argument("--workers", type=int, default=2)
-    bench.add_argument("--out", required=True, metavar="DIR")
+    bench.add_argument("--episodes", type=int, default=100, help="episodes per object and method")
+    bench.add_argument("--workers", type=int, default=2, help="worker processes (one episode each at a time)")
+    bench.add_argument("--out", required=True, metavar="DIR",
+                       help="the run directory: episodes.jsonl, memory/, summary.json, tables.md, results.png")
     _add_run_options(bench)
     _add_twin_options(bench)
     bench.set_defaults(func=_bench)
-    report = sub.add_parser("report", help="regenerate summary.json, tables.md and plots from a run's logs")
-    report.add_argument("dir", metavar="DIR")
+    report = sub.add_parser("report", help="regenerate summary.json, tables.md and plots from a run's logs; "
+                                           "several runs: compare them side by side")
+    report.add_argument("dir", metavar="DIR", nargs="+",
+                        help="a run directory; with several, a table of the same cells side by side and paired "
+                             "differences against the first")
     report.add_argument("--episode", action="append", metavar="OBJECT:METHOD:K",
                         help="also draw that episode: particles, probes, contacts, committed grasp (repeatable)")
+    report.add_argument("--strip", action="store_true", help="with --episode: add a strip of every step's belief")
+    report.add_argument("--csv", metavar="FILE", help="also write the table as CSV, one line per cell and run")
     report.set_defaults(func=_report)
+    view = sub.add_parser("view", help="replay a logged episode into rerun: belief at every step, probes, "
+                                       "contacts, grasps, and on the robot every recorded sensor sample")
+    view.add_argument("dir", metavar="DIR", help="a trial or bench run directory")
+    view.add_argument("--episode", required=True, metavar="OBJECT:METHOD:K", help="the episode to replay")
+    _add_view_options(view, "open a viewer (the default without --view-save or --view-serve)")
+    view.set_defaults(func=_view)
     return ap
 
 

@@ -128,6 +128,7 @@ class EpisodeLog:
         found = read_records(self.path, quarantine=True, echo=echo) if self.path.exists() else []
         self.records = [r for r in found if not is_interrupted(r)]
         self._done = {episode_key(r) for r in self.records}
+        self._interrupted = {episode_key(r) for r in found if is_interrupted(r)} - self._done
         if resume and self.path.exists():
             self._write_run()
 
@@ -141,6 +142,15 @@ class EpisodeLog:
 
     def done(self) -> set[tuple[str, str, int]]:
         return set(self._done)
+
+    def resume_line(self, todo: list[tuple[str, str, int]]) -> str:
+        """What ``--resume`` skips and what it runs (again)."""
+        again = sorted(k for k in todo if k in self._interrupted)
+        line = f"--resume: {len(self.records)} episode(s) logged already, skipped; {len(todo)} to run"
+        if again:
+            shown = ", ".join(f"{o}:{m}:{k}" for o, m, k in again[:8]) + (" ..." if len(again) > 8 else "")
+            line += f", {len(again)} of them again after an interruption ({shown})"
+        return line + ("" if todo else ": nothing left to run")
 
     def append(self, rec: dict) -> None:
         if not is_interrupted(rec) and episode_key(rec) in self._done:

@@ -208,6 +208,7 @@ def tables_md(summary: dict) -> str:
 
 
 def bar_plot(summary: dict, path: Path) -> None:
+    """Lift, strict TCS and mean probes per object and method, each with its 95 % interval."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -217,24 +218,34 @@ def bar_plot(summary: dict, path: Path) -> None:
     methods = [o["method"] for o in summary["overall"]]
     objects = sorted({r["object"] for r in res})
     cell = {(r["method"], r["object"]): r for r in res}
-    fig, axes = plt.subplots(2, 1, figsize=(max(6, 1.2 * len(objects) + 2), 6), sharex=True)
+    counts = sorted({r["episodes"] for r in res})
+    per = f"{counts[0]} episodes" if len(counts) == 1 else f"{counts[0]}-{counts[-1]} episodes"
+    fig, axes = plt.subplots(3, 1, figsize=(max(7, 1.2 * len(objects) + 3), 8.5), sharex=True)
     width = 0.8 / max(len(methods), 1)
     x = np.arange(len(objects))
+    panels = (("lift_rate", "lift_ci95", 100.0, "lift success (%)"), ("task_rate", "task_ci95", 100.0,
+              "task success, strict (%)"), ("mean_probes", "probes_ci95", 1.0, "probes over lifts (count)"))
     for k, m in enumerate(methods):
-        for ax, key, ci in zip(axes, ("lift_rate", "task_rate"), ("lift_ci95", "task_ci95")):
-            vals = np.array([100 * cell[(m, o)][key] if (m, o) in cell else 0 for o in objects])
-            lo = np.array([100 * cell[(m, o)][ci][0] if (m, o) in cell else 0 for o in objects])
-            hi = np.array([100 * cell[(m, o)][ci][1] if (m, o) in cell else 0 for o in objects])
-            colour = plt.cm.tab10(k) if len(methods) <= 10 else plt.cm.tab20(k % 20)
-            ax.bar(x + (k - (len(methods) - 1) / 2) * width, vals, width, label=m, color=colour,
-                   yerr=np.vstack((vals - lo, hi - vals)), capsize=1.5, error_kw={"lw": 0.6})
-    axes[0].set_ylabel("lift success %")
-    axes[1].set_ylabel("task success % (strict)")
-    axes[1].set_xticks(x, objects, rotation=20)
-    axes[0].legend(ncol=min(len(methods), 4), fontsize=8, loc="upper center", bbox_to_anchor=(0.5, 1.35))
-    for ax in axes:
-        ax.set_ylim(0, 105)
+        colour = plt.cm.tab10(k) if len(methods) <= 10 else plt.cm.tab20(k % 20)
+        for ax, (key, ci, scale, _) in zip(axes, panels):
+            have = [(m, o) in cell and cell[(m, o)][key] is not None for o in objects]
+            vals = np.array([scale * cell[(m, o)][key] if h else np.nan for o, h in zip(objects, have)])
+            bounds = [cell[(m, o)].get(ci) if h else None for o, h in zip(objects, have)]
+            lo = np.array([scale * c[0] if c else v for c, v in zip(bounds, vals)])
+            hi = np.array([scale * c[1] if c else v for c, v in zip(bounds, vals)])
+            err = np.nan_to_num(np.vstack((vals - lo, hi - vals)))
+            ax.bar(x + (k - (len(methods) - 1) / 2) * width, np.nan_to_num(vals), width, label=m, color=colour,
+                   yerr=err, capsize=1.5, error_kw={"lw": 0.6})
+    for ax, (_, _, scale, label) in zip(axes, panels):
+        ax.set_ylabel(label)
         ax.grid(axis="y", alpha=0.3)
+        if scale == 100.0:
+            ax.set_ylim(0, 105)
+    axes[2].set_xticks(x, objects, rotation=20)
+    axes[2].set_xlabel("object")
+    fig.suptitle(f"{len(objects)} object(s) x {len(methods)} method(s), {per} per cell; bars: 95 % intervals "
+                 "(Wilson for rates, bootstrap for probes)", fontsize=9)
+    axes[0].legend(ncol=min(len(methods), 4), fontsize=8, loc="lower center", bbox_to_anchor=(0.5, 1.02))
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -268,6 +279,95 @@ def summary_table(summary: dict) -> str:
     return "\n".join(lines)
 
 
+def _labels(dirs: list[Path]) -> list[str]:
+    names = [d.name or str(d) for d in dirs]
+    return names if len(set(names)) == len(names) else [str(d) for d in dirs]
+
+
+def compare(dirs: list[Path]) -> dict:
+    """Runs side by side: per (object, method) cell and per method overall, each run's figures
+    with intervals, and each later run against the first on the episodes both ran (same object,
+    method, seed and episode): paired differences with bootstrap intervals and McNemar's test."""
+    labels = _labels(dirs)
+    records = [read_log(d) for d in dirs]
+    summaries = [summarize(rs) for rs in records]
+    cells = sorted({(r["method"], r["object"]) for sm in summaries for r in sm["results"]},
+                   key=lambda c: (_order(c[0]), c[1]))
+    rows = []
+    for method, obj in cells + [(m, "OVERALL") for m in sorted({c[0] for c in cells}, key=_order)]:
+        row = {"object": obj, "method": method, "runs": []}
+        for sm in summaries:
+            src = sm["overall"] if obj == "OVERALL" else sm["results"]
+            hit = [r for r in src if r["method"] == method and (obj == "OVERALL" or r["object"] == obj)]
+            if hit and obj == "OVERALL":
+                hit[0] = {**hit[0], "episodes": sum(r["episodes"] for r in sm["results"] if r["method"] == method)}
+            row["runs"].append(hit[0] if hit else None)
+        row["paired"] = []
+        base = [r for r in records[0] if r["method"] == method and obj in ("OVERALL", r["object"])]
+        for label, rs in zip(labels[1:], records[1:]):
+            mine = [r for r in rs if r["method"] == method and obj in ("OVERALL", r["object"])]
+            both = [{**r, "method": "a"} for r in mine] + [{**r, "method": "b"} for r in base]
+            row["paired"].append({"run": label, **{key: paired(both, "a", "b", key)
+                                                   for key in ("task_success", "lift_success")}})
+        rows.append(row)
+    return {"runs": labels, "dirs": [str(d) for d in dirs], "rows": rows}
+
+
+def _cell(r: dict | None) -> tuple[str, str, str, str]:
+    if r is None:
+        return "-", "-", "-", "-"
+    n = r.get("episodes", "")
+    return (str(n), _ci(r["lift_rate"], r["lift_ci95"]), _ci(r["task_rate"], r["task_ci95"]),
+            _ci(r["mean_probes"], r["probes_ci95"], 1.0, "{:.2f}"))
+
+
+def _diff(p: dict | None) -> str:
+    if p is None:
+        return "no shared episodes"
+    return f"{_ci(p['difference'], p['difference_ci95'])} (n {p['episodes']}, p {p['p_mcnemar']:.2g})"
+
+
+def compare_table(cmp: dict) -> str:
+    """The comparison as a Markdown table (also the console's)."""
+    runs = cmp["runs"]
+    head = "| object | method | " + " | ".join(f"{r}: n, lift %, TCS %, probes" for r in runs)
+    head += "".join(f" | TCS {r} - {runs[0]} (points)" for r in runs[1:]) + " |"
+    lines = ["Runs: " + "; ".join(f"{r} = {d}" for r, d in zip(runs, cmp["dirs"])),
+             "Figures with 95 % intervals; differences are paired on the episodes both runs have "
+             "(bootstrap interval, McNemar p).", "", head, "|---" * (head.count("|") - 1) + "|"]
+    for row in cmp["rows"]:
+        cells = [" / ".join(_cell(r)) for r in row["runs"]]
+        diffs = [_diff(p["task_success"]) for p in row["paired"]]
+        lines.append(f"| {row['object']} | {row['method']} | " + " | ".join(cells + diffs) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def compare_csv(cmp: dict, path: Path) -> None:
+    """One line per (object, method, run): the figures and their intervals, and the paired
+    differences against the first run."""
+    import csv
+
+    cols = ["object", "method", "run", "episodes", "lift_rate", "lift_lo", "lift_hi", "task_rate", "task_lo", "task_hi",
+            "mean_probes", "probes_lo", "probes_hi", "paired_episodes", "task_diff", "task_diff_lo", "task_diff_hi",
+            "task_p_mcnemar", "lift_diff", "lift_diff_lo", "lift_diff_hi", "lift_p_mcnemar"]
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(cols)
+        for row in cmp["rows"]:
+            for k, (run, r) in enumerate(zip(cmp["runs"], row["runs"])):
+                if r is None:
+                    continue
+                ci = lambda key: r.get(key) or (None, None)  # noqa: E731
+                line = [row["object"], row["method"], run, r.get("episodes", ""), r["lift_rate"], *ci("lift_ci95"),
+                        r["task_rate"], *ci("task_ci95"), r["mean_probes"], *ci("probes_ci95")]
+                p = row["paired"][k - 1] if k > 0 else None
+                t, li = (p["task_success"], p["lift_success"]) if p else (None, None)
+                line += [t["episodes"] if t else None]
+                for d in (t, li):
+                    line += [d["difference"], *d["difference_ci95"], d["p_mcnemar"]] if d else [None] * 4
+                w.writerow(["" if v is None else v for v in line])
+
+
 def _finger_boxes(g: dict, thickness: float = 0.012, pad: float = 0.027):
     """The two fingertip rectangles of a grasp (world xy corners)."""
     u = np.array([np.cos(g["yaw"]), np.sin(g["yaw"])])
@@ -280,62 +380,110 @@ def _finger_boxes(g: dict, thickness: float = 0.012, pad: float = 0.027):
     return out
 
 
-def episode_figure(out: Path, object_name: str, method: str, episode: int) -> Path:
+def episode_figure(out: Path, object_name: str, method: str, episode: int, *, strip: bool = False) -> Path:
     """Particles, probes, contacts and the committed grasp over the object outline (true pose,
-    and where the memory saw it), for one logged episode."""
+    and where the memory saw it), for one logged episode. ``strip``: below it, every step's
+    belief from the episode's belief trace."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.colors import Normalize
 
     from dagrd.memory import VisualMemory
     from dagrd.se2 import to_world_frame
+
+    from .trace import BeliefTrace, episode_stem, trace_path
 
     recs = [r for r in read_log(out) if (r["object"], r["method"], r["episode"]) == (object_name, method, episode)]
     if not recs:
         raise ValueError(f"{out}: no logged episode {object_name}:{method}:{episode}")
     rec = recs[-1]
-    mem_path = out / "memory" / f"{object_name}-{method}-{episode:04d}.npz"
+    stem = episode_stem(object_name, method, episode)
+    mem_path = out / "memory" / f"{stem}.npz"
+    if not mem_path.exists():
+        raise ValueError(f"{out}: episode {object_name}:{method}:{episode} has no visual memory ({rec['outcome']}"
+                         + (f": {rec['abort_reason']}" if rec.get("abort_reason") else "") + ")")
     memory, _ = VisualMemory.load(mem_path)
+    trace = None
+    if strip:
+        tp = trace_path(out, object_name, method, episode)
+        if not tp.exists():
+            raise ValueError(f"--strip: {tp} is missing (a run logged before belief traces were kept)")
+        trace = BeliefTrace.load(tp)
     pts, _ = memory.geometry.outline(0.003)
-    fig, ax = plt.subplots(figsize=(7, 7))
+    steps_shown = [k for k in range(len(trace)) if len(trace.poses[k])] if trace else []
+    cols = max(len(steps_shown), 1)
+    fig = plt.figure(figsize=(8.5, 7.5 + (2.6 if steps_shown else 0)))
+    grid = fig.add_gridspec(2 if steps_shown else 1, cols, height_ratios=[3, 1] if steps_shown else [1])
+    ax = fig.add_subplot(grid[0, :])
     seen = to_world_frame(memory.nominal_pose[None], pts)[0]
     ax.scatter(seen[:, 0], seen[:, 1], s=2, c="0.75", label="object as captured")
     if "true_pose" in rec:
         true = to_world_frame(np.asarray(rec["true_pose"])[None], pts)[0]
-        ax.scatter(true[:, 0], true[:, 1], s=3, c="tab:red", label="object, true pose")
+        ax.scatter(true[:, 0], true[:, 1], s=3, c="tab:red", label="object, true pose (evaluator)")
+    norm = None
     if "final_belief" in rec:
         poses = np.asarray(rec["final_belief"]["poses"])
         w = np.asarray(rec["final_belief"]["weights"])
-        ax.scatter(poses[:, 0], poses[:, 1], s=8, c=w, cmap="viridis", label="hypotheses (O origin)")
-        ax.quiver(poses[:, 0], poses[:, 1], np.cos(poses[:, 2]), np.sin(poses[:, 2]), w, cmap="viridis",
+        norm = Normalize(0, max(float(w.max()), 1e-12))
+        sc = ax.scatter(poses[:, 0], poses[:, 1], s=8, c=w, cmap="viridis", norm=norm, label="hypotheses (O origin)")
+        ax.quiver(poses[:, 0], poses[:, 1], np.cos(poses[:, 2]), np.sin(poses[:, 2]), w, cmap="viridis", norm=norm,
                   scale=40, width=0.002)
-    for k, s in enumerate(st for st in rec["steps"] if st["kind"] == "probe"):
-        a, o = s["action"], s["outcome"]
+        fig.colorbar(sc, ax=ax, fraction=0.04, pad=0.02, label="final weight")
+    placed: list[np.ndarray] = []
+    for k, st in enumerate(st for st in rec["steps"] if st["kind"] == "probe"):
+        a, o = st["action"], st["outcome"]
         if a["kind"] == "horizontal":
             d = np.array([np.cos(a["heading"]), np.sin(a["heading"])])
-            p0 = np.asarray(a["start"])
+            p0 = np.asarray(a["start"][:2])
             p1 = p0 + o["travel"] * d
             ax.plot(*np.c_[p0, p1], "-" if o["hit"] else "--", c="tab:blue", lw=1)
-            ax.annotate(str(k + 1), p0, fontsize=7, color="tab:blue")
+            at = p0 - 0.008 * d  # behind the start, along the sweep: away from the object
         else:
             for box in _finger_boxes(a["grasp"]):
                 ax.plot(box[:, 0], box[:, 1], c="tab:purple", lw=0.8)
+            at = np.array([a["grasp"]["x"], a["grasp"]["y"]]) + 0.012
+        while any(np.linalg.norm(at - q) < 0.009 for q in placed):  # labels that would collide move up
+            at = at + [0.0, 0.009]
+        placed.append(at)
+        ax.annotate(str(k + 1), at, fontsize=7, color="tab:blue", ha="center", va="center",
+                    bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8})
         if o.get("contact"):
             c = np.asarray(o["contact"]["points"])
             ax.scatter(c[:, 0], c[:, 1], marker="x", c="k", s=30, zorder=5)
-    final = rec["steps"][-1]
-    if final["kind"] == "grasp" or rec.get("executed_grasp"):
+    if rec.get("executed_grasp"):
         for box in _finger_boxes(rec["executed_grasp"]):
             ax.plot(box[:, 0], box[:, 1], c="tab:green", lw=2)
     if "true_task_grasp" in rec:
         for box in _finger_boxes(rec["true_task_grasp"]):
             ax.plot(box[:, 0], box[:, 1], c="k", lw=1, ls=":")
-    ax.set_aspect("equal")
-    ax.set_title(f"{object_name} / {method} / episode {episode}: {rec['outcome']}, {rec['probes']} probes\n"
-                 "probes blue (dashed: miss), contacts x,\ncommitted grasp green, true task grasp dotted", fontsize=9)
-    ax.legend(fontsize=7, loc="upper right")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x (m, robot base frame)")
+    ax.set_ylabel("y (m)")
+    probes = "-" if rec["probes"] is None else rec["probes"]
+    ax.set_title(f"{object_name} / {method} / episode {episode}: {rec['outcome']}, {probes} probes\n"
+                 "probes blue and numbered (dashed: miss), contacts x, committed grasp green, "
+                 "true task grasp dotted", fontsize=9)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(0.0, -0.08), ncol=3, frameon=False)
     ax.grid(alpha=0.3)
+    if steps_shown:
+        around = np.vstack([seen] + ([true] if "true_pose" in rec else []))  # the object, where hypotheses are
+        lo, hi = around.min(axis=0) - 0.06, around.max(axis=0) + 0.06
+        lim = ((lo[0], hi[0]), (lo[1], hi[1]))
+        for j, k in enumerate(steps_shown):
+            sx = fig.add_subplot(grid[1, j])
+            p, w = np.asarray(trace.poses[k], float), np.asarray(trace.weights[k], float)
+            sx.scatter(seen[:, 0], seen[:, 1], s=0.5, c="0.8")
+            sx.scatter(p[:, 0], p[:, 1], s=3, c=w, cmap="viridis", norm=Normalize(0, max(float(w.max()), 1e-12)))
+            sx.set_xlim(*lim[0])
+            sx.set_ylim(*lim[1])
+            sx.set_aspect("equal", adjustable="box")
+            sx.set_title(f"step {trace.steps[k]}: {trace.kinds[k]}", fontsize=7)
+            sx.set_xticks([])
+            sx.set_yticks([])
+        fig.text(0.5, 0.01, "the belief after each step (particles coloured by weight, each step's own scale)",
+                 ha="center", fontsize=8)
     path = out / f"episode-{object_name}-{method}-{episode}.png"
     fig.tight_layout()
     fig.savefig(path, dpi=110)
