@@ -197,7 +197,7 @@ def test_lab_camera_errors_leave_the_segmented_object_clean():
 def test_the_draw_reaches_the_planner_only_through_the_devices(monkeypatch):
     seen = {}
 
-    def stop_before_recovery(policy, executor, memory):
+    def stop_before_recovery(policy, executor, memory, on_step=None):
         seen[spec.realism] = (policy, executor, memory)
         raise KeyboardInterrupt
 

@@ -106,17 +106,14 @@ def _view(args) -> int:
         args.view = True  # no file, no server: a viewer
     try:
         obj, method, k = _parse_episode(args.episode)
-        rec = replay(Path(args.dir), obj, method, k, view_sinks(args))
+        sinks = view_sinks(args)
+        rec = replay(Path(args.dir), obj, method, k, sinks)
     except ValueError as e:
         print(f"dagrd view: {e}", file=sys.stderr)
         return 2
     where = f"written to {args.view_save} (open it with `rerun {args.view_save}`)" if args.view_save else "sent"
     print(f"{obj}:{method}:{k} ({rec['outcome']}, {len(rec['steps'])} steps) {where}")
-    if args.view_serve:
-        try:
-            input("serving the view; press Enter to stop ")
-        except EOFError:
-            pass
+    sinks.hold()
     return 0
 
 
@@ -152,8 +149,9 @@ def _trial(args) -> int:
               file=sys.stderr)
         return 2
     try:
+        sinks = view_sinks(args)
         res = run_trial(spec, out, resume=args.resume, progress=not args.quiet, echo=print, viewer=args.viewer,
-                        view=view_sinks(args))
+                        view=sinks)
     except (ValueError, RunDirError) as e:
         print(f"dagrd trial: {e}", file=sys.stderr)
         return 2
@@ -163,6 +161,8 @@ def _trial(args) -> int:
     summary = write_report(out, res.records)
     print(summary_table(summary))
     print(f"logs: {out / 'episodes.jsonl'}; tables: {out / 'tables.md'}; plot: {out / 'results.png'}")
+    if sinks is not None:
+        sinks.hold()
     return 0
 
 
@@ -191,9 +191,10 @@ def _lab_trial(args, spec, out) -> int:
                 raise ValueError("--config: --backend emulated writes its own lab.toml (under DIR/emulated-lab)")
             out.mkdir(parents=True, exist_ok=True)
             lab, devices, operator, grounder = emulated_backend(spec, out, speedup=args.speedup, dry_run=args.dry_run)
+        sinks = view_sinks(args)
         records = run_lab_trial(spec, lab, out, operator, backend=args.backend, resume=args.resume,
                                 dry_run=args.dry_run, progress=not args.quiet, devices=devices, grounder=grounder,
-                                view=view_sinks(args))
+                                view=sinks)
     except (ValueError, RunDirError, LabConfigError, CalibrationError, DeviceError) as e:
         print(f"dagrd trial: {e}", file=sys.stderr)
         return 2
@@ -202,6 +203,8 @@ def _lab_trial(args, spec, out) -> int:
     summary = write_report(out, records)
     print(summary_table(summary))
     print(f"logs: {out / 'episodes.jsonl'}; tables: {out / 'tables.md'}; plot: {out / 'results.png'}")
+    if sinks is not None:
+        sinks.hold()
     return 0
 
 

@@ -265,7 +265,18 @@ class ViewSinks:
             self._server = self.rr.RecordingStream("dagrd", recording_id="dagrd-server")
             self._url = self._server.serve_grpc()
             self.rr.serve_web_viewer(connect_to=self._url, open_browser=False)
-            self.echo(f"view: open http://localhost:9090/?url={self._url} in a browser on this machine")
+            from urllib.parse import quote
+
+            self.echo(f"view: open http://localhost:9090/?url={quote(self._url, safe=':/')} in a browser on this machine")
+
+    def hold(self) -> None:
+        """Keep serving (``serve``) until the person watching presses Enter: the server ends with this process."""
+        if self._server is None:
+            return
+        try:
+            input("view: still serving; press Enter to stop ")
+        except EOFError:  # nobody at a terminal to press it
+            pass
 
     def open(self, name: str):
         """A recording stream for one episode, connected to every sink."""
