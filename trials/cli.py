@@ -397,7 +397,8 @@ def _bench(args) -> int:
         if args.object_set == "lab":  # the meshes as a lab would bring them, kept with the run
             meshes = {p.stem: str(p) for p in write_lab_objects(Path(args.out) / "objects", objects)}
         records = run_bench(objects, methods, args.episodes, args.seed, args.workers, Path(args.out),
-                            resume=args.resume, base=base, progress=not args.quiet, meshes=meshes)
+                            resume=args.resume, base=base, progress=not args.quiet, meshes=meshes,
+                            engine=args.engine, address=args.address)
     except (ValueError, RunDirError) as e:
         print(f"dagrd bench: {e}", file=sys.stderr)
         return 2
@@ -656,7 +657,14 @@ def build_parser() -> argparse.ArgumentParser:
                             "(da-grd-pi-paper, da-grd-ps-paper); ablation: DA-GRD-PI with each of its additions "
                             "off in turn, and the paper variant (default: all)")
     bench.add_argument("--episodes", type=int, default=100, help="episodes per object and method")
-    bench.add_argument("--workers", type=int, default=2, help="worker processes (one episode each at a time)")
+    bench.add_argument("--workers", type=int, default=2,
+                       help="local: worker processes; ray without --address: the CPUs of the local instance")
+    bench.add_argument("--engine", default="local", choices=("local", "ray"),
+                       help="local: worker processes on this machine; ray: Ray tasks, one CPU each (pip install "
+                            "'.[ray]')")
+    bench.add_argument("--address", metavar="auto|HOST:PORT",
+                       help="--engine ray: the cluster to run on (auto: the one `ray start` made here); "
+                            "without it a local instance is started")
     bench.add_argument("--out", required=True, metavar="DIR",
                        help="the run directory: episodes.jsonl, memory/, summary.json, tables.md, results.png")
     _add_run_options(bench)

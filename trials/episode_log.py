@@ -16,6 +16,7 @@ from pathlib import Path
 
 REQUIRED = ("method", "object", "episode", "outcome", "lift_success", "task_success", "probes")
 INTERRUPTED = "interrupted"
+ERROR = "error"  # the outcome of an episode the software could not run to its end (the bench's)
 QUARANTINE = "episodes.quarantine.jsonl"
 
 
@@ -25,6 +26,17 @@ class RunDirError(ValueError):
 
 def is_interrupted(rec: dict) -> bool:
     return rec.get("outcome") == "aborted" and rec.get("abort_reason") == INTERRUPTED
+
+
+def is_error(rec: dict) -> bool:
+    return rec.get("outcome") == ERROR
+
+
+def counted(found: list[dict]) -> list[dict]:
+    """The records that count, in order: interrupted ones never, an error only while no later
+    run of its episode has an outcome (``--resume`` runs errors again)."""
+    ran = {episode_key(r) for r in found if not is_interrupted(r) and not is_error(r)}
+    return [r for r in found if not is_interrupted(r) and not (is_error(r) and episode_key(r) in ran)]
 
 
 def episode_key(rec: dict) -> tuple[str, str, int]:
@@ -70,7 +82,7 @@ def read_records(path: Path, *, quarantine: bool = False, echo=None) -> list[dic
                           f"it to {QUARANTINE} and runs its episode again")
     seen: dict[tuple, int] = {}
     for n, rec in records:
-        if is_interrupted(rec):
+        if is_interrupted(rec) or is_error(rec):  # both run again
             continue
         key = episode_key(rec)
         if key in seen:
@@ -98,7 +110,7 @@ def read_log(out: Path) -> list[dict]:
     path = out / "episodes.jsonl"
     if not path.exists():
         raise ValueError(f"{out}: no episodes.jsonl here (is it a trial or bench --out directory?)")
-    recs = [r for r in read_records(path) if not is_interrupted(r)]
+    recs = counted(read_records(path))
     if not recs:
         raise ValueError(f"{path}: holds no finished episode yet")
     return recs
@@ -126,9 +138,10 @@ class EpisodeLog:
                         raise RunDirError(f"{out}: --resume of a different run ({k} was {old[k]!r}, now {v!r})")
         self._run, self._run_file = run, run_file
         found = read_records(self.path, quarantine=True, echo=echo) if self.path.exists() else []
-        self.records = [r for r in found if not is_interrupted(r)]
-        self._done = {episode_key(r) for r in self.records}
+        self.records = counted(found)
+        self._done = {episode_key(r) for r in self.records if not is_error(r)}
         self._interrupted = {episode_key(r) for r in found if is_interrupted(r)} - self._done
+        self._errors = {episode_key(r) for r in self.records if is_error(r)}
         if resume and self.path.exists():
             self._write_run()
 
@@ -145,11 +158,12 @@ class EpisodeLog:
 
     def resume_line(self, todo: list[tuple[str, str, int]]) -> str:
         """What ``--resume`` skips and what it runs (again)."""
-        again = sorted(k for k in todo if k in self._interrupted)
-        line = f"--resume: {len(self.records)} episode(s) logged already, skipped; {len(todo)} to run"
-        if again:
-            shown = ", ".join(f"{o}:{m}:{k}" for o, m, k in again[:8]) + (" ..." if len(again) > 8 else "")
-            line += f", {len(again)} of them again after an interruption ({shown})"
+        line = f"--resume: {len(self._done)} episode(s) logged already, skipped; {len(todo)} to run"
+        for what, keys in (("an interruption", self._interrupted), ("an error", self._errors)):
+            again = sorted(k for k in todo if k in keys)
+            if again:
+                shown = ", ".join(f"{o}:{m}:{k}" for o, m, k in again[:8]) + (" ..." if len(again) > 8 else "")
+                line += f", {len(again)} of them again after {what} ({shown})"
         return line + ("" if todo else ": nothing left to run")
 
     def append(self, rec: dict) -> None:
@@ -162,6 +176,14 @@ class EpisodeLog:
             f.write(json.dumps(rec) + "\n")
             f.flush()
             os.fsync(f.fileno())
-        if not is_interrupted(rec):
-            self.records.append(rec)
-            self._done.add(episode_key(rec))
+        if is_interrupted(rec):
+            return
+        key = episode_key(rec)
+        if key in self._errors:  # this run of the episode supersedes its error
+            self.records = [r for r in self.records if not (is_error(r) and episode_key(r) == key)]
+            self._errors.discard(key)
+        self.records.append(rec)
+        if is_error(rec):
+            self._errors.add(key)
+        else:
+            self._done.add(key)

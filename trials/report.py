@@ -12,7 +12,7 @@ import numpy as np
 
 from dagrd.policies import ABLATION
 
-from .episode_log import read_log
+from .episode_log import ERROR, read_log
 from .evaluate import bootstrap_mean, overall_interval, paired, wilson
 
 PAPER = {  # simulation figures of the paper, overall: lift %, TCS %, probes
@@ -50,6 +50,8 @@ def summarize(records: list[dict]) -> dict:
     strict; ``task_rate_symmetric`` (objects whose true shape has a symmetry a perturbation can
     reach) scores the grasp modulo that symmetry. ``paired``: methods compared on the same
     episodes."""
+    errors = [r for r in records if r["outcome"] == ERROR]
+    records = [r for r in records if r["outcome"] != ERROR]
     groups: dict[tuple[str, str], list[dict]] = defaultdict(list)
     for r in records:
         groups[(r["method"], r["object"])].append(r)
@@ -98,6 +100,8 @@ def summarize(records: list[dict]) -> dict:
     comparisons = [c for a, b in pairs for key in ("task_success", "lift_success")
                    if (c := paired(records, a, b, key)) is not None]
     return {"results": results, "overall": overall, "paired": comparisons, "mujoco_warnings": mujoco_warnings(records),
+            "errors": {"episodes": len(errors), "first": [f"{r['object']}:{r['method']}:{r['episode']}: {r.get('error')}"
+                                                          for r in errors[:5]]},
             "realism": sorted({(r.get("realism") or {}).get("profile", "nominal") for r in records
                                if "realism" in r})}
 
@@ -115,6 +119,14 @@ def mujoco_warnings(records: list[dict]) -> dict | None:
             kinds[k] += n
     return {"episodes": len(twin), "with_warnings": len(hit), "kinds": dict(kinds),
             "first": [f"{r['object']}:{r['method']}:{r['episode']}" for r in hit[:10]]}
+
+
+def errors_line(summary: dict) -> str | None:
+    e = summary.get("errors") or {}
+    if not e.get("episodes"):
+        return None
+    return (f"errors: {e['episodes']} episode(s) could not be run and are not counted above (--resume runs them "
+            f"again); first: {'; '.join(e['first'])}")
 
 
 def warnings_line(summary: dict) -> str | None:
@@ -204,6 +216,8 @@ def tables_md(summary: dict) -> str:
                       "under `realism`)."]
     if (w := warnings_line(summary)) is not None:
         lines += ["", w + "."]
+    if (e := errors_line(summary)) is not None:
+        lines += ["", e]
     return "\n".join(lines) + "\n"
 
 
@@ -215,6 +229,8 @@ def bar_plot(summary: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     res = summary["results"]
+    if not res:  # nothing counted yet (every episode an error)
+        return
     methods = [o["method"] for o in summary["overall"]]
     objects = sorted({r["object"] for r in res})
     cell = {(r["method"], r["object"]): r for r in res}
@@ -276,6 +292,8 @@ def summary_table(summary: dict) -> str:
         lines.append(f"twin realism: {', '.join(summary['realism'])}")
     if (w := warnings_line(summary)) is not None:
         lines.append(w)
+    if (e := errors_line(summary)) is not None:
+        lines.append(e)
     return "\n".join(lines)
 
 
