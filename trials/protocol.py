@@ -280,13 +280,20 @@ def _run_episode(spec: TrialSpec, episode: int, memory_dir: Path | None, viewer:
     # O in the body frame, fixed at capture: the true O pose is the body's pose composed with it.
     o_in_body = _compose(_inverse(body0), placed)
     if spec.perturbation != "none":  # the lab's measurement, run beside the truth to know its error
-        try:
-            measured = measure_perturbation(world.cameras, memory, limits.workspace[:4], 1000 * spec.seed + episode)
-        except ValueError as e:
-            rec["perturbation_measured"] = {"failed": str(e)}
+        # The same scene for every method of a benchmark episode: measured once, like the capture.
+        key = ("measured", spec.capture_key(episode), spec.perturbation)
+        if captures is not None and key in captures:
+            rec["perturbation_measured"] = dict(captures[key])
         else:
-            err = registration_error(measured, rec["perturbation"], scored_fold(obj.yaw_symmetry))
-            rec["perturbation_measured"] = {**measured, "error": err}
+            try:
+                measured = measure_perturbation(world.cameras, memory, limits.workspace[:4], 1000 * spec.seed + episode)
+            except ValueError as e:
+                rec["perturbation_measured"] = {"failed": str(e)}
+            else:
+                err = registration_error(measured, rec["perturbation"], scored_fold(obj.yaw_symmetry))
+                rec["perturbation_measured"] = {**measured, "error": err}
+            if captures is not None:
+                captures[key] = dict(rec["perturbation_measured"])
     ev = None
     if stream is not None:
         from .view import EpisodeView
