@@ -158,6 +158,8 @@ class EpisodeLog:
 
     def resume_line(self, todo: list[tuple[str, str, int]]) -> str:
         """What ``--resume`` skips and what it runs (again)."""
+        if not self._done and not self._errors and not self._interrupted:
+            return f"--resume: nothing logged in {self.out} yet; {len(todo)} to run"
         line = f"--resume: {len(self._done)} episode(s) logged already, skipped; {len(todo)} to run"
         for what, keys in (("an interruption", self._interrupted), ("an error", self._errors)):
             again = sorted(k for k in todo if k in keys)

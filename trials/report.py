@@ -408,21 +408,11 @@ def episode_figure(out: Path, object_name: str, method: str, episode: int, *, st
     import matplotlib.pyplot as plt
     from matplotlib.colors import Normalize
 
-    from dagrd.memory import VisualMemory
     from dagrd.se2 import to_world_frame
 
-    from .trace import BeliefTrace, episode_stem, trace_path
+    from .trace import BeliefTrace, logged_episode, trace_path
 
-    recs = [r for r in read_log(out) if (r["object"], r["method"], r["episode"]) == (object_name, method, episode)]
-    if not recs:
-        raise ValueError(f"{out}: no logged episode {object_name}:{method}:{episode}")
-    rec = recs[-1]
-    stem = episode_stem(object_name, method, episode)
-    mem_path = out / "memory" / f"{stem}.npz"
-    if not mem_path.exists():
-        raise ValueError(f"{out}: episode {object_name}:{method}:{episode} has no visual memory ({rec['outcome']}"
-                         + (f": {rec['abort_reason']}" if rec.get("abort_reason") else "") + ")")
-    memory, _ = VisualMemory.load(mem_path)
+    rec, memory = logged_episode(out, object_name, method, episode)
     trace = None
     if strip:
         tp = trace_path(out, object_name, method, episode)

@@ -25,6 +25,23 @@ def trace_path(run_dir: Path, obj: str, method: str, episode: int) -> Path:
     return run_dir / "belief" / f"{episode_stem(obj, method, episode)}.npz"
 
 
+def logged_episode(run_dir: Path, obj: str, method: str, episode: int):
+    """A logged episode's record and visual memory (for its figure and its replay)."""
+    from dagrd.memory import VisualMemory
+
+    from .episode_log import read_log
+
+    recs = [r for r in read_log(run_dir) if (r["object"], r["method"], r["episode"]) == (obj, method, episode)]
+    if not recs:
+        raise ValueError(f"--episode: {run_dir} has no logged episode {obj}:{method}:{episode}")
+    rec = recs[-1]
+    mem_path = run_dir / "memory" / f"{episode_stem(obj, method, episode)}.npz"
+    if not mem_path.exists():
+        raise ValueError(f"--episode: {obj}:{method}:{episode} has no visual memory ({mem_path}): it ended before "
+                         f"its capture ({rec.get('abort_reason') or rec.get('error') or rec['outcome']})")
+    return rec, VisualMemory.load(mem_path)[0]
+
+
 @dataclass
 class BeliefTrace:
     """Collects the belief after each step; ``on_step`` is the recovery loop's hook."""

@@ -308,22 +308,10 @@ class ViewSinks:
 def replay(run_dir: Path, obj: str, method: str, episode: int, sinks: ViewSinks) -> dict:
     """A logged episode into rerun, as its live view showed it: the scene, every step's belief
     (from its belief trace), and on the robot every recorded sensor sample. Returns its record."""
-    from dagrd.memory import VisualMemory
-
-    from .episode_log import read_log
     from .executor import MotionLimits
-    from .trace import BeliefTrace, episode_stem, trace_path
+    from .trace import BeliefTrace, logged_episode, trace_path
 
-    recs = [r for r in read_log(run_dir) if (r["object"], r["method"], r["episode"]) == (obj, method, episode)]
-    if not recs:
-        raise ValueError(f"--episode: {run_dir} has no logged episode {obj}:{method}:{episode}")
-    rec = recs[-1]
-    stem = episode_stem(obj, method, episode)
-    mem_path = run_dir / "memory" / f"{stem}.npz"
-    if not mem_path.exists():
-        raise ValueError(f"--episode: {obj}:{method}:{episode} has no visual memory ({mem_path}): "
-                         f"it ended before its capture ({rec.get('abort_reason', rec['outcome'])})")
-    memory, _ = VisualMemory.load(mem_path)
+    rec, memory = logged_episode(run_dir, obj, method, episode)
     tp = trace_path(run_dir, obj, method, episode)
     if not tp.exists():
         raise ValueError(f"--episode: {tp} is missing (a run logged before belief traces were kept); "
