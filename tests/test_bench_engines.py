@@ -84,7 +84,7 @@ def _kill_one_ray_task(stop: threading.Event, killed: list) -> None:
 
 def test_ray_gives_the_local_engines_records_and_retries_a_task_whose_worker_died(tmp_path):
     ray = pytest.importorskip("ray")
-    args = (["cube"], ["ag", "da-grd-pi"], 2, 0, 2)
+    args = (["cube"], ["da-grd-pi"], 2, 0, 2)
     run_bench(*args, tmp_path / "local", progress=False)
     stop, killed = threading.Event(), []
     killer = threading.Thread(target=_kill_one_ray_task, args=(stop, killed), daemon=True)

@@ -9,8 +9,9 @@ shows what the live view showed. Entities (world frame, metres):
 * ``belief/particles`` (O of each hypothesis, coloured by weight, yellow is heavy) with
   ``belief/yaw`` (an arrow per particle), ``belief/best/K`` (the footprint of the K-th heaviest);
 * ``probes/N`` (the N-th probe's path; green hit, grey miss), ``contacts/N``;
-* ``grasps/candidates`` (the grasps the heaviest hypotheses induce), ``grasps/best`` (the
-  highest-coverage grasp, labelled), ``grasps/committed``;
+* ``grasps/candidates`` (the grasps the heaviest hypotheses induce, each labelled with its
+  coverage of the belief), ``grasps/best`` (the grasp the planner chose, with its coverage),
+  ``grasps/committed``;
 * ``signals/fsr/chK`` (counts), ``signals/wrench/fx..mz`` (N, N m), ``signals/gripper/width_m``,
   and in a replay of a lab episode ``signals/tcp/x_m..z_m`` from its recording;
 * ``evaluator/true_pose`` and ``evaluator/true_task_grasp``: the twin's truth, the evaluator's only;
@@ -207,10 +208,15 @@ class EpisodeView:
                                                               labels=[f"hypothesis {k + 1}: w {w[i]:.3f}"] + [""] * (len(self._outline) - 1)))
                 else:
                     s.log(f"belief/best/{k + 1}", rr.Clear(recursive=False))
+            from dagrd.config import PlannerConfig
+            from dagrd.coverage import coverage, induced_grasps
+
+            every = induced_grasps(m.grasp_poses(np.asarray(poses, float)), m.task_grasp, m.table_z)
             top = order[:CANDIDATES]
-            induced = m.grasp_poses(np.asarray(poses[top], float))
-            segs = [_grasp_segment(m.task_grasp.in_world(p, m.table_z).to_dict()) for p in induced]
-            s.log("grasps/candidates", rr.LineStrips3D(segs, colors=colours[top], radii=0.0005))
+            cov = coverage(every[top], every, w / max(w.sum(), 1e-12), PlannerConfig().coverage)
+            segs = [_grasp_segment({"x": g[0], "y": g[1], "z": g[2], "yaw": g[3], "width": g[4]}) for g in every[top]]
+            s.log("grasps/candidates", rr.LineStrips3D(segs, colors=colours[top], radii=0.0005,
+                                                       labels=[f"C {c:.2f}" for c in cov]))
         choice = (step.get("info") or {}).get("choice")
         cov = step.get("coverage")
         if choice:
