@@ -386,7 +386,7 @@ def compare_csv(cmp: dict, path: Path) -> None:
                 w.writerow(["" if v is None else v for v in line])
 
 
-def _finger_boxes(g: dict, thickness: float = 0.012, pad: float = 0.027):
+def finger_boxes(g: dict, thickness: float = 0.012, pad: float = 0.027):
     """The two fingertip rectangles of a grasp (world xy corners)."""
     u = np.array([np.cos(g["yaw"]), np.sin(g["yaw"])])
     v = np.array([-u[1], u[0]])
@@ -449,7 +449,7 @@ def episode_figure(out: Path, object_name: str, method: str, episode: int, *, st
             ax.plot(*np.c_[p0, p1], "-" if o["hit"] else "--", c="tab:blue", lw=1)
             at = p0 - 0.008 * d  # behind the start, along the sweep: away from the object
         else:
-            for box in _finger_boxes(a["grasp"]):
+            for box in finger_boxes(a["grasp"]):
                 ax.plot(box[:, 0], box[:, 1], c="tab:purple", lw=0.8)
             at = np.array([a["grasp"]["x"], a["grasp"]["y"]]) + 0.012
         while any(np.linalg.norm(at - q) < 0.009 for q in placed):  # labels that would collide move up
@@ -461,10 +461,10 @@ def episode_figure(out: Path, object_name: str, method: str, episode: int, *, st
             c = np.asarray(o["contact"]["points"])
             ax.scatter(c[:, 0], c[:, 1], marker="x", c="k", s=30, zorder=5)
     if rec.get("executed_grasp"):
-        for box in _finger_boxes(rec["executed_grasp"]):
+        for box in finger_boxes(rec["executed_grasp"]):
             ax.plot(box[:, 0], box[:, 1], c="tab:green", lw=2)
     if "true_task_grasp" in rec:
-        for box in _finger_boxes(rec["true_task_grasp"]):
+        for box in finger_boxes(rec["true_task_grasp"]):
             ax.plot(box[:, 0], box[:, 1], c="k", lw=1, ls=":")
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (m, robot base frame)")

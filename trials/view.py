@@ -62,16 +62,11 @@ def _grasp_segment(g: dict, z: float | None = None) -> list[list[float]]:
     return [[g["x"] - u[0], g["y"] - u[1], zz], [g["x"] + u[0], g["y"] + u[1], zz]]
 
 
-def _finger_boxes(g: dict, thickness: float = 0.012, pad: float = 0.027) -> list[list[list[float]]]:
-    """The two fingertip rectangles of a grasp, as closed strips at its height."""
-    u = np.array([math.cos(g["yaw"]), math.sin(g["yaw"])])
-    v = np.array([-u[1], u[0]])
-    out = []
-    for sign in (1, -1):
-        c = np.array([g["x"], g["y"]]) + sign * (g["width"] / 2 + thickness / 2) * u
-        corners = [c + a * thickness / 2 * u + b * pad / 2 * v for a, b in ((-1, -1), (1, -1), (1, 1), (-1, 1), (-1, -1))]
-        out.append([[p[0], p[1], g["z"]] for p in corners])
-    return out
+def _finger_boxes(g: dict) -> list[list[list[float]]]:
+    """The two fingertip rectangles of a grasp (the episode figure's), as closed strips at its height."""
+    from .report import finger_boxes
+
+    return [[[float(x), float(y), g["z"]] for x, y in box] for box in finger_boxes(g)]
 
 
 class EpisodeView:
