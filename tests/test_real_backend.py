@@ -19,8 +19,11 @@ def test_the_real_code_path_runs_episodes_against_emulated_devices(tmp_path):
     spec = TrialSpec("hammer", "da-grd-pi", episodes=2, seed=0)
     lab, devices, operator, grounder = emulated_backend(spec, tmp_path)
     fsr, ft, gripper = devices.fsr, devices.wrench, devices.gripper
+    from trials.view import ViewSinks
+
+    view = ViewSinks(save=tmp_path / "view.rrd")  # streamed from the drivers' reader threads
     records = run_lab_trial(spec, lab, tmp_path, operator, backend="emulated", devices=devices, grounder=grounder,
-                            progress=False, echo=lambda *a: None)
+                            progress=False, echo=lambda *a: None, view=view)
     assert [r["episode"] for r in records] == [0, 1]
     assert all(r["outcome"] in ("task_success", "lift_only", "failure") for r in records), records[-1].get("abort_reason")
     assert records[0]["lift_success"]  # seed 0's first perturbation is small: the nominal grasp holds
@@ -43,6 +46,13 @@ def test_the_real_code_path_runs_episodes_against_emulated_devices(tmp_path):
     assert saved == ["fsr-emulated-fsr.toml", "ft-emulated-ft300.toml", "gripper-emulated-2f140.toml"]
     for r in records:
         check_recording(tmp_path, r)
+    from test_view import rrd_rows
+
+    rows = rrd_rows(tmp_path / "view.rrd")  # every sample of every series, none lost between threads
+    recorded = sum(r["recording"]["samples"]["fsr"] for r in records)
+    assert rows["/signals/fsr/ch0"] == rows["/signals/fsr/ch1"] >= 0.98 * recorded
+    assert len({rows[f"/signals/wrench/{c}"] for c in ("fx", "fy", "fz", "mx", "my", "mz")}) == 1
+    assert rows["/belief/particles"] >= 1 and rows["/probes/1"] == 1
 
 
 def check_recording(run, rec):

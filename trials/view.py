@@ -26,6 +26,7 @@ import math
 import os
 import shutil
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -82,6 +83,7 @@ class EpisodeView:
         self.probes = 0
         self._outline = memory.geometry.outline(0.003)[0] if memory is not None else None
         self._signals: dict[str, tuple[list[float], list[float]]] = {}
+        self._lock = threading.Lock()  # the lab drivers' taps append on their reader threads
 
     # ----- time and signals --------------------------------------------------------------------
     def at(self, t: float) -> None:
@@ -91,9 +93,10 @@ class EpisodeView:
             self.stream.set_time("wall_time", timestamp=float(t))
 
     def _series(self, path: str, t: float, v: float) -> None:
-        ts, vs = self._signals.setdefault(path, ([], []))
-        ts.append(t)
-        vs.append(v)
+        with self._lock:
+            ts, vs = self._signals.setdefault(path, ([], []))
+            ts.append(t)
+            vs.append(v)
 
     def fsr(self, s) -> None:
         t = self.to_time(s.t_host_s)
@@ -110,15 +113,18 @@ class EpisodeView:
 
     def series(self, path: str, t, v) -> None:
         """A whole series at once (a replay from the recordings)."""
-        ts, vs = self._signals.setdefault(path, ([], []))
-        ts.extend(map(float, t))
-        vs.extend(map(float, v))
+        with self._lock:
+            ts, vs = self._signals.setdefault(path, ([], []))
+            ts.extend(map(float, t))
+            vs.extend(map(float, v))
 
     def flush_signals(self) -> None:
         """Send the samples gathered so far, one column batch per series (a log call per sample
         would cost more than the twin's physics)."""
         rr = self.rr
-        for path, (ts, vs) in self._signals.items():
+        with self._lock:
+            gathered, self._signals = self._signals, {}
+        for path, (ts, vs) in gathered.items():
             if not ts:
                 continue
             if self.timeline == "sim_time":
@@ -126,8 +132,6 @@ class EpisodeView:
             else:
                 index = rr.TimeColumn("wall_time", timestamp=np.asarray(ts))
             self.stream.send_columns(path, indexes=[index], columns=rr.Scalars.columns(scalars=np.asarray(vs)))
-            ts.clear()
-            vs.clear()
 
     # ----- the scene ---------------------------------------------------------------------------
     def _footprint(self, pose) -> np.ndarray:
