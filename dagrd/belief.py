@@ -104,8 +104,8 @@ class Belief:
             # on the pad), Gaussian beyond it; the best-explained of the contact's options counts.
             excess = np.full(len(idx), np.inf)
             for obs in c.observation.options():
-                r = self.model.match_contact(poses[idx], obs.points, self._contact_radius(obs), self._z_range(obs))
-                excess = np.minimum(excess, np.maximum(r - obs.radius_xy, 0.0))
+                excess = np.minimum(excess, self.model.contact_excess(
+                    poses[idx], obs.points, obs.radius_xy, self._contact_radius(obs), self._z_range(obs)))
             found = np.isfinite(excess)
             ok[idx[~found]] = False
             if self.cfg.contact_sigma > 0:

@@ -9,6 +9,7 @@ height a descending finger meets.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -121,6 +122,51 @@ def build_heightmap(points: np.ndarray, labels: np.ndarray, cell: float) -> Heig
 
 
 @dataclass
+class DistanceBounds:
+    """Bounds on the xy distance from any point to the nearest remembered point, from a
+    distance transform on a fine grid: with ``d`` the distance between the cell centres of a
+    query and of its nearest occupied cell, the true distance lies within ``d +- 2h`` (``h``
+    the cell's half diagonal: each point is that close to its cell's centre). Beyond the grid,
+    which reaches ``margin`` past the points on every side, it is at least ``margin``. The
+    contact match asks a KD-tree only where these bounds cannot decide (see
+    ``ProbeModel.contact_excess``)."""
+
+    origin: np.ndarray
+    cell: float
+    dist: np.ndarray  # (nx, ny) distance between cell centres (m)
+    margin: float
+
+    @classmethod
+    def of(cls, xy: np.ndarray, cell: float = 0.001, margin: float = 0.03) -> "DistanceBounds":
+        lo = xy.min(axis=0) - margin
+        shape = tuple(np.ceil((xy.max(axis=0) + margin - lo) / cell).astype(int) + 1)
+        ij = np.floor((xy - lo) / cell).astype(np.int64)
+        free = np.ones(shape, bool)
+        free[ij[:, 0], ij[:, 1]] = False
+        return cls(lo, cell, ndimage.distance_transform_edt(free) * cell, margin)
+
+    def bounds(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper bounds (m) on the nearest distance of points ``(..., 2)``, which
+        may be single precision (a micrometre of slack covers its rounding)."""
+        nx, ny = self.dist.shape
+        inv = np.float32(1.0 / self.cell)
+        i = ((xy[..., 0] - np.float32(self.origin[0])) * inv).astype(np.int32)
+        j = ((xy[..., 1] - np.float32(self.origin[1])) * inv).astype(np.int32)
+        # Truncation sends (-1, 0) to cell 0: a point there is still within h of that cell's
+        # centre plus the slack, and a point beyond the first cell's lower edge is outside.
+        inside = (xy[..., 0] >= self.origin[0]) & (xy[..., 1] >= self.origin[1]) & (i < nx) & (j < ny)
+        np.clip(i, 0, nx - 1, out=i)
+        np.clip(j, 0, ny - 1, out=j)
+        d = self._dist32.take(i * np.int32(ny) + j)
+        slack = np.float32(self.cell * math.sqrt(2.0) + 1e-6)
+        return np.where(inside, d - slack, np.float32(self.margin)), np.where(inside, d + slack, np.float32(np.inf))
+
+    @cached_property
+    def _dist32(self) -> np.ndarray:
+        return self.dist.ravel().astype(np.float32)
+
+
+@dataclass
 class RememberedGeometry:
     """P_O: object-frame points (z = height above the table top), normals, surface patches,
     and the column height map built from the full-resolution capture."""
@@ -156,6 +202,10 @@ class RememberedGeometry:
     @cached_property
     def tree_xy(self) -> cKDTree:
         return cKDTree(self.points[:, :2])
+
+    @cached_property
+    def xy_distance_bounds(self) -> "DistanceBounds":
+        return DistanceBounds.of(self.points[:, :2])
 
     @cached_property
     def radius(self) -> float:

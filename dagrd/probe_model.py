@@ -262,3 +262,39 @@ class ProbeModel:
             z = np.append(self.geometry.points[:, 2] + self.table_z, np.nan)[idx]
             dist = np.where((z >= z_range[0]) & (z <= z_range[1]), dist, np.inf)
         return dist.min(axis=1).reshape(len(poses), len(points)).min(axis=1)
+
+    def contact_excess(self, poses: np.ndarray, points: np.ndarray, radius_xy: float, radius: float,
+                       z_range: tuple[float, float] | None) -> np.ndarray:
+        """``max(match_contact(...) - radius_xy, 0)``, the same numbers, found faster: a pose
+        with a candidate surely within ``radius_xy`` of the remembered points is 0 without a
+        query, and a candidate surely beyond ``radius`` is not queried (``DistanceBounds``).
+        A palm contact has hundreds of candidates per pose, and most are decided so."""
+        if z_range is not None and not self._any_height_in(z_range):
+            return np.full(len(poses), np.inf)
+        bounds = self.geometry.xy_distance_bounds
+        tol = 1e-9  # beyond the KD-tree's own rounding
+        if radius + tol >= bounds.margin:
+            return np.maximum(self.match_contact(poses, points, radius, z_range) - radius_xy, 0.0)
+        lo, hi = bounds.bounds(to_object_frame(poses.astype(np.float32), points[:, :2].astype(np.float32)))
+        out = np.full(len(poses), np.inf)
+        if z_range is None:  # a surely-near candidate decides; with heights, a near point may be at another
+            zero = (hi <= radius_xy - tol).any(axis=1)
+            out[zero] = 0.0
+            lo[zero] = np.inf
+        pi, ki = np.nonzero(lo <= radius + tol)
+        if len(pi):
+            # The pairs in each pose's frame, computed as to_object_frame does (the same numbers).
+            c, sn = np.cos(poses[:, 2])[pi], np.sin(poses[:, 2])[pi]
+            dx, dy = points[ki, 0] - poses[pi, 0], points[ki, 1] - poses[pi, 1]
+            ask = np.stack((c * dx + sn * dy, -sn * dx + c * dy), axis=-1)
+            k = 1 if z_range is None else int(min(16, len(self.geometry.points)))
+            dist, idx = self.geometry.tree_xy.query(ask, k=k, distance_upper_bound=radius)
+            dist = dist.reshape(len(ask), k)
+            if z_range is not None:
+                z = np.append(self.geometry.points[:, 2] + self.table_z, np.nan)[idx.reshape(len(ask), k)]
+                dist = np.where((z >= z_range[0]) & (z <= z_range[1]), dist, np.inf)
+            r = np.full(len(poses), np.inf)
+            np.minimum.at(r, pi, dist.min(axis=1))
+            found = np.isfinite(r)
+            out[found] = np.maximum(r[found] - radius_xy, 0.0)
+        return out

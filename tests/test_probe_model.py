@@ -99,3 +99,40 @@ def test_contact_residual_is_small_on_the_surface_and_inf_far_away():
     high = on_rim.copy()
     high[0, 2] = 0.08
     assert np.isinf(m.model.match_contact(pose, high, 0.006, (0.074, 0.086))[0])
+
+
+@settings(max_examples=60, deadline=None)
+@given(names, st.integers(0, 2**31 - 1), st.sampled_from([1, 2, 40, 230]), st.floats(0.002, 0.02),
+       st.floats(0.0, 0.01), st.booleans())
+def test_contact_excess_is_the_kd_tree_match_exactly(name, seed, k, radius_xy, eps, heights):
+    """The bounded search gives the same numbers as querying every candidate, for contacts on,
+    near and far from the surface, in both contact models."""
+    m = memory_for(name)
+    rng = np.random.default_rng(seed)
+    poses = m.nominal_pose + rng.uniform(-1, 1, (300, 3)) * [0.04, 0.04, 0.6]
+    surface = m.model.geometry.points[rng.integers(0, len(m.model.geometry.points), k)]
+    c, s_ = math.cos(m.nominal_pose[2]), math.sin(m.nominal_pose[2])
+    world = np.column_stack((m.nominal_pose[0] + c * surface[:, 0] - s_ * surface[:, 1],
+                             m.nominal_pose[1] + s_ * surface[:, 0] + c * surface[:, 1],
+                             m.table_z + surface[:, 2]))
+    points = world + rng.normal(0, 0.01, (k, 3)) * [1, 1, 0.5]
+    z_range = (m.table_z, m.table_z + 0.02) if heights else None
+    radius = radius_xy + eps
+    want = np.maximum(m.model.match_contact(poses, points, radius, z_range) - radius_xy, 0.0)
+    got = m.model.contact_excess(poses, points, radius_xy, radius, z_range)
+    assert np.array_equal(got, want)
+
+
+def test_contact_excess_meets_every_case_a_palm_contact_has():
+    """Zero (a candidate on the surface), a positive excess and no match, all in one batch."""
+    m = memory_for("torus")
+    rng = np.random.default_rng(3)
+    poses = m.nominal_pose + rng.uniform(-1, 1, (400, 3)) * [0.05, 0.05, 0.8]
+    pts = m.model.geometry.points[::40]
+    c, s_ = math.cos(m.nominal_pose[2]), math.sin(m.nominal_pose[2])
+    world = np.column_stack((m.nominal_pose[0] + c * pts[:, 0] - s_ * pts[:, 1],
+                             m.nominal_pose[1] + s_ * pts[:, 0] + c * pts[:, 1], np.full(len(pts), m.table_z)))
+    got = m.model.contact_excess(poses, world[:3], 0.004, 0.008, None)
+    want = np.maximum(m.model.match_contact(poses, world[:3], 0.008, None) - 0.004, 0.0)
+    assert np.array_equal(got, want)
+    assert (got == 0).any() and ((got > 0) & np.isfinite(got)).any() and np.isinf(got).any()
