@@ -104,6 +104,21 @@ class Tapped:
             fn(sample)
 
 
+class SampleStream:
+    """What every sample stream (the FSR and FT300 drivers, their twins) offers besides
+    ``read``: a monitored probe hands each sample to its detector as it comes."""
+
+    def read_until(self, stop, timeout_s: float = 0.1):
+        """Read samples in order, handing each to ``stop``, until it returns True: that sample
+        is returned; None when a read times out. ``stop`` should look at nothing but the
+        sample and whether the arm is still moving (the twin may hand over a stretch of
+        samples before it brings its state up to the last one)."""
+        while True:
+            sample = self.read(timeout_s)
+            if sample is None or stop(sample):
+                return sample
+
+
 class Arm(Device):
     name = "arm"
 

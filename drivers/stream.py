@@ -9,7 +9,7 @@ import collections
 import threading
 import time
 
-from .interfaces import StreamStalled, Tapped
+from .interfaces import SampleStream, StreamStalled, Tapped
 
 DEFAULT_STALL_S = 0.1
 
@@ -84,7 +84,7 @@ def stamp_frames(frames: list, t_chunk: float, period_s: float) -> list[tuple[fl
     return [(t_chunk - (n - 1 - i) * period_s, f) for i, f in enumerate(frames)]
 
 
-class BufferedStream(Tapped):
+class BufferedStream(SampleStream, Tapped):
     """What the stream devices share about their buffer: overruns, deliberate discards, and the
     stall limit (``stall_s``) after which a silent stream raises."""
 

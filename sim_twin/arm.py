@@ -22,6 +22,8 @@ COAST_PATH_STEP = 0.002  # m of gripper motion between the poses a coasted path 
 COAST_IK_STEP = 0.03  # m of it between the IK's waypoints along a coasted path
 COAST_RETRY_S = 0.1  # a move that could not coast tries again after this long
 COAST_REACH = 0.3  # m, more than any gripper point's distance from the TCP: spaces a turning path's poses
+MONITOR_MIN_S = 0.05  # a monitored stretch that could coast for less than this is stepped
+SETTLED_LAGS = 8  # servo lags after the speed ramp: the joints' lag behind the target is steady by then
 
 
 def _quat(r: Rotation) -> np.ndarray:
@@ -97,10 +99,11 @@ class _Segment:
             return 2 * math.sqrt(L / a)
         return 2 * ta + (L - v * ta) / v
 
-    def poses(self, s0: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+    def poses(self, s0: float, n: int, s1: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``n`` poses (positions, (w, x, y, z) quaternions) evenly along the path from distance
-        s0 to its end."""
-        u = np.linspace(s0 / self.length if self.length > 0 else 1.0, 1.0, n)
+        s0 to s1 (default: its end)."""
+        u1 = 1.0 if s1 is None or self.length <= 0 else min(s1 / self.length, 1.0)
+        u = np.linspace(s0 / self.length if self.length > 0 else 1.0, u1, n)
         pos = self.p0 + u[:, None] * (self.p1 - self.p0)
         if self.q0 is self.q1:
             return pos, np.repeat(self.q0[None], n, axis=0)
@@ -145,8 +148,9 @@ class TwinArm(Arm):
         self._cur_q, self._rot_err, self._werr = np.zeros(4), np.zeros(3), np.zeros(3)
         self._err, self._a, self._x = np.zeros(6), np.zeros((6, 6)), np.zeros(6)
         self._jac_age = 1 << 30  # nothing factored yet
-        self._coast_try_t = math.inf
-        sim.every(CONTROL_DT, self._tick, idle_in_coast=True)
+        self._coast_try_t = self._settled_t = math.inf
+        self._ticker = sim.every(CONTROL_DT, self._tick, idle_in_coast=True)
+        sim.mover = self
 
     # ----- Device -------------------------------------------------------------------------
     def connect(self) -> None:
@@ -190,8 +194,8 @@ class TwinArm(Arm):
         length = max(float(np.linalg.norm(pose[:3] - p0)), angle * self.rot_length)
         self._seg = _Segment(p0, pose[:3].copy(), q0, q1, length, speed, accel, self.sim.t)
         self._settle = None
+        self._coast_try_t = self.sim.t
         if wait:
-            self._coast_try_t = self.sim.t
             while self.is_moving():
                 if self._coast():
                     continue
@@ -235,6 +239,89 @@ class TwinArm(Arm):
         self._seg, self._settle = None, (seg.p1, seg.q1, 40)
         sim.coast(t_end, self._q_cmd)
         return True
+
+    def monitor_window(self) -> float | None:
+        """The latest time a monitored move (a sweep, a guarded descent: not waited for, its
+        sensor read sample by sample) may coast to from now, for a stream that can hand over
+        the samples on the way (``_Stream.read_until``): within the move's constant-speed
+        stretch, once the servo lag has settled after the ramp, and only as far as
+        ``TwinSim.clear_fraction`` proves the path clear (so nothing is touched on the way and
+        every sample is the sensor's at rest). None where it may not."""
+        seg, sim = self._seg, self.sim
+        now = sim.t
+        if seg is None or seg.stop_from is not None or self._settle is not None or now < self._coast_try_t \
+                or not sim.in_free_space:
+            return None
+        v, a = seg.speed, seg.accel
+        ta = v / a
+        if seg.length <= v * ta or seg.q0 is not seg.q1:  # no constant-speed stretch, or the tool turns
+            self._coast_try_t = math.inf
+            return None
+        # The stretch may start anywhere, but must reach where the joints' lag is steady (see
+        # coast_monitored) and end before the ramp down.
+        self._settled_t = seg.t0 + ta + SETTLED_LAGS * sim.servo_lag_s
+        t_lo = max(self._settled_t, now + MONITOR_MIN_S)
+        t_hi = seg.t0 + seg.duration() - ta - 2 * CONTROL_DT
+        if t_hi < t_lo:
+            self._coast_try_t = math.inf
+            return None
+        s_now, s_hi = seg.at(now)[0], seg.at(t_hi)[0]
+        s_back = max(s_now - 3 * sim.servo_lag_s * v, 0.0)  # the joints lag the command
+        pos, quats = seg.poses(s_back, max(math.ceil((s_hi - s_back) / COAST_PATH_STEP), 1) + 1, s_hi)
+        s_clear = s_back + sim.clear_fraction(self._tcp, pos, _quat_matrices(quats)) * (s_hi - s_back)
+        # The commanded point may go as far as the path is clear: the joints follow behind it.
+        t_end = min(t_hi, seg.t0 + ta + (s_clear - v * ta / 2) / v)
+        if t_end < t_lo:
+            self._coast_try_t = now + COAST_RETRY_S
+            return None
+        return t_end
+
+    def coast_monitored(self, t_end: float) -> None:
+        """Coast the monitored move to ``t_end`` (within ``monitor_window``'s answer, a step
+        time) with the arm where the 125 Hz loop and the servos would have it; a stretch
+        stopped before the lag is steady, or very short, is stepped instead. The twin's
+        schedule is replayed (``TwinSim.coast_through``); the targets of the last ticks are
+        the IK's solutions at their waypoints (reached along the path, so the joints stay on
+        their branch); the joints follow them as a first-order servo behind a target moving at
+        constant speed does: ``q = w - (w - w_prev) / (1 - exp(-dt / lag))`` at an update,
+        relaxing towards ``w`` since. What differs from the steps is the IK's per-tick
+        tracking error (its one iteration a tick) and the ramp's curvature in joint space:
+        micrometres."""
+        seg, sim = self._seg, self.sim
+        if t_end < max(self._settled_t, sim.t + MONITOR_MIN_S):
+            # Stopped early in the stretch (its samples are handed over; the steps take none):
+            # where the lag is not yet steady, the steps bring the arm there, exactly.
+            sim.advance(t_end - sim.t)
+            return
+        ticks, updates = sim.coast_through(t_end, self._ticker)
+        if len(updates) < 2 or not ticks or ticks[0] > updates[-2] + 1e-12:
+            raise RuntimeError("twin arm: a monitored coast too short to set the joints (see MONITOR_MIN_S)")
+
+        def target_at(t: float) -> float:  # the latest tick at or before t (a tick runs before an update)
+            return max(x for x in ticks if x <= t + 1e-12)
+
+        t_prev, t_held, t_last = target_at(updates[-2]), target_at(updates[-1]), ticks[-1]
+        s_from = seg.at(t_prev)[0]
+        s_was = seg.at(ticks[0] - CONTROL_DT)[0]
+        n = max(math.ceil((s_from - s_was) / COAST_IK_STEP), 1) + 1
+        for p, q in zip(*seg.poses(s_was, n, s_from)):
+            self._ik_step(p, q)
+        self._jac_age = 1 << 30
+        targets = {}
+        for t in sorted({t_prev, t_held, t_last}):
+            p, q = seg.pose(seg.at(t)[0])
+            for _ in range(40):
+                if self._ik_step(p, q) < 1e-10:
+                    break
+            targets[t] = self._q_cmd.copy()
+        w_prev, w = targets[t_prev], targets[t_held]
+        tau = sim.servo_lag_s
+        e = math.exp(-(updates[-1] - updates[-2]) / tau)
+        q_update = w - (w - w_prev) / (1.0 - e)
+        q = w + (q_update - w) * math.exp(-(sim.t - updates[-1]) / tau)
+        self._q_cmd = targets[t_last]
+        self._jac_age = 1 << 30
+        sim.set_arm_motion(q, (w - q) / tau, w, self._q_cmd, updates[-1])
 
     def stop(self, decel: float = 2.0) -> None:
         seg = self._seg

@@ -18,7 +18,7 @@ from dataclasses import dataclass, replace
 import mujoco
 import numpy as np
 
-from drivers.interfaces import FSRSample, Tapped, Wrench
+from drivers.interfaces import FSRSample, SampleStream, Tapped, Wrench
 
 from .sim import TwinSim
 
@@ -68,7 +68,7 @@ class Transport:
         return math.ceil(t / self.batch_s - 1e-9) * self.batch_s if self.batch_s > 0 else t
 
 
-class _Stream(Tapped, ABC):
+class _Stream(SampleStream, Tapped, ABC):
     """Without a transport the twin samples on demand: a read advances to the next sample
     time. With one, samples are taken at their times and queued until delivered, so a read
     gets a sample as old as the transport makes it, and a batch's samples all at once."""
@@ -104,6 +104,59 @@ class _Stream(Tapped, ABC):
     @abstractmethod
     def _take(self):
         """The sample at the current time."""
+
+    def _coastable(self) -> bool:
+        """Whether this stream can give its samples in a coasted stretch (``_at_rest``): not
+        through a transport queue."""
+        return self.transport is None
+
+    @abstractmethod
+    def _at_rest(self):
+        """A function giving the sample at a time while nothing touches the gripper and the
+        tool does not turn, for a coasted stretch (``read_until``)."""
+
+    def read_until(self, stop, timeout_s: float = 0.1):
+        """As ``SampleStream.read_until``; in a monitored move's stretch that the arm proves
+        clear of everything (``TwinArm.monitor_window``) the samples are made as the steps
+        would make them (the same times, sequence numbers and noise), handed to ``stop`` one
+        by one, and the twin then coasts to the last one handed over (``coast_monitored``)."""
+        mover = self.sim.mover if self._coastable() else None
+        while True:
+            t_end = mover.monitor_window() if mover is not None else None
+            if t_end is not None:
+                last, stopped = self._hand_over(self._at_rest(), stop, t_end)
+                if last is not None:
+                    mover.coast_monitored(last)
+                    if stopped is not None:
+                        return stopped
+                    continue
+            sample = self.read(timeout_s)
+            if sample is None or stop(sample):
+                return sample
+
+    def _hand_over(self, take, stop, t_end: float):
+        """The samples up to ``t_end`` at the times ``read`` would take them (``_wait_sample``
+        over the twin's steps, accumulated as the steps accumulate time), each tapped and
+        handed to ``stop`` until it returns True. Returns the last one's time (None if none
+        fell before t_end) and the sample ``stop`` accepted, if any."""
+        dt, t, nxt, period = self.sim.model.opt.timestep, self.sim.t, self._next, self.period
+        last = None
+        while True:
+            if nxt < t:
+                nxt = t + period * 1e-6
+            end, tn = t + max(nxt - t, 0.0) - 1e-12, t
+            while tn < end:
+                tn += dt
+            if tn > t_end + 1e-12:
+                return last, None
+            t, nxt = tn, nxt + period
+            self._next = nxt
+            sample = take(t)
+            if self._taps:
+                self._tap(sample)
+            last = t
+            if stop(sample):
+                return last, sample
 
     def _sample(self):
         s = self._take()
@@ -222,6 +275,18 @@ class TwinFSR(_Stream):
         t = float(self.sim.data.time)
         return FSRSample(self._seq, t, t, self.counts_now())
 
+    def _coastable(self) -> bool:
+        return self.transport is None and self._plain  # per-pad models drift and relax in time
+
+    def _at_rest(self):
+        r = self.response
+
+        def take(t: float) -> FSRSample:  # counts_now() in free space
+            self._seq += 1
+            counts = tuple(min(max(int(round(r.rest_counts + n)), 0), 1023) for n in self._noise())
+            return FSRSample(self._seq, t, t, counts)
+        return take
+
     def read(self, timeout_s: float = 0.1) -> FSRSample | None:
         if self.transport is not None:
             s = self._read_delivered(timeout_s)
@@ -277,8 +342,11 @@ class TwinWrench(_Stream):
 
     def wrench_now(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
         """Force and torque in the current state (bias and noise included), without advancing time."""
-        s, n = self.sim.sensordata(), self.noise
-        drift = np.asarray(n.drift_force) * (self.sim.t - self._t0)
+        return self._reading(self.sim.sensordata(), self.sim.t)
+
+    def _reading(self, s: np.ndarray, at: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        n = self.noise
+        drift = np.asarray(n.drift_force) * (at - self._t0)
         f = s[self._f:self._f + 3] + n.bias_force + drift + self.rng.normal(0, n.force_std, 3)
         if self.inertia:
             self.sim.sync()
@@ -288,6 +356,15 @@ class TwinWrench(_Stream):
 
     def _take(self) -> Wrench:
         return Wrench(self.sim.t, *self.wrench_now())
+
+    def _coastable(self) -> bool:
+        return self.transport is None and not self.inertia
+
+    def _at_rest(self):
+        """The static reading of the pose the coast starts from: the hand's weight turns with
+        the tool, and a monitored move does not turn it."""
+        static = self.sim.sensordata().copy()
+        return lambda t: Wrench(t, *self._reading(static, t))
 
     def read(self, timeout_s: float = 0.1) -> Wrench | None:
         if self.transport is not None:

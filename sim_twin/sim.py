@@ -74,6 +74,7 @@ class TwinSim:
         self.model = mujoco.MjModel.from_xml_string(scene_xml(self.cfg, bodies, qpos, assets))
         self.data = mujoco.MjData(self.model)
         self._periodic: list[_Periodic] = []
+        self.mover = None  # the arm, which can coast a monitored move (TwinArm.monitor_window)
         self.reset()
         gripper = self.model.body("gripper").id
         ids = [b for b in range(self.model.nbody) if self._is_descendant(b, gripper)]
@@ -122,15 +123,17 @@ class TwinSim:
     def t(self) -> float:
         return float(self.data.time)
 
-    def every(self, period: float, fn: Callable[[], None], *, idle_in_coast: bool = False) -> None:
+    def every(self, period: float, fn: Callable[[], None], *, idle_in_coast: bool = False) -> _Periodic:
         """Call ``fn`` every ``period`` seconds of simulated time. ``idle_in_coast``: a
         controller whose ticks change nothing while the twin coasts (the arm, at rest at its
         target; the gripper, whose fingers in free space are at rest and at theirs); its ticks
-        in a coast are skipped."""
-        self._periodic.append(_Periodic(period, fn, self.t, idle_in_coast))
+        in a coast are skipped. Returns the schedule entry (the arm reads its tick times)."""
+        p = _Periodic(period, fn, self.t, idle_in_coast)
+        self._periodic.append(p)
         self._next_due = -math.inf
         # Kinematic updates come with the fastest controller, and at least every 8 ms.
         self._update_dt = min(self._update_dt, period - 1e-9)
+        return p
 
     def _run_due(self) -> None:
         t = self.data.time + 1e-12
@@ -293,12 +296,17 @@ class TwinSim:
     def path_clear(self, site: int, positions: np.ndarray, rotations: np.ndarray) -> bool:
         """Whether the gripper, its fingers as they are, stays farther than FREE_MARGIN plus
         COAST_MARGIN from everything while site ``site`` (on the gripper) passes through these
-        poses (world, in order, close together) and between them. Sphere tracing on the box
-        clearance: from a pose with clearance c no gripper point reaches anything before it
-        has moved c, so the next pose checked is the last within c of it. Only in free space
-        (the fingers' boxes are fixed there)."""
+        poses (world, in order, close together) and between them. Only in free space (the
+        fingers' boxes are fixed there)."""
+        return self.clear_fraction(site, positions, rotations) >= 1.0
+
+    def clear_fraction(self, site: int, positions: np.ndarray, rotations: np.ndarray) -> float:
+        """How much of this path (0 to 1, by the distance gripper points move) is clear as
+        ``path_clear`` means it: sphere tracing on the box clearance. From a pose with
+        clearance c no gripper point reaches anything before it has moved c, so the next pose
+        checked is the last within c of it. 0 where the twin is not in free space."""
         if not self._free or not self.coast_moves:
-            return False
+            return 0.0
         d, b = self.data, self._gripper_body
         rs = d.site_xmat[site].reshape(3, 3)
         rel_r = rs.T @ d.xmat[b].reshape(3, 3)
@@ -311,15 +319,16 @@ class TwinSim:
         moved = np.linalg.norm(np.diff(positions, axis=0), axis=1) + np.arccos(np.clip(cos, -1, 1)) * reach
         along = np.concatenate([[0.0], np.cumsum(moved)])
         i, last = 0, len(along) - 1
+        total = max(float(along[last]), 1e-12)
         while True:
             c = self._clearance(pos_g[i], rot_g[i]) - FREE_MARGIN - COAST_MARGIN
             if c <= 0:
-                return False
+                return float(along[i]) / total if i else 0.0
             if along[last] - along[i] < c:
-                return True
+                return 1.0
             j = int(np.searchsorted(along, along[i] + c, side="right")) - 1
             if j == i:  # closer than one pose spacing: leave it to the steps
-                return False
+                return float(along[i] + c) / total
             i = j
 
     def coast(self, t_end: float, q_arm) -> None:
@@ -352,6 +361,55 @@ class TwinSim:
         self.kinematic_steps += n
         self.coasts += 1
         self._u_t, self._next_update = d.time, d.time
+        self._pose, self._slack = self._gripper_pose(), -math.inf
+
+    def coast_through(self, t_end: float, ticker: _Periodic) -> tuple[list[float], list[float]]:
+        """Step on through free space to the step time ``t_end`` with the arm still moving,
+        scheduling as ``step()`` would (the same times, step by step) but computing nothing:
+        the other callbacks run at their due steps, idle controllers are skipped, and
+        ``ticker``'s (the arm's) ticks are not run but returned, with the times of the
+        kinematic updates on the way. The arm then sets where they leave it
+        (``set_arm_motion``). Only where nothing can be touched on the way (the arm checks
+        its path)."""
+        if not self._free:
+            raise RuntimeError("twin: coast_through() only in free space")
+        d, dt = self.data, self._dt
+        t, next_update = float(d.time), self._next_update
+        ticks: list[float] = []
+        updates: list[float] = []
+        n = 0
+        while t < t_end - 1e-12:
+            if t + 1e-12 >= self._next_due:  # what _run_due() would run at this step
+                for p in self._periodic:
+                    if t + 1e-12 >= p.next_t:
+                        if p is ticker:
+                            ticks.append(t)
+                        elif not p.idle_in_coast:
+                            d.time = t
+                            p.fn()
+                        p.next_t += p.period
+                self._next_due = min((p.next_t for p in self._periodic), default=math.inf)
+            if t >= next_update:  # a kinematic update (_free_step) at this step
+                updates.append(t)
+                next_update = t + self._update_dt
+            t += dt
+            n += 1
+        d.time = t
+        self.kinematic_steps += n
+        self.coasts += 1
+        return ticks, updates
+
+    def set_arm_motion(self, q, qvel, u_held, ctrl, last_update: float) -> None:
+        """The arm's joints moving as the kinematic steps would have left them now: at ``q``
+        with ``qvel``, following the target ``u_held`` taken at the update at ``last_update``,
+        its servos commanded ``ctrl``; the next update keeps the steps' schedule."""
+        d = self.data
+        d.qpos[:6], d.qvel[:6], d.ctrl[:6] = q, qvel, ctrl
+        self._u = np.array(u_held, float)
+        self._u_t = float(d.time)
+        self._next_update = last_update + self._update_dt
+        mujoco.mj_kinematics(self.model, d)
+        self._sensors_stale = True
         self._pose, self._slack = self._gripper_pose(), -math.inf
 
     def _leave(self) -> None:

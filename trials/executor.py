@@ -116,21 +116,26 @@ class DeviceExecutor:
         else:
             self.detector.tare(fsr=self._read(self.fsr))
         self.arm.move_linear(pose, speed, min(self.limits.accel, self.limits.max_accel), wait=False)
+        update = self.detector.update_wrench if vertical else self.detector.update_fsr
+        events: list = []
+
+        def stop(sample) -> bool:  # each sample to the detector, as long as the arm moves
+            event = update(sample)
+            if event is not None:
+                events.append(event)
+                return True
+            return not self.arm.is_moving()
+
         event, at, exact = None, None, None
         try:
-            while self.arm.is_moving():
-                if vertical:
-                    w = self.wrench.read(0.05)
-                    event = self.detector.update_wrench(w) if w is not None else None
-                else:
-                    s = self.fsr.read(0.05)
-                    event = self.detector.update_fsr(s) if s is not None else None
-                if event is not None:
-                    at = self.arm.tcp_pose()
-                    if not vertical and self.contact_position == "exact":
-                        exact = self.fsr.exact_contact_point(int(event.source[-1]))
-                    self.arm.stop(self.limits.stop_decel)
-                    break
+            while self.arm.is_moving() and not events:
+                stream.read_until(stop, 0.05)
+            if events:
+                event = events[0]
+                at = self.arm.tcp_pose()
+                if not vertical and self.contact_position == "exact":
+                    exact = self.fsr.exact_contact_point(int(event.source[-1]))
+                self.arm.stop(self.limits.stop_decel)
             while self.arm.is_moving():
                 stream.read(0.05)
         except BaseException:  # a stalled or lost stream, a dead script, Ctrl-C: an unwatched probe must not go on
