@@ -5,13 +5,14 @@ and the projected full-bench time as one line a check can read; with ``--baselin
 set also runs on that revision (a git worktree), in the same invocation, and the line adds the
 ratio and how many episodes' outcomes differ.
 
-    python benchmarks/bench_speed.py [--episodes 2] [--workers 2] [--repeats 1] [--baseline REV]
+    python benchmarks/bench_speed.py [--episodes 2] [--workers 2] [--repeats 1] [--baseline REV] [--keep DIR]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 import subprocess
 import sys
@@ -50,7 +51,19 @@ def run_set(tree: Path, episodes: int, workers: int) -> tuple[float, list[dict]]
 
 
 def outcome_key(r: dict) -> tuple:
-    return r["outcome"], r.get("probes"), json.dumps(r.get("executed_grasp"), sort_keys=True)
+    """What an episode came to: its outcome and how many probes it took."""
+    return r["outcome"], r.get("probes")
+
+
+def grasp_moved(a: dict, b: dict, tol_m: float = 0.001, tol_rad: float = 0.01) -> bool:
+    """Whether two records' executed grasps differ by more than a millimetre or 0.6 degrees
+    (the twin's coasts leave the arm micrometres from where the steps would)."""
+    ga, gb = a.get("executed_grasp"), b.get("executed_grasp")
+    if ga is None or gb is None:
+        return (ga is None) != (gb is None)
+    d = [abs(ga[k] - gb[k]) for k in ("x", "y", "z", "width")]
+    dyaw = abs((ga["yaw"] - gb["yaw"] + math.pi / 2) % math.pi - math.pi / 2)
+    return max(d) > tol_m or dyaw > tol_rad
 
 
 def main() -> int:
@@ -59,7 +72,10 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2, help="bench workers (default: 2)")
     ap.add_argument("--repeats", type=int, default=1, help="runs of the set; the median wall time counts (default: 1)")
     ap.add_argument("--baseline", metavar="REV", help="also run the set on this git revision, in the same invocation")
+    ap.add_argument("--keep", type=Path, metavar="DIR", help="write both runs' records to DIR/NAME.jsonl (default: not kept)")
     args = ap.parse_args()
+    if args.keep:
+        args.keep.mkdir(parents=True, exist_ok=True)
     trees = [("current", ROOT)]
     worktree = None
     if args.baseline:
@@ -93,11 +109,17 @@ def main() -> int:
             f"{n} in {cur[1]:.1f} s); median s per episode: {cur[3]}")
     if len(parts) == 2:
         base = parts[0]
-        a = {(r["object"], r["method"], r["episode"]): outcome_key(r) for r in base[4]}
-        b = {(r["object"], r["method"], r["episode"]): outcome_key(r) for r in cur[4]}
-        differ = sorted(k for k in a if a[k] != b.get(k))
+        a = {(r["object"], r["method"], r["episode"]): r for r in base[4]}
+        b = {(r["object"], r["method"], r["episode"]): r for r in cur[4]}
+        differ = sorted(k for k in a if k not in b or outcome_key(a[k]) != outcome_key(b[k]))
+        moved = sorted(k for k in a if k in b and grasp_moved(a[k], b[k]))
         line += (f"; baseline {base[0]} {base[2]:.1f} min, speed-up x{base[1] / cur[1]:.2f}; outcomes differ in "
-                 f"{len(differ)}/{len(a)} episodes" + (f" (first: {':'.join(map(str, differ[0]))})" if differ else ""))
+                 f"{len(differ)}/{len(a)} episodes" + (f" (first: {':'.join(map(str, differ[0]))})" if differ else "")
+                 + f"; executed grasps moved in {len(moved)}")
+        if args.keep:
+            for name, _, _, _, recs in parts:
+                path = args.keep / f"{name}.jsonl"
+                path.write_text("".join(json.dumps(r) + "\n" for r in recs))
     print(line)
     return 0
 
