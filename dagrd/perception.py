@@ -40,7 +40,6 @@ def fit_table_plane(pts: np.ndarray, rng: np.random.Generator, *, iters: int = 3
     """RANSAC for the dominant near-horizontal plane, refined by least squares on its inliers."""
     if len(pts) < 3:
         raise ValueError("table plane: fewer than 3 depth points in the capture")
-    best, best_count = None, -1
     idx = rng.integers(len(pts), size=(iters, 3))
     a, b, c = pts[idx[:, 0]], pts[idx[:, 1]], pts[idx[:, 2]]
     n = np.cross(b - a, c - a)
@@ -50,12 +49,11 @@ def fit_table_plane(pts: np.ndarray, rng: np.random.Generator, *, iters: int = 3
     n[n[:, 2] < 0] *= -1
     ok &= n[:, 2] > np.cos(np.radians(max_tilt_deg))
     sample = pts[rng.choice(len(pts), size=min(len(pts), 4000), replace=False)]
-    for k in np.flatnonzero(ok):
-        count = int((np.abs(sample @ n[k] - n[k] @ a[k]) < tol).sum())
-        if count > best_count:
-            best, best_count = k, count
-    if best is None:
+    ks = np.flatnonzero(ok)
+    if len(ks) == 0:
         raise ValueError("table plane: no near-horizontal plane found in the capture")
+    counts = (np.abs(sample @ n[ks].T - (n[ks] * a[ks]).sum(axis=1)) < tol).sum(axis=0)
+    best = ks[int(np.argmax(counts))]  # the first of the most supported, as a loop over them finds
     inl = pts[np.abs(pts @ n[best] - n[best] @ a[best]) < tol]
     centre = inl.mean(axis=0)
     _, _, vt = np.linalg.svd(inl - centre, full_matrices=False)

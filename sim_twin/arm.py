@@ -141,6 +141,9 @@ class TwinArm(Arm):
         self._safety = SafetyState.NORMAL
         self._ik = mujoco.MjData(sim.model)
         self._tcp = sim.model.site("tcp").id
+        # Views into the IK's MjData, which keeps its buffers: the binding's lookups cost as much
+        # as the arithmetic at 125 Hz.
+        self._ik_views = (self._ik.qpos[:6], self._ik.site_xmat[self._tcp], self._ik.site_xpos[self._tcp])
         self._q_cmd = sim.data.qpos[:6].copy()
         self._jac = np.zeros((6, sim.model.nv))
         self._damping = 1e-6 * np.eye(6)
@@ -372,13 +375,14 @@ class TwinArm(Arm):
         m, d = self.sim.model, self._ik
         cur_q, rot_err, err, tcp = self._cur_q, self._rot_err, self._err, self._tcp
         a, x = self._a, self._x
+        qpos, xmat, xpos = self._ik_views
         err_norm = math.inf
         for _ in range(iters):
-            d.qpos[:6] = self._q_cmd
+            qpos[:] = self._q_cmd
             mujoco.mj_kinematics(m, d)
-            mujoco.mju_mat2Quat(cur_q, d.site_xmat[tcp])
+            mujoco.mju_mat2Quat(cur_q, xmat)
             mujoco.mju_subQuat(rot_err, q, cur_q)
-            err[:3] = p - d.site_xpos[tcp]
+            err[:3] = p - xpos
             # mju_subQuat gives the rotation in the current frame; the Jacobian wants it in the world's
             mujoco.mju_rotVecQuat(self._werr, rot_err, cur_q)
             err[3:] = self._werr

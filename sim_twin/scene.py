@@ -148,6 +148,7 @@ def scene_xml(cfg: SceneConfig | None = None, objects_xml: str = "", objects_qpo
   <sensor>
     <force name="wrist_force" site="ft_sensor"/>
     <torque name="wrist_torque" site="ft_sensor"/>
+    <contact name="gripper_contacts" subtree1="gripper" data="found" num="1"/>
   </sensor>
   <keyframe>
     <key name="home" qpos="{home}" ctrl="{home_ctrl}"/>

@@ -81,6 +81,10 @@ class TwinSim:
         self.gripper_geoms = np.flatnonzero(np.isin(self.model.geom_bodyid, ids))
         self.is_gripper_geom = np.zeros(self.model.ngeom, bool)  # a lookup table: this runs every tick
         self.is_gripper_geom[self.gripper_geoms] = True
+        self._is_gripper_list = self.is_gripper_geom.tolist()
+        # How many contacts involve the gripper, counted by MuJoCo in its step: zero on most steps,
+        # where nothing more need be looked at (reading MjData's contacts costs tens of microseconds).
+        self._gripper_contacts = int(self.model.sensor("gripper_contacts").adr[0])
         self._init_free_space()
 
     def _is_descendant(self, body: int, ancestor: int) -> bool:
@@ -232,7 +236,7 @@ class TwinSim:
         prev, self._prev_pose = self._prev_pose, self._gripper_pose()
         if not steady or prev is None:
             return False
-        if d.ncon and self.is_gripper_geom[d.contact.geom].any():
+        if d.sensordata[self._gripper_contacts]:
             return False
         if np.abs(d.qvel[6:]).max(initial=0.0) > REST_SPEED:
             return False
@@ -437,15 +441,17 @@ class TwinSim:
     def gripper_contact_force(self) -> float:
         """Largest contact normal force between the gripper and anything else (N)."""
         d = self.data
-        if d.ncon == 0:
+        if d.ncon == 0 or not d.sensordata[self._gripper_contacts]:
             return 0.0
-        g = d.contact.geom
-        mine = self.is_gripper_geom[g]
-        touching = mine[:, 0] != mine[:, 1]
-        if not touching.any():
-            return 0.0
-        # With elliptic cones the first constraint row of a contact is its normal force.
-        return float(np.abs(d.efc_force[d.contact.efc_address[touching]]).max())
+        # A plain loop: a dozen contacts, and numpy's per-call cost is most of this otherwise.
+        c, mine, efc, best = d.contact, self._is_gripper_list, d.efc_force, 0.0
+        for (a, b), adr in zip(c.geom.tolist(), c.efc_address.tolist()):
+            if mine[a] != mine[b]:
+                # With elliptic cones the first constraint row of a contact is its normal force.
+                f = abs(efc[adr])
+                if f > best:
+                    best = f
+        return float(best)
 
     def warnings(self) -> dict[str, int]:
         """MuJoCo's warnings since the last reset, by kind ("BADQACC": 3), none when healthy. A

@@ -258,3 +258,26 @@ def test_a_move_into_an_object_is_never_coasted():
     arm.move_linear(top_down(0.55, 0.0, 0.0, 0.0), 0.25, 1.0)
     assert sim.coasts == coasts and max(forces) > 10.0
     assert arm.tcp_pose()[2] > 0.025
+
+
+def test_the_gripper_contact_count_is_the_contacts_that_involve_the_gripper():
+    """MuJoCo's contact sensor, which lets a step skip reading the contacts, counts exactly the
+    contacts with a gripper geom on either side: checked at every step of a grasp and lift,
+    with the force it gates against the contacts read in full."""
+    sim, arm, grip = rig([(BOX, (0.55, 0.0, 0.0))])
+    seen = []
+
+    def watch():
+        d = sim.data
+        mine = sim.is_gripper_geom[d.contact.geom] if d.ncon else np.zeros((0, 2), bool)
+        assert bool(d.sensordata[sim._gripper_contacts]) == bool(mine.any())
+        touching = mine[:, 0] != mine[:, 1]
+        full = float(np.abs(d.efc_force[d.contact.efc_address[touching]]).max()) if touching.any() else 0.0
+        assert sim.gripper_contact_force() == full
+        seen.append(full)
+    sim.every(0.002, watch)
+    grip.move(0.09, 0.15, 20.0)
+    arm.move_linear(top_down(0.55, 0.0, 0.012, math.pi / 2), 0.25, 1.0)
+    grip.move(0.0, 0.05, 60.0)
+    arm.move_linear(top_down(0.55, 0.0, 0.062, math.pi / 2), 0.03, 1.0)
+    assert max(seen) > 10.0 and seen.count(0.0) > 100  # held, and free before it
