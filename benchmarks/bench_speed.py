@@ -1,11 +1,13 @@
 """How long the paper's benchmark (10 objects x 100 episodes x 5 methods) takes, projected from a
-fixed small set: every object, ``--episodes`` episodes each (seed 0), the five methods, on the
-bench's own engine and ``--workers`` workers. Prints the median wall time per episode per method
-and the projected full-bench time as one line a check can read; with ``--baseline REV`` the same
-set also runs on that revision (a git worktree), in the same invocation, and the line adds the
-ratio and how many episodes' outcomes differ.
+fixed small set: every object, ``--episodes`` episodes each (seed 0), the five methods, on
+``--workers`` workers. Prints the median wall time per episode per method and the projected
+full-bench time as one line a check can read. Each ``--baseline REV`` runs the same set on that
+revision (a git worktree) in the same invocation, and the line adds the ratio and how many
+episodes' outcomes differ; ``--engines local,ray`` runs the current code on each engine and adds
+whether their records agree (timings aside).
 
-    python benchmarks/bench_speed.py [--episodes 2] [--workers 2] [--repeats 1] [--baseline REV] [--keep DIR]
+    python benchmarks/bench_speed.py [--episodes 2] [--workers 2] [--repeats 1] [--baseline REV ...]
+                                     [--engines local,ray] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -22,6 +24,9 @@ from collections import defaultdict
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from trials.bench import ENGINES  # noqa: E402
+from trials.episode_log import episode_key, without_timings  # noqa: E402
 FULL = 10 * 100 * 5  # the paper's benchmark: objects x episodes x methods
 METHODS = ("ag", "lgws", "lgws-a", "da-grd-pi", "da-grd-ps")
 CHILD = """
@@ -29,19 +34,20 @@ import sys, time
 from pathlib import Path
 from sim_twin.objects import OBJECT_NAMES
 from trials.bench import run_bench
-out, episodes, workers = Path(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
+out, episodes, workers, engine = Path(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
 t0 = time.perf_counter()
-run_bench(list(OBJECT_NAMES), {methods}, episodes, 0, workers, out, progress=False)
+run_bench(list(OBJECT_NAMES), {methods}, episodes, 0, workers, out, progress=False,
+          **({{"engine": engine}} if engine != "local" else {{}}))
 print(time.perf_counter() - t0)
 """
 
 
-def run_set(tree: Path, episodes: int, workers: int) -> tuple[float, list[dict]]:
-    """The set on the code in ``tree``: its wall time and records."""
+def run_set(tree: Path, episodes: int, workers: int, engine: str = "local") -> tuple[float, list[dict]]:
+    """The set on the code in ``tree`` and ``engine``: its wall time and records."""
     with tempfile.TemporaryDirectory(prefix="bench-speed-") as tmp:
         out = Path(tmp) / "run"
         code = CHILD.format(methods=list(METHODS))
-        r = subprocess.run([sys.executable, "-c", code, str(out), str(episodes), str(workers)], cwd=tree,
+        r = subprocess.run([sys.executable, "-c", code, str(out), str(episodes), str(workers), engine], cwd=tree,
                            capture_output=True, text=True)
         if r.returncode != 0:
             raise SystemExit(f"bench_speed: the set failed in {tree}:\n{r.stderr[-2000:]}")
@@ -71,55 +77,63 @@ def main() -> int:
     ap.add_argument("--episodes", type=int, default=2, help="episodes per object and method (default: 2)")
     ap.add_argument("--workers", type=int, default=2, help="bench workers (default: 2)")
     ap.add_argument("--repeats", type=int, default=1, help="runs of the set; the median wall time counts (default: 1)")
-    ap.add_argument("--baseline", metavar="REV", help="also run the set on this git revision, in the same invocation")
-    ap.add_argument("--keep", type=Path, metavar="DIR", help="write both runs' records to DIR/NAME.jsonl (default: not kept)")
+    ap.add_argument("--baseline", metavar="REV", action="append", default=[],
+                    help="also run the set on this git revision, in the same invocation (repeatable)")
+    ap.add_argument("--engines", default="local",
+                    help="engines to run the current code on, the first the reference (default: local)")
+    ap.add_argument("--keep", type=Path, metavar="DIR", help="write every run's records to DIR/NAME.jsonl (default: not kept)")
     args = ap.parse_args()
+    engines = [e.strip() for e in args.engines.split(",") if e.strip()]
+    if not engines or any(e not in ENGINES for e in engines):
+        ap.error(f"--engines: choose from {', '.join(ENGINES)}")
     if args.keep:
         args.keep.mkdir(parents=True, exist_ok=True)
-    trees = [("current", ROOT)]
-    worktree = None
-    if args.baseline:
-        worktree = Path(tempfile.mkdtemp(prefix="bench-speed-base-"))
-        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(worktree), args.baseline],
-                       check=True, capture_output=True)
-        trees.insert(0, (args.baseline, worktree))
-    n = 10 * args.episodes * len(METHODS)
-    results = {}
+    runs = []  # (name, tree, engine)
+    worktrees = []
     try:
+        for rev in args.baseline:
+            tree = Path(tempfile.mkdtemp(prefix="bench-speed-base-"))
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), rev],
+                           check=True, capture_output=True)
+            worktrees.append(tree)
+            runs.append((rev, tree, "local"))
+        runs += [("current" if e == engines[0] else f"current-{e}", ROOT, e) for e in engines]
+        n = 10 * args.episodes * len(METHODS)
+        results: dict[str, list] = {}
         for _ in range(args.repeats):
-            for name, tree in trees:  # interleaved, so load on the machine hits both alike
+            for name, tree, engine in runs:  # interleaved, so load on the machine hits all alike
                 t0 = time.perf_counter()
-                wall, recs = run_set(tree, args.episodes, args.workers)
+                wall, recs = run_set(tree, args.episodes, args.workers, engine)
                 results.setdefault(name, []).append((wall, recs))
                 print(f"  {name}: {n} episodes in {wall:.1f} s ({time.perf_counter() - t0:.1f} s with start-up)",
                       file=sys.stderr)
     finally:
-        if worktree is not None:
-            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(worktree)], capture_output=True)
-    parts = []
-    for name, runs in results.items():
-        wall = statistics.median(w for w, _ in runs)
+        for tree in worktrees:
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)], capture_output=True)
+    summary = {}
+    for name, got in results.items():
+        wall = statistics.median(w for w, _ in got)
         per = defaultdict(list)
-        for r in runs[-1][1]:
+        for r in got[-1][1]:
             per[r["method"]].append(r["wall_s"])
         medians = " ".join(f"{m} {statistics.median(per[m]):.2f}" for m in METHODS if per[m])
-        parts.append((name, wall, wall * FULL / n / 60, medians, runs[-1][1]))
-    cur = parts[-1]
-    line = (f"bench_speed: projected full bench {cur[2]:.1f} min on {args.workers} workers ({FULL} episodes, from "
-            f"{n} in {cur[1]:.1f} s); median s per episode: {cur[3]}")
-    if len(parts) == 2:
-        base = parts[0]
-        a = {(r["object"], r["method"], r["episode"]): r for r in base[4]}
-        b = {(r["object"], r["method"], r["episode"]): r for r in cur[4]}
-        differ = sorted(k for k in a if k not in b or outcome_key(a[k]) != outcome_key(b[k]))
-        moved = sorted(k for k in a if k in b and grasp_moved(a[k], b[k]))
-        line += (f"; baseline {base[0]} {base[2]:.1f} min, speed-up x{base[1] / cur[1]:.2f}; outcomes differ in "
-                 f"{len(differ)}/{len(a)} episodes" + (f" (first: {':'.join(map(str, differ[0]))})" if differ else "")
-                 + f"; executed grasps moved in {len(moved)}")
+        summary[name] = (wall, wall * FULL / n / 60, medians, {episode_key(r): r for r in got[-1][1]})
         if args.keep:
-            for name, _, _, _, recs in parts:
-                path = args.keep / f"{name}.jsonl"
-                path.write_text("".join(json.dumps(r) + "\n" for r in recs))
+            (args.keep / f"{name}.jsonl").write_text("".join(json.dumps(r) + "\n" for r in got[-1][1]))
+    wall, minutes, medians, cur = summary["current"]
+    line = (f"bench_speed: projected full bench {minutes:.1f} min on {args.workers} workers ({FULL} episodes, from "
+            f"{n} in {wall:.1f} s); median s per episode: {medians}")
+    for rev in args.baseline:
+        b_wall, b_min, _, base = summary[rev]
+        differ = sorted(k for k in base if k not in cur or outcome_key(base[k]) != outcome_key(cur[k]))
+        moved = sorted(k for k in base if k in cur and grasp_moved(base[k], cur[k]))
+        line += (f"; baseline {rev} {b_min:.1f} min, speed-up x{b_wall / wall:.2f}, outcomes differ in "
+                 f"{len(differ)}/{len(base)} episodes" + (f" (first: {':'.join(map(str, differ[0]))})" if differ else "")
+                 + f", executed grasps moved in {len(moved)}")
+    for e in engines[1:]:
+        e_wall, e_min, _, other = summary[f"current-{e}"]
+        same = sum(1 for k in cur if k in other and without_timings(cur[k]) == without_timings(other[k]))
+        line += f"; engine {e} {e_min:.1f} min, records equal to {engines[0]}'s in {same}/{len(cur)} episodes"
     print(line)
     return 0
 

@@ -13,16 +13,7 @@ import pytest
 from trials import bench
 from trials.bench import run_bench
 from trials.cli import main
-from trials.episode_log import read_log
-
-
-def comparable(rec: dict) -> dict:
-    """A record without its timings (wall seconds, planning seconds, capture seconds)."""
-    r = {k: v for k, v in rec.items() if k != "wall_s"}
-    if "capture" in r:
-        r["capture"] = {k: v for k, v in r["capture"].items() if k != "seconds"}
-    r["steps"] = [{k: v for k, v in s.items() if k != "plan_s"} for s in r.get("steps", [])]
-    return r
+from trials.episode_log import read_log, without_timings as comparable
 
 
 def logged(out: Path) -> dict:

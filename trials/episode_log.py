@@ -39,6 +39,16 @@ def counted(found: list[dict]) -> list[dict]:
     return [r for r in found if not is_interrupted(r) and not (is_error(r) and episode_key(r) in ran)]
 
 
+def without_timings(rec: dict) -> dict:
+    """A record less what depends on the machine's speed (wall seconds, planning seconds,
+    capture seconds): what two engines, or two runs of the same code, must agree on."""
+    r = {k: v for k, v in rec.items() if k != "wall_s"}
+    if "capture" in r:
+        r["capture"] = {k: v for k, v in r["capture"].items() if k != "seconds"}
+    r["steps"] = [{k: v for k, v in s.items() if k != "plan_s"} for s in r.get("steps", [])]
+    return r
+
+
 def episode_key(rec: dict) -> tuple[str, str, int]:
     return rec["object"], rec["method"], rec["episode"]
 
