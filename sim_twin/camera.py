@@ -10,6 +10,7 @@ the cameras are only used before the perturbation, with the arm out of the way.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -81,6 +82,19 @@ def _rotvec_matrix(r) -> np.ndarray:
     return np.eye(3) + math.sin(a) * kx + (1 - math.cos(a)) * kx @ kx
 
 
+@functools.lru_cache(maxsize=16)
+def _rays(spec: CameraSpec) -> tuple[np.ndarray, np.ndarray]:
+    """Per pixel: z-depth per unit ray length, and the ray's world direction. The same for every
+    camera of a spec, so a bench builds them once a process, not once an episode."""
+    K, T = spec.intrinsics(), look_at(spec.eye, spec.target)
+    u, v = np.meshgrid(np.arange(spec.width), np.arange(spec.height))
+    rays_cam = np.stack(((u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u, float)), -1).reshape(-1, 3)
+    z_per_len = 1.0 / np.linalg.norm(rays_cam, axis=1)
+    dirs = (rays_cam * z_per_len[:, None]) @ T[:3, :3].T
+    z_per_len.flags.writeable = dirs.flags.writeable = False
+    return z_per_len, dirs
+
+
 class TwinCamera(SimulatedDevice, Camera):
     def __init__(self, sim: TwinSim, spec: CameraSpec, seed: int = 0, realism: CameraRealism | None = None):
         self.sim, self.spec = sim, spec
@@ -96,11 +110,7 @@ class TwinCamera(SimulatedDevice, Camera):
             self.T_reported[:3, :3] = self.T[:3, :3] @ _rotvec_matrix(reg[3:])
             self.T_reported[:3, 3] = self.T[:3, 3] + np.asarray(reg[:3])
             self.rng = np.random.default_rng(cam.seed)
-        u, v = np.meshgrid(np.arange(spec.width), np.arange(spec.height))
-        rays_cam = np.stack(((u - self.K[0, 2]) / self.K[0, 0], (v - self.K[1, 2]) / self.K[1, 1],
-                             np.ones_like(u, float)), -1).reshape(-1, 3)
-        self._z_per_len = 1.0 / np.linalg.norm(rays_cam, axis=1)  # z-depth per unit ray length
-        self._dirs = (rays_cam * self._z_per_len[:, None]) @ self.T[:3, :3].T
+        self._z_per_len, self._dirs = _rays(spec)
         self._group = np.zeros(6, np.uint8)
         self._group[SCENE_GROUP] = 1
 
