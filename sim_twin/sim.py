@@ -36,6 +36,7 @@ from .scene import SceneConfig, scene_xml
 FREE_MARGIN = 0.002  # m of clearance beyond the bounding boxes, on top of the motion allowance
 COAST_MARGIN = 0.005  # m more for a coasted path: the lagging arm strays a little from its line
 REST_SPEED = 1e-3  # m/s or rad/s: all joints but the arm's slower than this are at rest
+MAX_CLEAR_BACKOFF = 4  # failed clearance checks in a row before they are tried every 8th period
 
 
 @dataclass
@@ -110,7 +111,8 @@ class TwinSim:
         self._gripper_body = m.body("gripper").id
         self._free = False
         self._prev_pose = self._prev_other_ctrl = None
-        self._next_try = self._next_due = -math.inf
+        self._next_try = self._next_due = self._next_clear_try = -math.inf
+        self._clear_fails = 0
         self._update_dt = 0.008 - 1e-9
         self._sensors_stale = False
         self._force_sum, self._force_steps = 0.0, 0
@@ -119,6 +121,7 @@ class TwinSim:
         mujoco.mj_resetDataKeyframe(self.model, self.data, self.model.key("home").id)
         mujoco.mj_forward(self.model, self.data)
         self._free, self._prev_pose, self._sensors_stale, self._next_try = False, None, False, -math.inf
+        self._next_clear_try, self._clear_fails = -math.inf, 0
         for p in self._periodic:
             p.next_t = self.t
         self._next_due = -math.inf
@@ -238,13 +241,19 @@ class TwinSim:
             return False
         if d.sensordata[self._gripper_contacts]:
             return False
-        if np.abs(d.qvel[6:]).max(initial=0.0) > REST_SPEED:
+        if np.abs(d.qvel[6:]).max(initial=0.0) > REST_SPEED or d.time < self._next_clear_try:
             return False
         self._fix_gripper_boxes()
         self._obstacles = self._geom_boxes(self._obstacle_geoms)
         self._slack, self._travel = -math.inf, 0.0
         if not self._still_clear(prev, self._prev_pose):
+            # Too close to something: the clearance is worth computing again only as the gripper
+            # draws away, so it is tried less often the longer it stays close (up to every 64 ms).
+            # Simulating a few more steps than needed costs time, never accuracy.
+            self._clear_fails = min(self._clear_fails + 1, MAX_CLEAR_BACKOFF)
+            self._next_clear_try = d.time + (2 ** (self._clear_fails - 1) - 1) * self._update_dt
             return False
+        self._clear_fails = 0
         self._frozen = (d.qpos[6:].tolist(), other_ctrl)
         self._u, self._u_t, self._pose = d.ctrl[:6].copy(), d.time, self._prev_pose
         self._next_update, self._dt = d.time + self._update_dt, self.model.opt.timestep

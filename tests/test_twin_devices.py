@@ -281,3 +281,30 @@ def test_the_gripper_contact_count_is_the_contacts_that_involve_the_gripper():
     grip.move(0.0, 0.05, 60.0)
     arm.move_linear(top_down(0.55, 0.0, 0.062, math.pi / 2), 0.03, 1.0)
     assert max(seen) > 10.0 and seen.count(0.0) > 100  # held, and free before it
+
+
+def test_a_gripper_resting_close_to_an_object_is_not_checked_for_clearance_every_period(monkeypatch):
+    """Beside the box, too close to step kinematically: the clearance is computed less and less
+    often (up to every 64 ms, not every 8 ms), and the twin goes back to kinematic steps soon
+    after the gripper draws away."""
+    sim, arm, grip = rig([(BOX, (0.55, 0.0, 0.0))])
+    grip.move(0.0, 0.15, 20.0)
+    # The leading finger's outer face 1.5 mm from the box's -y face (y = -0.025), at rest.
+    arm.move_linear(top_down(0.55, -0.06, 0.015, math.pi / 2), 0.25, 1.0)
+    m, d = sim.model, sim.data
+    face = max(d.geom_xpos[m.geom(f"finger_{k}").id][1] for k in "ab") + m.geom("finger_a").size[1]
+    y_tcp = arm.tcp_pose()[1] + (-0.0265 - face)
+    arm.move_linear(top_down(0.55, y_tcp, 0.015, math.pi / 2), 0.05, 0.5)
+    sim.advance(0.3)
+    calls = []
+    real = sim._clearance
+    monkeypatch.setattr(sim, "_clearance", lambda *a: calls.append(sim.t) or real(*a))
+    sim.advance(1.0)
+    assert not sim.in_free_space and 5 <= len(calls) <= 25  # 125 controller periods
+    arm.move_linear(top_down(0.55, -0.15, 0.015, math.pi / 2), 0.25, 1.0, wait=False)
+    t_free = None
+    while arm.is_moving() or sim.t < 2.5:
+        sim.advance(0.008)
+        if t_free is None and sim.in_free_space:
+            t_free = sim.t
+    assert t_free is not None
