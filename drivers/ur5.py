@@ -290,8 +290,9 @@ class UR5(Arm):
         return list(self._rcv("getActualQ"))
 
     def start_recording(self, path) -> None:
-        """ur_rtde's own file recording: one CSV row per RTDE package, written by its receive
-        thread (a Python poller misses packages whenever the interpreter is busy)."""
+        """ur_rtde's own file recording: its C++ recorder thread writes the latest package once a
+        cycle (a Python poller missed a fifth of them whenever the interpreter was busy; this one
+        misses a few per hundred, by its cycle's drift, and the reader counts them)."""
         self._require_connected()
         if not self._rcv("startFileRecording", str(path), list(RECORDED)):
             raise DeviceError(f"{self.name}: RTDEReceiveInterface.startFileRecording({path}) failed")

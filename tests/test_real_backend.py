@@ -57,7 +57,7 @@ def test_the_real_code_path_runs_episodes_against_emulated_devices(tmp_path):
 
 def check_recording(run, rec):
     """Every raw sample of the episode, at each device's rate: the emulated Arduino's 250 lines/s
-    without a gap in its sequence, the FT300's 100 frames/s, one arm row per RTDE package (8 ms)."""
+    without a gap in its sequence, the FT300's 100 frames/s, the arm's RTDE packages (8 ms) once each."""
     import time
 
     import numpy as np
@@ -77,8 +77,9 @@ def check_recording(run, rec):
     assert np.isfinite(col("wrench", "fz_n")).all()
     tc, meta = col("arm", "t_controller_s"), files["arm"][1]
     packages = round((tc[-1] - tc[0]) / 0.008) + 1
-    assert len(tc) == packages and meta["missed"] == 0  # ur_rtde's own recording keeps every package
-    assert np.all(np.diff(tc) > 0)
+    # ur_rtde's recorder thread drifts by its own running time: a few packages skipped, all counted
+    assert len(tc) + meta["missed"] == packages and len(tc) >= 0.9 * packages
+    assert np.all(np.diff(tc) > 0) and meta["repeated"] >= 0  # one row per package
     assert col("arm", "z_m").min() > 0 and np.ptp(col("arm", "q5_rad")) > 0  # the arm moved, the wrist turned
     w = col("gripper", "width_m")
     assert len(w) > 5 and 0 <= w.min() < w.max() <= 0.141
@@ -217,3 +218,22 @@ def test_the_real_path_takes_any_object_label_and_logs_it_with_its_instruction(t
     assert rec["object"] == "mallet" and rec["instruction"] == "grasp the mallet by the handle"
     assert rec["outcome"] in ("task_success", "lift_only", "failure") and rec["capture"]["region"]["part"] == "handle"
     assert json.loads((tmp_path / "run" / "run.json").read_text())["object"] == "mallet"
+
+
+def test_the_arm_recording_keeps_each_package_once_as_ur_rtde_writes_them(tmp_path):
+    """ur_rtde's recorder writes the latest package once a cycle of its own thread (6 decimals,
+    header ``name_k`` per vector entry): a row repeating the package before is dropped, a
+    skipped package is counted."""
+    from trials.recording import ArmRecording
+
+    head = ["timestamp", *(f"actual_TCP_pose_{k}" for k in range(6)), *(f"actual_q_{k}" for k in range(6))]
+    rows = [0.0, 0.008, 0.008, 0.016, 0.032, 0.040]  # package 0.016 + 0.008 written twice, 0.024 skipped
+    lines = [",".join(head)] + [",".join(f"{v:.6f}" for v in [t, 0.4, 0.1, 0.2 + t, 3.14, 0.0, 0.0, *[t] * 6])
+                                for t in rows]
+    path = tmp_path / "arm-rtde.csv"
+    path.write_text("\n".join(lines) + "\n")
+    rec = ArmRecording(None, path)
+    rec.t_host_start = 100.0
+    table, missed, repeated, clock = rec.table()
+    assert table.column("t_controller_s").to_pylist() == [0.0, 0.008, 0.016, 0.032, 0.040]
+    assert (missed, repeated, clock) == (1, 1, 100.0) and not path.exists()

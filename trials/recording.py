@@ -5,10 +5,11 @@ trials can be analysed and the twin fitted to them.
 
 * ``fsr.parquet``: every line the FSR driver accepted (seq, device ms, host time, counts);
 * ``wrench.parquet``: every FT300 frame (host time, force N, torque N m);
-* ``arm.parquet``: the TCP pose and joints once per RTDE package, from ur_rtde's own file
-  recording (``t_controller_s`` is the controller's clock, ``host_minus_controller_s`` in the
-  file's metadata turns it into host time within a cycle or two; ``missed`` counts packages
-  missing between its first and last row);
+* ``arm.parquet``: the TCP pose and joints, from ur_rtde's own file recording, which writes the
+  latest package once a cycle on a thread of its own (``t_controller_s`` is the controller's
+  clock, ``host_minus_controller_s`` in the file's metadata turns it into host time within a
+  cycle or two; ``missed`` counts packages missing between its first and last row, ``repeated``
+  the rows that wrote a package again, which are dropped);
 * ``gripper.parquet``: every status the gripper driver read (width, object status, fault).
 
 Host times are ``time.monotonic()`` (the arm's rows carry the controller's clock instead); each file's metadata has ``epoch_minus_monotonic_s`` to
@@ -34,8 +35,9 @@ def _pa():
 
 
 class ArmRecording:
-    """The arm's own recording (``UR5.start_recording``: ur_rtde's file recording, one row per
-    RTDE package), read back into the episode's Parquet file."""
+    """The arm's own recording (``UR5.start_recording``: ur_rtde's file recording, a row per
+    cycle of its recorder thread), read back into the episode's Parquet file, one row per
+    package recorded."""
 
     COLUMNS = ("t_controller_s", "x_m", "y_m", "z_m", "rx_rad", "ry_rad", "rz_rad", *(f"q{k}_rad" for k in range(6)))
 
@@ -51,8 +53,8 @@ class ArmRecording:
         self.arm.stop_recording()
 
     def table(self):
-        """(the rows as a table, the packages missing from it, host minus controller time); the
-        CSV is removed once read."""
+        """(the rows as a table, one per package; the packages missing from it; the rows that
+        repeated a package; host minus controller time); the CSV is removed once read."""
         pa, _ = _pa()
         from pyarrow import csv
 
@@ -66,9 +68,13 @@ class ArmRecording:
             raise ValueError(f"{self.path}: the arm's RTDE recording has no column {', '.join(missing)}")
         out = pa.table({new: t.column(old).cast(pa.float64()) for new, old in zip(self.COLUMNS, want)})
         ts = np.asarray(out.column("t_controller_s"))
+        # The recorder samples the latest package on its own clock: a package can come twice.
+        fresh = np.r_[True, np.diff(ts) > 0.5 * self.period] if len(ts) else np.zeros(0, bool)
+        repeated = int((~fresh).sum())
+        out, ts = out.filter(pa.array(fresh)), ts[fresh]
         missed = int(np.sum(np.maximum(np.round(np.diff(ts) / self.period) - 1, 0))) if len(ts) > 1 else 0
         self.path.unlink()
-        return out, missed, (self.t_host_start - float(ts[0])) if len(ts) else None
+        return out, missed, repeated, (self.t_host_start - float(ts[0])) if len(ts) else None
 
 
 class SensorRecorder:
@@ -116,9 +122,9 @@ class SensorRecorder:
         w = np.array([(s.t, *s.force, *s.torque) for s in self.wrench], float).reshape(-1, 7)
         tables["wrench"] = pa.table({name: pa.array(w[:, i], pa.float64())
                                      for i, name in enumerate(("t_host_s", "fx_n", "fy_n", "fz_n", "mx_nm", "my_nm", "mz_nm"))})
-        missed = clock = None
+        missed = repeated = clock = None
         if self.arm is not None:
-            tables["arm"], missed, clock = self.arm.table()
+            tables["arm"], missed, repeated, clock = self.arm.table()
         g = self.gripper
         tables["gripper"] = pa.table({
             "t_host_s": pa.array([r.t for r in g], pa.float64()),
@@ -127,7 +133,8 @@ class SensorRecorder:
             "object_status": pa.array([r.object_status for r in g], pa.int8()),
             "position_counts": pa.array([r.position_counts for r in g], pa.int16()),
             "fault": pa.array([r.fault for r in g], pa.string())})
-        extra = {"arm": {"missed": missed, "rate_hz": 1.0 / self.arm.period, "host_minus_controller_s": clock}} \
+        extra = {"arm": {"missed": missed, "repeated": repeated, "rate_hz": 1.0 / self.arm.period,
+                         "host_minus_controller_s": clock}} \
             if self.arm else {}
         for name, t in tables.items():
             m = {**meta, **extra.get(name, {})}

@@ -477,7 +477,12 @@ class FakeRTDEControlInterface(_Interface):
 
 
 class _FileRecording:
-    """The rows of ``startFileRecording``, written on a thread at the controller's cycle."""
+    """The rows of ``startFileRecording`` as ur_rtde writes them (``RTDEReceiveInterface::
+    recordCallback``): a thread of its own that, once a cycle, writes the latest state the
+    receive thread holds (every double ``std::fixed``, 6 decimals) and then waits out the rest
+    of the cycle from its own start (``RTDEUtility::waitPeriod``), never catching up. Its cycles
+    drift by their own running time, so now and then a package is skipped, and a row can repeat
+    the package of the one before."""
 
     VECTORS = {"actual_TCP_pose": lambda plant: plant.pose(), "actual_q": lambda plant: plant.q()}
 
@@ -496,18 +501,16 @@ class _FileRecording:
 
     def _run(self) -> None:
         ctl, period = self.ctl, self.period
-        k = math.floor((time.monotonic() - ctl.started) / period) + 1
         while not self._quit.is_set():
-            due = ctl.started + k * period
-            delay = due - time.monotonic()
-            if delay > 0:
-                self._quit.wait(delay)
-                continue
+            t_start = time.monotonic()
+            k = math.floor((t_start - ctl.started) / period)  # the package the receive thread has now
             with ctl.lock:
                 values = {n: f(ctl.plant) for n, f in self.VECTORS.items() if n in self.names}
-            row = [f"{k * period:.3f}" if n == "timestamp" else ",".join(f"{v:.6f}" for v in values[n]) for n in self.names]
+            row = [f"{k * period:.6f}" if n == "timestamp" else ",".join(f"{v:.6f}" for v in values[n]) for n in self.names]
             self.file.write(",".join(row) + "\n")
-            k += 1
+            rest = t_start + period - time.monotonic()
+            if rest > 0:
+                self._quit.wait(rest)
 
     def close(self) -> None:
         self._quit.set()
@@ -524,9 +527,8 @@ class FakeRTDEReceiveInterface(_Interface):
         self._period = 1.0 / (frequency if frequency > 0 else CB3_RTDE_HZ)
 
     def startFileRecording(self, filename: str, variables: list[str] = []) -> bool:
-        """As ur_rtde's receive thread does, one CSV row per RTDE package: ``timestamp`` and each
-        vector variable as ``NAME_0..NAME_5``. Packages this process was too busy to sample are
-        made up at once with the pose of the moment (a controller sends every one)."""
+        """As ur_rtde does (``_FileRecording``): a header of ``timestamp`` and each vector
+        variable as ``NAME_0..NAME_5``, then a row a cycle of its recorder thread."""
         ctl = self._call("startFileRecording")
         self.stopFileRecording()
         names = list(variables) or ["timestamp", "actual_TCP_pose", "actual_q"]
