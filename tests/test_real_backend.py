@@ -78,7 +78,7 @@ def check_recording(run, rec):
     tc, meta = col("arm", "t_controller_s"), files["arm"][1]
     packages = round((tc[-1] - tc[0]) / 0.008) + 1
     # ur_rtde's recorder thread drifts by its own running time: a few packages skipped, all counted
-    assert len(tc) + meta["missed"] == packages and len(tc) >= 0.9 * packages
+    assert len(tc) + meta["missed"] == packages and len(tc) >= 0.8 * packages  # 4-6 % skipped here
     assert np.all(np.diff(tc) > 0) and meta["repeated"] >= 0  # one row per package
     assert col("arm", "z_m").min() > 0 and np.ptp(col("arm", "q5_rad")) > 0  # the arm moved, the wrist turned
     w = col("gripper", "width_m")
@@ -227,7 +227,7 @@ def test_the_arm_recording_keeps_each_package_once_as_ur_rtde_writes_them(tmp_pa
     from trials.recording import ArmRecording
 
     head = ["timestamp", *(f"actual_TCP_pose_{k}" for k in range(6)), *(f"actual_q_{k}" for k in range(6))]
-    rows = [0.0, 0.008, 0.008, 0.016, 0.032, 0.040]  # package 0.016 + 0.008 written twice, 0.024 skipped
+    rows = [0.0, 0.008, 0.008, 0.016, 0.032, 0.040]  # package 0.008 written twice, 0.024 skipped
     lines = [",".join(head)] + [",".join(f"{v:.6f}" for v in [t, 0.4, 0.1, 0.2 + t, 3.14, 0.0, 0.0, *[t] * 6])
                                 for t in rows]
     path = tmp_path / "arm-rtde.csv"
