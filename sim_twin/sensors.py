@@ -249,7 +249,7 @@ class TwinFSR(_Stream):
         if self._plain:
             r = self.response
             if self.sim.in_free_space:  # nothing touches a pad: rest counts and noise
-                return tuple(min(max(int(round(r.rest_counts + n)), 0), 1023) for n in noise)
+                return self._at_rest_counts(noise)
             forces = [f for f, _ in self.pad_contacts()]
             out = []
             for f, n in zip(forces, noise):  # two channels: plain floats beat numpy here
@@ -278,13 +278,14 @@ class TwinFSR(_Stream):
     def _coastable(self) -> bool:
         return self.transport is None and self._plain  # per-pad models drift and relax in time
 
-    def _at_rest(self):
-        r = self.response
+    def _at_rest_counts(self, noise) -> tuple[int, ...]:
+        rest = self.response.rest_counts
+        return tuple(min(max(int(round(rest + n)), 0), 1023) for n in noise)
 
+    def _at_rest(self):
         def take(t: float) -> FSRSample:  # counts_now() in free space
             self._seq += 1
-            counts = tuple(min(max(int(round(r.rest_counts + n)), 0), 1023) for n in self._noise())
-            return FSRSample(self._seq, t, t, counts)
+            return FSRSample(self._seq, t, t, self._at_rest_counts(self._noise()))
         return take
 
     def read(self, timeout_s: float = 0.1) -> FSRSample | None:
