@@ -1,0 +1,217 @@
+"""The UR5 driver with ur_rtde in a child process, so that what ur_rtde does cannot take the
+trial with it.
+
+Two things of ur_rtde's make this necessary (both seen with the installed 1.6.5 against the
+controller emulator, ``tests/test_ur5_wire.py``): after an RTDE link drop its control interface
+reconnects by itself from its receive thread, again and again, until the process dies with
+SIGSEGV; and its constructors hold the GIL for their whole run, which freezes every Python
+thread beside them (the FSR and FT300 readers, the watchdog kicker). In a child process the
+crash ends only the child, and the constructors freeze only the child.
+
+The parent sees the same ``Arm`` as ``UR5``. A child that dies or stops answering turns into a
+``ConnectionLost`` naming the arm, the call and the cause; the arm then stops by the control
+script's RTDE watchdog, which the child's kicker no longer feeds. A waited move is an
+asynchronous move polled from here, so no single call to the child outlasts a poll.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from multiprocessing.connection import Connection
+
+from .interfaces import Arm, ConnectionLost, NotConnectedError, SafetyState
+from .ur5 import UR5, UR5Limits
+
+CALL_TIMEOUT_S = 5.0  # a call the child has not answered by then has hung
+
+
+def _serve(fd: int) -> None:
+    """The child: one UR5, one call at a time, answers ("ok", value) or ("err", exception)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    conn = Connection(fd)
+    host, kwargs = conn.recv()
+    arm = UR5(host, **kwargs)
+    while True:
+        try:
+            name, args, kw = conn.recv()
+        except EOFError:  # the parent is gone: stop the arm and the script
+            arm.close()
+            return
+        try:
+            value = getattr(arm, name)(*args, **kw) if name != "attr" else getattr(arm, args[0])
+            conn.send(("ok", value))
+        except BaseException as e:
+            conn.send(("err", e))
+        if name == "close":
+            return
+
+
+def _package_root() -> str:
+    """Where ``drivers`` is importable from, ahead of whatever PYTHONPATH the parent had."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    return os.pathsep.join([root, *filter(None, [os.environ.get("PYTHONPATH")])])
+
+
+class IsolatedUR5(Arm):
+    """``UR5`` (same arguments, less ``factories``) whose ur_rtde lives in a child process."""
+
+    def __init__(self, host: str, *, limits: UR5Limits | None = None, call_timeout_s: float = CALL_TIMEOUT_S,
+                 **kwargs):
+        self.host, self.name = host, f"UR5 at {host}"
+        self.limits = limits or UR5Limits()
+        self.frequency = kwargs.get("frequency", 125.0)
+        self.watchdog_hz = kwargs.get("watchdog_hz", 5.0)
+        self.call_timeout_s = call_timeout_s
+        self._kwargs = {"limits": self.limits, **kwargs}
+        # A connect runs ur_rtde's constructors with their retries; an unlock waits out the
+        # controller's refusal and the script's restart.
+        retries = kwargs.get("connect_retries", 5) * (kwargs.get("retry_delay_s", 1.0) + 6.0)
+        self._timeouts = {"connect": 10.0 + retries,
+                          "clear_protective_stop": kwargs.get("unlock_window_s", 8.0) + 15.0,
+                          "close": 5.0}
+        self._proc = self._conn = None
+        self._dead: str | None = None
+
+    # ----- the child --------------------------------------------------------------------------
+    def _call(self, name: str, *args, **kw):
+        if self._dead:
+            raise ConnectionLost(f"{self.name}: {name} refused: {self._dead}")
+        if self._conn is None:
+            raise NotConnectedError(f"{self.name} is not connected")
+        try:
+            self._conn.send((name, args, kw))
+        except (BrokenPipeError, OSError):
+            self._lost(name, "its pipe broke")
+        deadline = time.monotonic() + self._timeouts.get(name, self.call_timeout_s)
+        while not self._conn.poll(0.05):
+            if self._proc.poll() is not None:
+                code = self._proc.returncode
+                why = (f"killed by {signal.Signals(-code).name}" if code is not None and code < 0
+                       else f"exited with {code}")
+                self._lost(name, why)
+            if time.monotonic() > deadline:
+                self._proc.kill()
+                self._lost(name, f"no answer within {self._timeouts.get(name, self.call_timeout_s):.1f} s (hung)")
+        try:
+            status, value = self._conn.recv()
+        except (EOFError, OSError):
+            self._lost(name, "its pipe closed")
+        if status == "err":
+            raise value
+        return value
+
+    def _lost(self, name: str, why: str):
+        self._dead = (f"the ur_rtde client process died during {name} ({why}); the controller's RTDE watchdog "
+                      f"({self.watchdog_hz} Hz) stops the arm")
+        raise ConnectionLost(f"{self.name}: {self._dead}")
+
+    def connect(self) -> None:
+        """Start the child (a fresh interpreter: nothing of this process runs again in it) and
+        connect its UR5."""
+        mine, theirs = socket.socketpair()
+        fd = theirs.detach()
+        self._proc = subprocess.Popen([sys.executable, "-c", f"from drivers.ur5_isolated import _serve; _serve({fd})"],
+                                      pass_fds=[fd], env={**os.environ, "PYTHONPATH": _package_root()})
+        os.close(fd)
+        self._conn = Connection(mine.detach())
+        self._dead = None
+        try:
+            self._conn.send((self.host, self._kwargs))
+            self._call("connect")
+        except BaseException:
+            self._reap()
+            raise
+
+    def _reap(self) -> None:
+        if self._proc is not None:
+            try:
+                self._proc.wait(2.0)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                self._proc.wait(1.0)
+        if self._conn is not None:
+            self._conn.close()
+        self._proc = self._conn = None
+
+    @property
+    def connected(self) -> bool:
+        return self._conn is not None and not self._dead
+
+    @property
+    def child_pid(self) -> int | None:
+        """The ur_rtde client's process id (tests kill it to see the trial survive)."""
+        return self._proc.pid if self._proc is not None else None
+
+    def close(self) -> None:
+        """Stop the arm and the script and end the child; closing never throws."""
+        if self._conn is None:
+            return
+        if not self._dead:
+            try:
+                self._call("close")
+            except Exception:
+                pass  # the child is killed below; the watchdog stops the arm
+        self._reap()
+
+    # ----- Arm (each a call on the child's UR5) -------------------------------------------------
+    def tcp_pose(self) -> list[float]:
+        return self._call("tcp_pose")
+
+    def joint_positions(self) -> list[float]:
+        return self._call("joint_positions")
+
+    def move_linear(self, pose, speed: float, accel: float, *, wait: bool = True) -> None:
+        self.limits.check(self.name, pose, speed, accel)
+        self._call("move_linear", list(pose), speed, accel, wait=False)
+        try:
+            while wait and self._call("is_moving"):
+                time.sleep(1.0 / self.frequency)
+        except BaseException:  # Ctrl-C, a dead script, a lost link: the arm must not go on alone
+            self._halt()
+            raise
+
+    def _halt(self) -> None:
+        if self._dead:
+            return
+        try:
+            self._call("stop", self.limits.max_accel)
+        except Exception:
+            pass  # the failure being raised is what gets reported
+
+    def is_moving(self) -> bool:
+        return self._call("is_moving")
+
+    def stop(self, decel: float = 2.0) -> None:
+        self._call("stop", decel)
+
+    def safety_state(self) -> SafetyState:
+        return self._call("safety_state")
+
+    def clear_protective_stop(self) -> None:
+        self._call("clear_protective_stop")
+
+    def freedrive(self, on: bool) -> None:
+        self._call("freedrive", on)
+
+    def program_running(self) -> bool:
+        return self._call("program_running")
+
+    def start_recording(self, path) -> None:
+        self._call("start_recording", str(path))
+
+    def stop_recording(self) -> None:
+        if self.connected:
+            self._call("stop_recording")
+
+    @property
+    def watchdog_arms(self) -> int:
+        return self._call("attr", "watchdog_arms")
+
+    @property
+    def kick_error(self):
+        return self._call("attr", "kick_error")
