@@ -32,6 +32,8 @@ import threading
 import time
 from dataclasses import dataclass
 
+from scipy.spatial.transform import Rotation
+
 from .interfaces import (Arm, ConnectionLost, DeviceError, EmergencyStop, MotionOutsideLimits, ProtectiveStop,
                          SafetyState, SafetyStop)
 
@@ -109,6 +111,13 @@ def reach_radius(z: float, flange_to_tip: float, reach: float = UR5_REACH_M) -> 
     if abs(h) >= reach:
         return 0.0
     return math.hypot(math.sqrt(reach * reach - h * h) + d5, d4)
+
+
+def tool_turn(a, b) -> float:
+    """The angle (rad) between two poses' orientations. Their rotation vectors cannot be
+    compared as vectors: near a half turn the controller reports [pi, 0, 0] or [-pi, 0, 0] for
+    the same tool-down orientation (read from the wire), 2 pi apart as vectors."""
+    return float((Rotation.from_rotvec(a[3:6]).inv() * Rotation.from_rotvec(b[3:6])).magnitude())
 
 
 def _ur_rtde():
@@ -321,8 +330,7 @@ class UR5(Arm):
                 " (the RTDE control script is not running: the watchdog or the pendant stopped it)"
             raise DeviceError(f"{self.name}: the controller refused moveL to {list(pose)}{why}")
         dist = math.dist(start[:3], pose[:3])
-        turn = abs(math.dist(start[3:], pose[3:]))  # a rough bound on the tool's rotation (rad)
-        expect = dist / speed + 2 * speed / accel + turn / 0.5
+        expect = dist / speed + 2 * speed / accel + tool_turn(start, pose) / 0.5
         now = time.monotonic()
         self._move = _Move([float(v) for v in pose], prev, now, now + self.start_timeout_s + 1.5 * expect + 1.0)
         try:
@@ -387,13 +395,14 @@ class UR5(Arm):
     def _stop_now(self, decel: float) -> None:
         prev = self._op_id()
         self._ctl("stopL", min(decel, 10.0), True)
-        deadline = time.monotonic() + self.limits.max_speed / max(decel, 0.1) + 1.0
+        allowed = self.limits.max_speed / max(decel, 0.1) + 1.0
+        deadline = time.monotonic() + allowed
         while self._ctl("isProgramRunning"):
             st = self._ctl("getAsyncOperationProgressEx")
             if st.operationId() != prev and not st.isAsyncOperationRunning():
                 return
             if time.monotonic() > deadline:
-                raise DeviceError(f"{self.name}: stopL did not finish within {deadline:.1f} s")
+                raise DeviceError(f"{self.name}: stopL did not finish within {allowed:.1f} s")
             time.sleep(1.0 / self.frequency)
 
     def safety_state(self) -> SafetyState:

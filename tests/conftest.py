@@ -29,3 +29,20 @@ def oracle_for(name: str, truth, report: str = "exact") -> GeometricOracle:
 @pytest.fixture(params=sorted(SHAPES))
 def shape_name(request):
     return request.param
+
+
+_ADDRESSES = iter(range(1, 60000))
+
+
+def fresh_loopback() -> str:
+    """A loopback address of this test process's own (127.0.0.0/8 is all local on Linux), so
+    emulated controllers with the standard ports never meet another run's or test's sockets."""
+    import os
+
+    n = next(_ADDRESSES)
+    return f"127.{20 + os.getpid() % 200}.{n // 250}.{n % 250 + 2}"
+
+
+@pytest.fixture
+def loopback() -> str:
+    return fresh_loopback()

@@ -318,3 +318,10 @@ def test_a_receive_drop_reconnects_only_receive_and_the_kicker_keeps_kicking(rob
     assert not robot.watchdog_tripped  # the kicker did not wait behind the receive reconnect
     assert arm.tcp_pose()[2] == pytest.approx(0.1)
     arm.close()
+
+
+def test_a_half_turn_reported_with_either_sign_is_no_turn_at_all():
+    from drivers.ur5 import tool_turn
+
+    assert tool_turn(UP, [0.5, 0.0, 0.3, -math.pi, 0.0, 0.0]) == pytest.approx(0.0, abs=1e-9)
+    assert tool_turn(UP, [0.5, 0.0, 0.3, 0.0, math.pi, 0.0]) == pytest.approx(math.pi, abs=1e-9)

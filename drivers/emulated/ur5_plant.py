@@ -88,6 +88,7 @@ class UR5Plant:
         self._s = self._v = 0.0
         self._decel: float | None = None
         self.fault: str | None = None
+        self.stalled = False  # a jammed joint or a held brake: the move never gets anywhere
 
     def pose(self) -> list[float]:
         return list(pose_of(forward(self._q, self.tcp_offset)))
@@ -113,7 +114,9 @@ class UR5Plant:
         self._s, self._v, self._decel, self.fault = 0.0, 0.0, None, None
 
     def stop(self, decel: float) -> None:
-        if self._seg is not None:
+        if self.stalled:  # it was not moving: there is nothing to brake
+            self.halt()
+        elif self._seg is not None:
             self._decel = max(decel, 1e-3)
 
     def halt(self) -> None:
@@ -121,7 +124,7 @@ class UR5Plant:
         self._seg, self._v, self._decel = None, 0.0, None
 
     def advance(self, dt: float) -> None:
-        if self._seg is None:
+        if self._seg is None or self.stalled:
             return
         start, target, slerp, length, vmax, accel = self._seg
         if self._decel is not None:

@@ -313,11 +313,13 @@ class EmulatedController:
                 ctl.unlock_delay_s = float(req["s"])
             elif op == "plant_fault":
                 ctl.plant.fault = str(req["why"])
+            elif op == "stall":
+                ctl.plant.stalled = bool(req.get("on", True))
             elif op == "silence":  # the controller stops sending RTDE packages (a hang)
                 self._quiet_until = time.monotonic() + float(req["s"])
             elif op != "drop":
                 raise ValueError(f"unknown op {op!r} (state, events, protective_stop, safety_mode, kill_script, "
-                                 "unlock_delay, plant_fault, silence, drop)")
+                                 "unlock_delay, plant_fault, stall, silence, drop)")
         if op == "drop":
             kinds = {"rtde": _RTDESession, "dashboard": _DashboardSession, "script": _ScriptSession}
             link = req.get("link", "rtde")

@@ -1,0 +1,212 @@
+"""The UR5 driver through the installed ur_rtde wheel, against the controller emulator on the
+wire (RTDE, dashboard, script port), which runs in a process of its own: every vendor behaviour
+the driver handles, shown through the real client."""
+
+import math
+import time
+
+import pytest
+
+from drivers.emulated.ur_controller import FAULT, RECOVERY, REDUCED, SAFEGUARD_STOP, VIOLATION
+from drivers.emulated.ur_process import ControllerProcess
+from drivers.interfaces import DeviceError, MotionOutsideLimits, ProtectiveStop, SafetyState, SafetyStop
+from drivers.ur5 import UR5
+
+TCP_OFFSET = 0.2
+DOWN = [0.5, 0.0, 0.1, math.pi, 0.0, 0.0]
+UP = [0.5, 0.0, 0.3, math.pi, 0.0, 0.0]
+
+pytestmark = pytest.mark.timeout(60)
+
+
+@pytest.fixture
+def robot(loopback):
+    with ControllerProcess(loopback, unlock_delay_s=0.3, tcp_offset_m=TCP_OFFSET) as emu:
+        yield emu
+
+
+_OPEN: list[UR5] = []
+
+
+@pytest.fixture(autouse=True)
+def _close_arms():
+    """A failed test still lets go of its clients (else ur_rtde goes on reconnecting in here)."""
+    yield
+    while _OPEN:
+        _OPEN.pop().close()
+
+
+def connect(emu, **kw) -> UR5:
+    arm = UR5(emu.address, retry_delay_s=0.1, **kw)
+    _OPEN.append(arm)
+    arm.connect()
+    return arm
+
+
+def same_pose(a, b, tol=1e-5) -> bool:
+    """Positions equal and orientations equal as rotations (a rotation vector of length pi
+    and its negative are the same turn)."""
+    from scipy.spatial.transform import Rotation
+
+    turn = (Rotation.from_rotvec(a[3:]).inv() * Rotation.from_rotvec(b[3:])).magnitude()
+    return math.dist(a[:3], b[:3]) < tol and turn < tol
+
+
+def commands(emu) -> list[int]:
+    return [c for _, c in emu.state()["commands"]]
+
+
+def test_moves_read_back_with_joints_and_pose_agreeing(robot):
+    arm = connect(robot)
+    arm.move_linear(UP, 0.25, 1.2)
+    assert same_pose(arm.tcp_pose(), UP)
+    arm.move_linear(DOWN, 0.25, 1.2)
+    st = robot.state()
+    assert same_pose(st["pose"], DOWN) and same_pose(arm.tcp_pose(), DOWN)
+    assert arm.joint_positions() == pytest.approx(st["q"], abs=1e-6)
+    assert 3 in commands(robot)  # moveL arrived as the script's command 3
+    arm.close()
+    assert robot.state()["runtime_state"] == 1  # close() stops the control script
+
+
+def test_limits_are_checked_before_anything_is_sent(robot):
+    arm = connect(robot)
+    before = commands(robot)
+    with pytest.raises(MotionOutsideLimits, match="outside the workspace"):
+        arm.move_linear([1.5, 0, 0.2, math.pi, 0, 0], 0.1, 1.0)
+    with pytest.raises(MotionOutsideLimits, match="speed 2.0 m/s"):
+        arm.move_linear(UP, 2.0, 1.0)
+    assert commands(robot).count(3) == before.count(3)
+    arm.close()
+
+
+def test_the_async_register_reads_not_running_until_the_script_picks_the_move_up(robot):
+    import rtde_control
+
+    c = rtde_control.RTDEControlInterface(robot.address)
+    before = c.getAsyncOperationProgressEx()
+    assert c.moveL(DOWN, 0.05, 1.0, True)
+    first = c.getAsyncOperationProgressEx()  # right after moveL returned: not picked up yet
+    assert not first.isAsyncOperationRunning() and first.operationId() == before.operationId()
+    deadline = time.monotonic() + 1.0
+    while not c.getAsyncOperationProgressEx().isAsyncOperationRunning():
+        assert time.monotonic() < deadline
+        time.sleep(0.001)
+    assert c.getAsyncOperationProgressEx().operationId() == before.operationId() + 1
+    c.stopL(2.0, True)
+    c.stopScript()
+    c.disconnect()
+
+
+def test_stop_is_an_asynchronous_stopl_polled_to_its_end(robot):
+    arm = connect(robot)
+    arm.move_linear(UP, 0.25, 1.2)
+    arm.move_linear(DOWN, 0.05, 1.0, wait=False)
+    time.sleep(0.3)
+    arm.stop(2.0)
+    stops = robot.events("stop")
+    assert [e["kind"] for e in stops] == ["stopl"] and stops[0]["asynchronous"]
+    st = robot.state()
+    assert not st["moving"] and 0.1 < st["pose"][2] < 0.3 and not arm.is_moving()
+    arm.close()
+
+
+def test_a_protective_stop_mid_move_raises_and_is_cleared_through_the_dashboard(robot):
+    arm = connect(robot)
+    starts = robot.state()["script_starts"]
+    arm.move_linear(DOWN, 0.05, 1.0, wait=False)
+    time.sleep(0.1)
+    robot.call("protective_stop")
+    with pytest.raises(ProtectiveStop, match="protective stop"):
+        while arm.is_moving():
+            time.sleep(0.008)
+    assert arm.safety_state() is SafetyState.PROTECTIVE_STOP
+    arm.clear_protective_stop()
+    assert arm.safety_state() is SafetyState.NORMAL
+    unlocks = [e for e in robot.events("dashboard") if e["command"] == "unlock protective stop"]
+    assert len(unlocks) >= 2  # refused for unlock_delay_s, then released
+    st = robot.state()
+    assert st["script_starts"] == starts + 1 and st["watchdog"] == ["input_int_register_0", 5.0]
+    arm.move_linear(UP, 0.25, 1.2)
+    assert arm.tcp_pose()[2] == pytest.approx(0.3, abs=1e-5)
+    arm.close()
+
+
+def test_a_script_that_dies_without_a_stop_ends_the_move_with_an_error(robot):
+    arm = connect(robot)
+    arm.move_linear(DOWN, 0.02, 1.0, wait=False)
+    time.sleep(0.2)
+    robot.call("kill_script")  # the pendant's stop button: no safety stop
+    import rtde_control
+
+    assert rtde_control.AsyncOperationStatus(0).isAsyncOperationRunning() is False
+    with pytest.raises(DeviceError, match="control script stopped"):
+        while arm.is_moving():
+            time.sleep(0.008)
+    arm.close()
+
+
+def test_a_move_that_makes_no_progress_times_out_and_is_stopped(robot):
+    arm = connect(robot)
+    arm.move_linear(UP, 0.25, 1.2)
+    robot.call("stall")
+    t0 = time.monotonic()
+    with pytest.raises(DeviceError, match="did not end within"):
+        arm.move_linear([0.5, 0.0, 0.25, math.pi, 0.0, 0.0], 0.25, 1.0)
+    assert time.monotonic() - t0 < 4.0
+    assert robot.events("stop")  # the arm was told to stop
+    arm.close()
+
+
+def test_the_watchdog_stops_the_arm_when_the_host_stops_kicking(robot):
+    arm = connect(robot, watchdog_hz=5.0)
+    arm.move_linear(DOWN, 0.01, 1.0, wait=False)
+    time.sleep(0.5)
+    assert not robot.events("watchdog")  # kicked while alive
+    arm._quit.set()  # the host hangs: no more kicks
+    st = robot.wait_for(lambda s: s["runtime_state"] == 1, 2.0, "the watchdog's stop")
+    (trip,) = robot.events("watchdog")
+    assert 0.2 <= trip["gap_s"] <= 0.2 + 0.05 and not st["moving"]
+
+
+def test_every_script_start_gets_the_watchdog_again(robot):
+    arm = connect(robot, watchdog_hz=5.0)
+    assert robot.state()["watchdog"] == ["input_int_register_0", 5.0]
+    arm._ctl("reuploadScript")  # a script start nobody asked the driver for
+    robot.wait_for(lambda s: s["script_starts"] == 2 and s["watchdog"], 2.0, "the re-armed watchdog")
+    arm.close()
+
+
+@pytest.mark.parametrize("mode, state", [(SAFEGUARD_STOP, SafetyState.SAFEGUARD_STOP), (FAULT, SafetyState.FAULT),
+                                         (VIOLATION, SafetyState.VIOLATION), (RECOVERY, SafetyState.RECOVERY),
+                                         (REDUCED, SafetyState.REDUCED)])
+def test_every_safety_mode_is_reported_and_refuses_motion(robot, mode, state):
+    arm = connect(robot)
+    robot.call("safety_mode", mode=mode)
+    deadline = time.monotonic() + 1.0  # the next RTDE package carries it
+    while arm.safety_state() is not state:
+        assert time.monotonic() < deadline, f"still {arm.safety_state()}"
+        time.sleep(0.005)
+    with pytest.raises(SafetyStop, match=state.value.replace("_", " ")):
+        arm.move_linear(DOWN, 0.25, 1.0)
+    arm.close()
+
+
+def test_freedrive_blocks_motion_until_it_is_switched_off(robot):
+    arm = connect(robot)
+    arm.freedrive(True)
+    assert robot.state()["teach"]
+    arm.move_linear(UP, 0.25, 1.0, wait=False)
+    time.sleep(0.1)
+    assert not robot.state()["moving"]  # the arm follows the hand, not the command
+    arm.freedrive(False)
+    arm.move_linear(UP, 0.25, 1.0)
+    assert arm.tcp_pose()[2] == pytest.approx(0.3, abs=1e-5)
+    arm.close()
+
+
+def test_connect_fails_with_the_hosts_name_when_no_controller_answers(loopback):
+    from drivers.interfaces import ConnectionLost
+
+    with pytest.raises(ConnectionLost, match=f"UR5 at {loopback}: connecting RTDE receive failed after 2 tries"):
+        UR5(loopback, connect_retries=2, retry_delay_s=0.05).connect()
