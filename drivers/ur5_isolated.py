@@ -85,25 +85,30 @@ class IsolatedUR5(Arm):
             raise NotConnectedError(f"{self.name} is not connected")
         try:
             self._conn.send((name, args, kw))
-        except (BrokenPipeError, OSError):
-            self._lost(name, "its pipe broke")
-        deadline = time.monotonic() + self._timeouts.get(name, self.call_timeout_s)
+        except OSError:
+            self._lost(name, self._exit_cause())
+        limit = self._timeouts.get(name, self.call_timeout_s)
+        deadline = time.monotonic() + limit
         while not self._conn.poll(0.05):
             if self._proc.poll() is not None:
-                code = self._proc.returncode
-                why = (f"killed by {signal.Signals(-code).name}" if code is not None and code < 0
-                       else f"exited with {code}")
-                self._lost(name, why)
+                self._lost(name, self._exit_cause())
             if time.monotonic() > deadline:
                 self._proc.kill()
-                self._lost(name, f"no answer within {self._timeouts.get(name, self.call_timeout_s):.1f} s (hung)")
+                self._lost(name, f"no answer within {limit:.1f} s (hung; killed)")
         try:
             status, value = self._conn.recv()
         except (EOFError, OSError):
-            self._lost(name, "its pipe closed")
+            self._lost(name, self._exit_cause())
         if status == "err":
             raise value
         return value
+
+    def _exit_cause(self) -> str:
+        try:
+            code = self._proc.wait(1.0)
+        except subprocess.TimeoutExpired:
+            return "its pipe closed"
+        return f"killed by {signal.Signals(-code).name}" if code < 0 else f"exited with {code}"
 
     def _lost(self, name: str, why: str):
         self._dead = (f"the ur_rtde client process died during {name} ({why}); the controller's RTDE watchdog "
