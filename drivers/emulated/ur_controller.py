@@ -52,6 +52,14 @@ STOPPING_MODES = (PROTECTIVE_STOP, SAFEGUARD_STOP, SYSTEM_EMERGENCY_STOP, ROBOT_
 # Commands the script's loop treats as real-time: processed and answered "ready", never "done".
 REALTIME = {24, 11, 9, 10, 6, 25, 26, 27, 38, 58, 66, 67, 68, 69, 70, 71}
 MOVEL, TEACH_MODE, END_TEACH_MODE, STOPL, STOPJ, SET_WATCHDOG, STOP_SCRIPT = 3, 18, 19, 33, 34, 35, 255
+# The ur_rtde versions this emulation was checked against, and what each sets up on the wire
+# (``tests/test_ur_rtde_version.py`` compares the installed wheel with them): the sizes of the
+# control interface's input recipes in order (it assumes their ids are 1..N), and the number of
+# outputs its control and receive interfaces subscribe on a 3.15 controller.
+CHECKED_UR_RTDE = {
+    "1.6.5": {"input_recipes": [10, 12, 26, 1, 10, 7, 5, 2, 2, 15, 1, 13, 9, 15, 2, 14, 13, 9, 3, 11, 8, 19, 2],
+              "control_outputs": 13, "receive_outputs": 57},
+}
 _OFFSET = re.compile(r"reg_offset_int\s*=\s*(\d+)")
 
 
