@@ -1,10 +1,17 @@
 """Contact-stop latency and FT300 stream endurance, on the real drivers against emulated peers.
 
-Latency: the emulated Arduino streams at 500 samples/s on a pty; the UR5 adapter drives the fake
-controller; the executor's own contact-stop loop (asynchronous moveL, FSR samples polled,
-stopL) runs a sweep, and at a random moment the pad is pressed. Measured: from the moment the
-first over-threshold line has been written to the pty to the moment stopL reaches the controller.
-Targets: median <= 10 ms, p99 <= 20 ms.
+Latency: the emulated Arduino streams at 500 samples/s on a pty; the UR5 driver drives the
+controller emulator (its own process) through the installed ur_rtde, in a child process
+(``IsolatedUR5``, as trials run it) or with ``--client in-process`` in this one; the executor's
+own contact-stop loop (asynchronous moveL, FSR samples polled, stopL) runs a sweep, and at a
+random moment the pad is pressed. Measured: from the moment the first over-threshold line has
+been written to the pty (the emulator's clock) to the moment the stopL command arrives at the
+controller emulator over RTDE (its clock; both are the machine's monotonic clock). Targets:
+median <= 10 ms, p99 <= 20 ms, no press missed.
+
+Reader gaps: the FSR reader thread's longest pause between two reads of its port during each
+kind of ur_rtde call (constructors, moves, stops, script uploads, disconnects), against the
+stall limit.
 
 Endurance: the emulated FT300 streams 100 Hz frames for ``--minutes``; the reader must deliver
 every frame sent (zero lost, zero bad, zero overruns).
@@ -25,13 +32,18 @@ import time
 import numpy as np
 
 from drivers.contact import ContactDetector
-from drivers.emulated.rtde import FACTORIES, FakeController, LinearPlant
 from drivers.emulated.sensors import ArduinoEmulator, FT300Emulator
+from drivers.emulated.ur_controller import STOPL
+from drivers.emulated.ur_process import ControllerProcess
 from drivers.fsr import ArduinoFSR
 from drivers.ft300 import FT300
 from drivers.interfaces import StreamStalled
+from drivers.stream import DEFAULT_STALL_S
 from drivers.ur5 import UR5
+from drivers.ur5_isolated import IsolatedUR5
 from trials.executor import DeviceExecutor, tcp_pose_for
+
+ADDRESS = "127.0.3.1"
 
 REST, PRESS = (40, 40), (400, 40)
 
@@ -61,12 +73,20 @@ class Press:
             self.first_written = t
 
 
-def latency(trials: int, rate_hz: float, seed: int) -> tuple[list[float], int]:
+def _arm(client: str, host: str):
+    return IsolatedUR5(host) if client == "child" else UR5(host)
+
+
+def _stopl_arrivals(emu) -> list[float]:
+    return [t for t, cmd in emu.state()["arrivals"] if cmd == STOPL]
+
+
+def latency(trials: int, rate_hz: float, seed: int, client: str = "child") -> tuple[list[float], int]:
     rng = random.Random(seed)
     press = Press()
     emu = ArduinoEmulator(press.counts, rate_hz=rate_hz, on_write=press.on_write)
-    ctl = FakeController("contact-stop-bench", LinearPlant((0.5, -0.2, 0.1, math.pi, 0.0, 0.0)))
-    arm = UR5(ctl.host, factories=FACTORIES)
+    robot = ControllerProcess(ADDRESS, tcp_offset_m=0.2)
+    arm = _arm(client, ADDRESS)
     fsr = ArduinoFSR(emu.port)
     out, missed = [], 0
     try:
@@ -78,21 +98,52 @@ def latency(trials: int, rate_hz: float, seed: int) -> tuple[list[float], int]:
             arm.move_linear(tcp_pose_for(0.5, y0, 0.1, 0.0), 0.25, 1.0)
             press.reset()
             time.sleep(0.05)  # let the last pressed lines of the previous trial pass (the tare reads one sample)
-            n_stops = len(ctl.stop_calls)
+            n_stops = len(_stopl_arrivals(robot))
             timer = threading.Timer(rng.uniform(0.2, 0.6), press.press)
             timer.start()
             event, _, _ = ex._monitored(tcp_pose_for(0.5, y1, 0.1, 0.0), 0.05, vertical=False)
             timer.join()
-            if event is None or len(ctl.stop_calls) == n_stops or press.first_written is None:
+            stops = _stopl_arrivals(robot)
+            if event is None or len(stops) == n_stops or press.first_written is None:
                 missed += 1
                 continue
-            out.append(ctl.stop_calls[n_stops] - press.first_written)
+            out.append(stops[n_stops] - press.first_written)
     finally:
         fsr.close()
         arm.close()
-        ctl.close()
+        robot.close()
         emu.close()
     return out, missed
+
+
+def reader_gaps(client: str) -> dict[str, float]:
+    """The FSR reader's longest gap (s) during each kind of ur_rtde call."""
+    emu = ArduinoEmulator(lambda: REST, rate_hz=500.0)
+    robot = ControllerProcess(ADDRESS, tcp_offset_m=0.2)
+    fsr = ArduinoFSR(emu.port)
+    arm = _arm(client, ADDRESS)
+    gaps = {}
+    try:
+        fsr.connect()
+        reader = fsr._reader
+
+        def timed(name, fn):
+            reader.take_longest_gap()
+            fn()
+            gaps[name] = max(gaps.get(name, 0.0), reader.take_longest_gap())
+
+        timed("connect (the constructors)", arm.connect)
+        timed("moveL, waited", lambda: arm.move_linear(tcp_pose_for(0.5, 0.0, 0.2, 0.0), 0.25, 1.0))
+        timed("moveL, async, and its polls", lambda: (arm.move_linear(tcp_pose_for(0.5, 0.1, 0.2, 0.0), 0.25, 1.0,
+                                                                      wait=False), time.sleep(0.2)))
+        timed("stopL", lambda: arm.stop(2.0))
+        timed("reading the pose", lambda: [arm.tcp_pose() for _ in range(50)])
+        timed("close (stop script, disconnect)", arm.close)
+    finally:
+        fsr.close()
+        robot.close()
+        emu.close()
+    return gaps
 
 
 def endurance(minutes: float) -> dict:
@@ -126,12 +177,15 @@ def main(argv=None) -> int:
     ap.add_argument("--rate", type=float, default=500.0, help="FSR samples per second")
     ap.add_argument("--minutes", type=float, default=10.0, help="FT300 endurance run")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--client", choices=("child", "in-process"), default="child",
+                    help="ur_rtde in a child process, as trials run it, or in this one")
     ap.add_argument("--check-speed", action="store_true", help="exit 1 if a latency target is missed")
     args = ap.parse_args(argv)
     ok = True
-    lat, missed = latency(args.trials, args.rate, args.seed)
+    lat, missed = latency(args.trials, args.rate, args.seed, args.client)
     ms = np.array(lat) * 1000
-    print(f"contact stop, {args.trials} presses at {args.rate:.0f} samples/s: missed {missed}")
+    print(f"contact stop through ur_rtde ({args.client} client), {args.trials} presses at {args.rate:.0f} "
+          f"samples/s: missed {missed}")
     if len(ms):
         med, p99 = float(np.median(ms)), float(np.percentile(ms, 99))
         print(f"  first over-threshold line written -> stopL: median {med:.2f} ms, p99 {p99:.2f} ms, "
@@ -140,6 +194,12 @@ def main(argv=None) -> int:
         print(f"  latency targets {'met' if speed_ok else 'MISSED'}")
         ok &= speed_ok or not args.check_speed
     ok &= missed == 0
+    gaps = reader_gaps(args.client)
+    print(f"FSR reader's longest gap during each ur_rtde call ({args.client} client; stall limit "
+          f"{DEFAULT_STALL_S * 1000:.0f} ms):")
+    for name, g in gaps.items():
+        print(f"  {name:34s} {g * 1000:7.1f} ms{'  OVER THE STALL LIMIT' if g > DEFAULT_STALL_S else ''}")
+    ok &= args.client != "child" or max(gaps.values()) <= DEFAULT_STALL_S
     e = endurance(args.minutes)
     lost = e["sent"] - e["received"]
     print(f"FT300 stream, {e['seconds']:.0f} s at 100 Hz: sent {e['sent']}, received {e['received']}, lost {lost}, "

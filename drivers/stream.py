@@ -152,6 +152,13 @@ class StreamReader:
         self._stop = threading.Event()
         self.error: Exception | None = None
         self.last_poll = self.watched_since = time.monotonic()
+        self.longest_gap = 0.0  # the longest time between two polls since ``take_longest_gap``
+
+    def take_longest_gap(self) -> float:
+        """The longest gap between two polls since the last call (s): how long this thread was
+        kept from reading, by the GIL or the machine."""
+        gap, self.longest_gap = self.longest_gap, 0.0
+        return gap
 
     @property
     def running(self) -> bool:
@@ -175,6 +182,7 @@ class StreamReader:
             while not self._stop.is_set():
                 chunk = read_chunk()
                 now = time.monotonic()
+                self.longest_gap = max(self.longest_gap, now - self.last_poll)
                 if now - self.last_poll > self.FREEZE_S:
                     self.watched_since = now
                 self.last_poll = now

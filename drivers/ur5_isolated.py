@@ -4,9 +4,11 @@ trial with it.
 Two things of ur_rtde's make this necessary (both seen with the installed 1.6.5 against the
 controller emulator, ``tests/test_ur5_wire.py``): after an RTDE link drop its control interface
 reconnects by itself from its receive thread, again and again, until the process dies with
-SIGSEGV; and its constructors hold the GIL for their whole run, which freezes every Python
-thread beside them (the FSR and FT300 readers, the watchdog kicker). In a child process the
-crash ends only the child, and the constructors freeze only the child.
+SIGSEGV; and its constructors hold the GIL for their whole run (125 ms for the control interface
+against the emulator), and so do its destructors, which call ``disconnect()`` again with its
+fixed 500 ms sleep (an in-process close froze the FSR reader for 1.0 s), which freezes every
+Python thread beside them (the FSR and FT300 readers, the watchdog kicker). In a child process
+the crash ends only the child, and the GIL it holds is only the child's.
 
 The parent sees the same ``Arm`` as ``UR5``. A child that dies or stops answering turns into a
 ``ConnectionLost`` naming the arm, the call and the cause; the arm then stops by the control

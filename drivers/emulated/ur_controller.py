@@ -119,6 +119,7 @@ class URController:
         self._stopped_at = -1e9  # when the last protective stop happened
         self.events: list[Event] = []
         self.commands: list[tuple[float, int]] = []  # (time, id) of every command the script processed
+        self.arrivals: list[tuple[float, int]] = []  # (time, id) of every command as it arrived on the wire
 
     # ----- what the servers and the control channel do ------------------------------------------
     def log(self, what: str, **detail) -> None:
@@ -126,6 +127,9 @@ class URController:
 
     def set_inputs(self, values: dict) -> None:
         now = self.clock()
+        reg = f"input_int_register_{self.script.offset if self.script else 0}"
+        if values.get(reg, 0) and values[reg] != self.inputs[reg]:
+            self.arrivals.append((now, values[reg]))
         for name, v in values.items():
             self.inputs[name] = v
             self.input_updated[name] = now

@@ -12,6 +12,7 @@ import select
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 
 
@@ -23,8 +24,9 @@ class ControllerProcess:
                  start_timeout_s: float = 20.0):
         self.address = address
         cmd = [sys.executable, "-m", "drivers.emulated.ur_servers", "--address", address,
-               "--unlock-delay-s", str(unlock_delay_s), "--tcp-offset-m", str(tcp_offset_m)]
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+               "--unlock-delay-s", str(unlock_delay_s), "--tcp-offset-m", str(tcp_offset_m), "--exit-with-stdin"]
+        self._log = tempfile.TemporaryFile("w+")
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._log, text=True)
         ready = self._ready_line(start_timeout_s)
         self.ports = ready["ports"]
         self._sock = socket.create_connection((address, self.ports["control"]), timeout=10.0)
@@ -34,8 +36,9 @@ class ControllerProcess:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
+                self._log.seek(0)
                 raise RuntimeError(f"UR controller emulator at {self.address} exited with {self.proc.returncode}: "
-                                   f"{self.proc.stderr.read().strip()[-800:]}")
+                                   f"{self._log.read().strip()[-800:]}")
             if select.select([self.proc.stdout], [], [], 0.1)[0]:
                 line = self.proc.stdout.readline()
                 if line.startswith("{"):
@@ -81,7 +84,7 @@ class ControllerProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
-        for f in (self.proc.stdout, self.proc.stderr):
+        for f in (self.proc.stdin, self.proc.stdout, self._log):
             f.close()
 
     def __enter__(self):

@@ -16,6 +16,7 @@ import signal
 import socket
 import socketserver
 import struct
+import sys
 import threading
 import time
 
@@ -337,7 +338,7 @@ class EmulatedController:
                 "script_starts": ctl.script_starts, "watchdog": list(s.watchdog) if s and s.watchdog else None,
                 "pose": ctl.plant.pose(), "q": ctl.plant.q(), "moving": ctl.plant.moving(), "teach": ctl.teach,
                 "sessions": sorted(type(x).__name__ for x in self.sessions),
-                "commands": ctl.commands[-200:], "time": ctl.clock(),
+                "commands": ctl.commands[-200:], "arrivals": ctl.arrivals[-200:], "time": ctl.clock(),
                 "normal": ctl.safety_mode == NORMAL, "stopped_by_safety": ctl.safety_mode in STOPPING_MODES}
 
     def close(self) -> None:
@@ -355,6 +356,7 @@ def main(argv=None) -> None:
     ap.add_argument("--address", default="127.0.0.1")
     ap.add_argument("--unlock-delay-s", type=float, default=5.0)
     ap.add_argument("--tcp-offset-m", type=float, default=0.0, help="the TCP along the flange's z")
+    ap.add_argument("--exit-with-stdin", action="store_true", help="exit when standard input closes")
     args = ap.parse_args(argv)
     from .ur5_plant import UR5Plant
 
@@ -363,6 +365,8 @@ def main(argv=None) -> None:
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
     signal.signal(signal.SIGINT, lambda *_: done.set())
+    if args.exit_with_stdin:  # the parent holds the other end: its death ends this process too
+        threading.Thread(target=lambda: (sys.stdin.read(), done.set()), daemon=True).start()
     print(json.dumps({"ready": True, "address": args.address, "ports": lab.ports}), flush=True)
     done.wait()
     lab.close()
