@@ -11,8 +11,9 @@ Python thread beside them (the FSR and FT300 readers, the watchdog kicker). In a
 the crash ends only the child, and the GIL it holds is only the child's.
 
 The parent sees the same ``Arm`` as ``UR5``. A child that dies or stops answering turns into a
-``ConnectionLost`` naming the arm, the call and the cause; the arm then stops by the control
-script's RTDE watchdog, which the child's kicker no longer feeds. A waited move is an
+``ConnectionLost`` naming the arm, the call and the cause; the parent stops the program (and
+so the arm) with the dashboard's ``stop`` over a plain socket, and where that fails the control
+script's RTDE watchdog, which the child's kicker no longer feeds, stops it. A waited move is an
 asynchronous move polled from here, so no single call to the child outlasts a poll.
 """
 
@@ -30,6 +31,7 @@ from .interfaces import Arm, ConnectionLost, NotConnectedError, SafetyState
 from .ur5 import UR5, UR5Limits
 
 CALL_TIMEOUT_S = 5.0  # a call the child has not answered by then has hung
+DASHBOARD_PORT = 29999
 
 
 def _serve(fd: int) -> None:
@@ -113,9 +115,23 @@ class IsolatedUR5(Arm):
         return f"killed by {signal.Signals(-code).name}" if code < 0 else f"exited with {code}"
 
     def _lost(self, name: str, why: str):
-        self._dead = (f"the ur_rtde client process died during {name} ({why}); the controller's RTDE watchdog "
-                      f"({self.watchdog_hz} Hz) stops the arm")
+        self._dead = f"the ur_rtde client process died during {name} ({why}); {self._dashboard_stop()}"
         raise ConnectionLost(f"{self.name}: {self._dead}")
+
+    def _dashboard_stop(self) -> str:
+        """Stop the program, and so the arm, through the dashboard over a plain socket (no
+        ur_rtde): sooner than the watchdog, which stays the stop of last resort."""
+        try:
+            with socket.create_connection((self.host, DASHBOARD_PORT), timeout=0.5) as s:
+                f = s.makefile("rw")
+                f.readline()  # the welcome line
+                f.write("stop\n")
+                f.flush()
+                reply = f.readline().strip()
+            return f"the arm was stopped through the dashboard ({reply!r})"
+        except OSError as e:
+            return (f"the dashboard's stop failed ({e}): the controller's RTDE watchdog ({self.watchdog_hz} Hz) "
+                    "stops the arm")
 
     def connect(self) -> None:
         """Start the child (a fresh interpreter: nothing of this process runs again in it) and

@@ -2,11 +2,13 @@
 
 The twin runs on its own thread at ``speedup`` x real time. The FSR pads' counts become the
 emulated Arduino's lines on a pty, the wrist wrench the emulated FT300's frames on another, the
-gripper is pymodbus's RTU server driving the twin's fingers, and the arm is the fake UR
-controller moving the twin's arm. The real drivers (``ArduinoFSR``, ``FT300``,
-``RobotiqGripper``, ``UR5``) talk to these exactly as they talk to the lab, so a trial run here
-exercises the real code path from bytes to the episode log. The cameras are the twin's own
-(a RealSense cannot be emulated at the USB level).
+gripper is pymodbus's RTU server driving the twin's fingers, and the arm is the UR controller
+emulator on the wire (RTDE, dashboard and script port on a loopback address of its own) moving
+the twin's arm. The real drivers (``ArduinoFSR``, ``FT300``, ``RobotiqGripper`` and the UR5
+through the installed ur_rtde, which must run in another process: ``IsolatedUR5``) talk to these
+exactly as they talk to the lab, so a trial run here exercises the real code path from bytes to
+the episode log. The cameras are the twin's own (a RealSense cannot be emulated at the USB
+level).
 """
 
 from __future__ import annotations
@@ -15,7 +17,8 @@ import threading
 import time
 
 from drivers.emulated.robotiq import ModbusGripperServer
-from drivers.emulated.rtde import FakeController
+from drivers.emulated.ur_controller import URController
+from drivers.emulated.ur_servers import EmulatedController, unused_loopback
 from drivers.emulated.sensors import ArduinoEmulator, FT300Emulator
 from drivers.interfaces import Camera, RGBDFrame, SafetyState
 from drivers.robotiq import FORCE_RANGE, SPEED_RANGE, Command, GripperCalibration, Status, encode_command
@@ -26,12 +29,16 @@ EMULATED_GRIPPER_UNIT = GripperCalibration(3, 228)  # counts of the emulated 2F-
 
 
 class TwinArmPlant:
-    """The fake controller's plant: the twin's arm, under the lab's lock."""
+    """The controller emulator's plant: the twin's arm, under the lab's lock. The twin steps on
+    its own thread, so ``advance`` has nothing to do; a protective stop of the twin's (its force
+    limit) is the plant's ``fault``."""
+
+    stalled = False  # the twin's arm has no jammed joints
 
     def __init__(self, lab: "EmulatedLab"):
         self.lab, self.arm = lab, lab.world.arm
 
-    def move(self, pose, speed: float, accel: float) -> None:
+    def move_linear(self, pose, speed: float, accel: float) -> None:
         with self.lab.lock:
             self.arm.move_linear(pose, speed, accel, wait=False)
 
@@ -39,9 +46,18 @@ class TwinArmPlant:
         with self.lab.lock:
             self.arm.stop(decel)
 
+    def halt(self) -> None:
+        self.stop(10.0)
+
+    def advance(self, dt: float) -> None:
+        """Nothing: the twin's thread moves the arm."""
+
     def moving(self) -> bool:
         with self.lab.lock:
             return self.arm.is_moving()
+
+    def speed(self) -> float:
+        return 0.0  # not read back from the twin (only logged with a stop)
 
     def pose(self) -> list[float]:
         with self.lab.lock:
@@ -51,11 +67,12 @@ class TwinArmPlant:
         with self.lab.lock:
             return self.arm.joint_positions()
 
-    def protective_stop_reason(self) -> str | None:
+    @property
+    def fault(self) -> str | None:
         with self.lab.lock:
             return "force limit" if self.arm.safety_state() is SafetyState.PROTECTIVE_STOP else None
 
-    def clear_protective_stop(self) -> None:
+    def clear_fault(self) -> None:
         with self.lab.lock:
             self.arm.clear_protective_stop()
 
@@ -121,7 +138,7 @@ class PausedCamera(Camera):
 class EmulatedLab:
     """Start with ``EmulatedLab(world)``; ``close()`` stops every emulator and the twin's thread."""
 
-    def __init__(self, world: TwinWorld, *, speedup: float = 4.0, host: str = "ur5-emulated",
+    def __init__(self, world: TwinWorld, *, speedup: float = 4.0, host: str | None = None,
                  fsr_rate_hz: float = 250.0):
         self.world, self.speedup = world, speedup
         self.lock = threading.RLock()
@@ -130,8 +147,8 @@ class EmulatedLab:
         self.fsr = ArduinoEmulator(self._fsr_counts, rate_hz=fsr_rate_hz)
         self.ft300 = FT300Emulator(self._wrench)
         self.gripper = ModbusGripperServer(TwinGripperPlant(self))
-        self.robot = FakeController(host, TwinArmPlant(self))
-        self.host = host
+        self.host = host or unused_loopback()
+        self.robot = EmulatedController(self.host, URController(TwinArmPlant(self)))
         self._quit = threading.Event()
         self._thread = threading.Thread(target=self._run, name="twin plant", daemon=True)
         self._thread.start()

@@ -13,6 +13,7 @@ import time
 
 import pytest
 
+from drivers.emulated.ur_controller import PLAYING, STOPL
 from trials.emulated import emulated_backend
 from trials.protocol import TrialInterrupted, TrialSpec
 from trials.real import run_lab_trial
@@ -29,12 +30,37 @@ def _inject_after_perturbation(operator, delay_s, inject):
 
 
 FAULTS = {
-    "fsr-silent": (lambda lab: setattr(lab.fsr, "silent", True), r"Arduino FSR on .*stalled"),
-    "fsr-port-gone": (lambda lab: lab.fsr.close(), r"Arduino FSR on .*(stream stopped|stalled)"),
-    "ft300-silent": (lambda lab: setattr(lab.ft300, "silent", True), r"FT300 on .*stalled"),
-    "gripper-fault": (lambda lab: setattr(lab.gripper.plant, "fault", 0x0E), r"Robotiq gripper on .*0x0E"),
-    "script-died": (lambda lab: lab.robot.kill_script(), r"UR5 at .*control script"),
+    "fsr-silent": (lambda lab, dev: setattr(lab.fsr, "silent", True), r"Arduino FSR on .*stalled"),
+    "fsr-port-gone": (lambda lab, dev: lab.fsr.close(), r"Arduino FSR on .*(stream stopped|stalled)"),
+    "ft300-silent": (lambda lab, dev: setattr(lab.ft300, "silent", True), r"FT300 on .*stalled"),
+    "gripper-fault": (lambda lab, dev: setattr(lab.gripper.plant, "fault", 0x0E), r"Robotiq gripper on .*0x0E"),
+    "script-died": (lambda lab, dev: lab.robot.control({"op": "kill_script"}), r"UR5 at .*control script"),
+    "rtde-link-drop": (lambda lab, dev: _mid_move(lab, lambda: lab.robot.control({"op": "drop", "link": "rtde"})),
+                       r"UR5 at "),
+    "arm-client-crash": (lambda lab, dev: os.kill(dev.arm.child_pid, signal.SIGSEGV),
+                         r"UR5 at .*ur_rtde client process died .*SIGSEGV"),
 }
+
+
+def _mid_move(elab, inject) -> None:
+    """Inject once the twin's arm is moving (a drop between moves is survived: ur_rtde
+    reconnects by itself and the driver arms the watchdog in the new script)."""
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline:
+        with elab.lock:
+            if elab.world.arm.is_moving():
+                break
+        time.sleep(0.002)
+    inject()
+
+
+def arm_stopped(elab) -> bool:
+    """The twin's arm stands still, and either a stopL reached the controller or its program
+    had ended (a dead script has halted the arm; ur_rtde sends nothing then)."""
+    ctl = elab.robot.controller
+    with elab.lock:
+        still = not elab.world.arm.is_moving()
+    return still and (any(cmd == STOPL for _, cmd in ctl.arrivals) or ctl.runtime_state != PLAYING)
 
 
 @pytest.mark.parametrize("fault", list(FAULTS))
@@ -51,7 +77,7 @@ def test_a_device_lost_or_faulted_mid_episode_aborts_it_safely(tmp_path, fault):
         perturb(d, pivot)
         episodes_seen.append(d)
         if len(episodes_seen) == 2:
-            threading.Timer(1.0, inject, [elab]).start()
+            threading.Timer(1.0, inject, [elab, devices]).start()
 
     operator.perturb = perturb_then_fault
     lines = []
@@ -59,7 +85,7 @@ def test_a_device_lost_or_faulted_mid_episode_aborts_it_safely(tmp_path, fault):
                             progress=False, echo=lines.append)
     assert [r["outcome"] for r in records][-1] == "aborted" and len(records) == 2, [r["outcome"] for r in records]
     assert re.search(reason, records[-1]["abort_reason"]), records[-1]["abort_reason"]
-    assert elab.robot.stop_calls  # the arm was told to stop (a dead script has halted it already)
+    assert arm_stopped(elab)
     assert "--resume" in lines[-1]
     logged = [json.loads(x) for x in (tmp_path / "episodes.jsonl").read_text().splitlines()]
     assert logged[-1]["outcome"] == "aborted" and logged[-1]["episode"] == 1
@@ -74,7 +100,8 @@ def test_ctrl_c_mid_episode_stops_the_arm_logs_it_and_resumes(tmp_path):
     with pytest.raises(TrialInterrupted, match="interrupted during episode 0.*--resume"):
         run_lab_trial(spec, lab, tmp_path, operator, backend="emulated", devices=devices, grounder=grounder,
                       progress=False, echo=lambda *a: None)
-    assert "stopl" in elab.robot.stops  # the running script stopped the arm
+    kinds = [e.detail["kind"] for e in elab.robot.controller.events if e.what == "stop"]
+    assert "stopl" in kinds  # the running script stopped the arm
     assert not devices.arm.connected
     rec = json.loads((tmp_path / "episodes.jsonl").read_text().splitlines()[-1])
     assert (rec["episode"], rec["outcome"], rec["abort_reason"]) == (0, "aborted", "interrupted")

@@ -56,14 +56,27 @@ def test_a_client_that_dies_mid_move_is_a_connection_lost_and_the_watchdog_stops
     os.kill(arm.child_pid, sig)
     e = _moving_until_it_raises(arm, 2.0)
     assert isinstance(e, ConnectionLost) and sig.name in str(e) and "UR5 at" in str(e)
-    st = robot.wait_for(lambda s: s["runtime_state"] == 1, 1.0, "the watchdog's stop")
-    (trip,) = robot.events("watchdog")
-    assert trip["gap_s"] <= 1 / WATCHDOG_HZ + 4 * CYCLE and not st["moving"]
+    assert "stopped through the dashboard ('Stopped')" in str(e)
+    st = robot.state()
+    assert st["runtime_state"] == 1 and not st["moving"]
+    (stop,) = [x for x in robot.events("program stopped") if x["why"] == "dashboard stop"]
     with pytest.raises(ConnectionLost, match="refused"):
         arm.tcp_pose()  # every later call says why, at once
     arm.connect()  # a new client: the trial's --resume starts here
     arm.move_linear(UP, 0.25, 1.2)
     assert arm.tcp_pose()[2] == pytest.approx(0.3, abs=1e-5)
+
+
+def test_without_the_dashboard_the_watchdog_stops_the_arm_of_a_dead_client(robot, arm, monkeypatch):
+    monkeypatch.setattr("drivers.ur5_isolated.DASHBOARD_PORT", 1)  # nothing listens there
+    arm.move_linear(DOWN, 0.02, 1.0, wait=False)
+    time.sleep(0.2)
+    os.kill(arm.child_pid, signal.SIGKILL)
+    e = _moving_until_it_raises(arm, 2.0)
+    assert "watchdog" in str(e)
+    st = robot.wait_for(lambda s: s["runtime_state"] == 1, 1.0, "the watchdog's stop")
+    (trip,) = robot.events("watchdog")  # the time from the host's last kick to the arm's stop
+    assert trip["gap_s"] <= 1 / WATCHDOG_HZ + 4 * CYCLE and not st["moving"]
 
 
 def test_a_hung_client_is_killed_after_its_call_timeout(robot, arm):
@@ -72,7 +85,8 @@ def test_a_hung_client_is_killed_after_its_call_timeout(robot, arm):
     os.kill(arm.child_pid, signal.SIGSTOP)
     e = _moving_until_it_raises(arm, 3.0)
     assert isinstance(e, ConnectionLost) and "hung" in str(e)
-    robot.wait_for(lambda s: s["runtime_state"] == 1 and not s["moving"], 1.0, "the watchdog's stop")
+    st = robot.state()
+    assert st["runtime_state"] == 1 and not st["moving"]
 
 
 def test_a_link_drop_mid_move_ends_the_move_and_the_arm_stops(robot, arm):

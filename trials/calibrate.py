@@ -164,7 +164,8 @@ def calibrate_real(kind: str, lab, out, *, ask=input, echo=print, placements: in
     from drivers.ft300 import FT300, FT300Socket
     from drivers.realsense import RealSenseCamera
     from drivers.robotiq import RobotiqGripper, RobotiqSocketGripper
-    from drivers.ur5 import UR5, UR5Limits
+    from drivers.ur5 import UR5Limits
+    from drivers.ur5_isolated import IsolatedUR5
 
     unit = lab[LAB_SECTION[kind]]["unit"]
     if kind == "fsr":
@@ -192,7 +193,7 @@ def calibrate_real(kind: str, lab, out, *, ask=input, echo=print, placements: in
     else:
         r, lim, c = lab["robot"], lab["limits"], lab["camera"]
         spec = BoardSpec()
-        arm = UR5(r["host"], limits=UR5Limits(tuple(lim["workspace_m"]), lim["max_speed"], lim["max_accel"]))
+        arm = IsolatedUR5(r["host"], limits=UR5Limits(tuple(lim["workspace_m"]), lim["max_speed"], lim["max_accel"]))
         cam = RealSenseCamera(c["serial"] or None, width=c["width"], height=c["height"], fps=c["fps"],
                               T_world_camera=np.eye(4))
         shots = []

@@ -12,7 +12,6 @@ import re
 import numpy as np
 
 from calibration.files import Calibration, file_name
-from drivers.emulated.rtde import FACTORIES
 from sim_twin.emulated import EMULATED_GRIPPER_UNIT, EmulatedLab
 from sim_twin.world import TwinConfig, TwinWorld, sample_perturbation
 
@@ -116,8 +115,7 @@ def _emulated_devices(obj, seed: int, out, *, speedup: float = 4.0, dry_run: boo
         if edit_config is not None:
             lab.path.write_text(edit_config(lab.path.read_text()))
             lab = load_lab_config(lab.path)
-        devices: LabDevices = build_devices(lab, dry_run=dry_run, echo=echo, rtde_factories=FACTORIES,
-                                            cameras=elab.cameras())
+        devices: LabDevices = build_devices(lab, dry_run=dry_run, echo=echo, cameras=elab.cameras())
     except BaseException:
         elab.close()
         raise
@@ -152,5 +150,5 @@ def emulated_lab_check(out, inject: str | None = None):
     elif inject == "gripper-fault":
         elab.gripper.plant.fault = 0x0E
     elif inject == "script-stopped":
-        hooks["arm"] = elab.robot.kill_script
+        hooks["arm"] = lambda: elab.robot.control({"op": "kill_script"})
     return lab, devices, hooks

@@ -20,13 +20,16 @@ from dagrd.grounding import PartNameGrounder
 from dagrd.policies import make_policy
 from dagrd.recovery import run_recovery
 from drivers.contact import ContactDetector, ContactThresholds
-from drivers.emulated.rtde import FACTORIES, FakeController, LinearPlant
+from drivers.emulated.ur5_plant import HOME_Q, UR5Plant, inverse
+from drivers.emulated.ur_controller import URController
+from drivers.emulated.ur_servers import EmulatedController, unused_loopback
 from drivers.fsr import ArduinoFSR
 from drivers.ft300 import FT300, FT300Socket
 from drivers.interfaces import DeviceError, Gripper, GripperState
 from drivers.realsense import RealSenseCamera
 from drivers.robotiq import GripperCalibration, RobotiqGripper, RobotiqSocketGripper
-from drivers.ur5 import UR5, UR5Limits
+from drivers.ur5 import UR5Limits
+from drivers.ur5_isolated import IsolatedUR5
 from sim_twin.world import sample_perturbation
 
 from .executor import DeviceExecutor, MotionLimits
@@ -99,17 +102,26 @@ class DryRunGripper(Gripper):
         return GripperState(self.width, False, None)
 
 
-class _EchoingPlant(LinearPlant):
-    """--dry-run's arm: ur_rtde's calls land on the fake controller, which prints each motion
-    and completes it at once."""
+class _EchoingPlant(UR5Plant):
+    """--dry-run's arm: ur_rtde's calls land on a controller emulator on this machine, which
+    prints each motion and completes it at once, starting from the lab's home pose."""
 
     def __init__(self, pose, echo):
-        super().__init__(pose)
+        super().__init__()
         self.echo = echo
+        self._jump(pose)
 
-    def move(self, pose, speed: float, accel: float) -> None:
+    def _jump(self, pose) -> None:
+        q = inverse(pose, self.q(), self.tcp_offset, iters=200)
+        if q is None:
+            q = inverse(pose, HOME_Q, self.tcp_offset, iters=200)
+        if q is None:
+            raise DeviceError(f"[dry-run] arm: no joint solution for the pose {list(pose)}")
+        self._q = q
+
+    def move_linear(self, pose, speed: float, accel: float) -> None:
         self.echo("[dry-run] moveL [" + ", ".join(f"{v:.4f}" for v in pose) + f"] {speed:.3f} m/s {accel:.2f} m/s^2")
-        super().move(pose, speed * 1e6, accel)
+        self._jump(pose)
 
 
 @dataclass
@@ -142,22 +154,22 @@ class LabDevices:
             thing.close()
 
 
-def build_devices(lab: LabConfig, *, dry_run: bool = False, echo=print, rtde_factories=None, cameras=None) -> LabDevices:
+def build_devices(lab: LabConfig, *, dry_run: bool = False, echo=print, cameras=None) -> LabDevices:
     """The arm, gripper, sensors and camera the lab config names, with their calibrations.
-    ``rtde_factories`` and ``cameras`` let the emulated backend substitute its peers."""
+    ``cameras`` lets the emulated backend substitute its own. The arm's ur_rtde runs in a child
+    process (``IsolatedUR5``): a crash or a GIL-holding call there cannot take the trial down."""
     kinds = ("fsr", "ft", "gripper") + (() if cameras is not None else ("camera",))
     cal = load_calibrations(lab, kinds)
     r, lim = lab["robot"], lab["limits"]
     owned = []
     if dry_run:
-        ctl = FakeController(f"dry-run:{r['host']}", _EchoingPlant(r["home_tcp_pose"], echo))
+        ctl = EmulatedController(unused_loopback(), URController(_EchoingPlant(r["home_tcp_pose"], echo)))
         owned.append(ctl)
-        host, rtde_factories = ctl.host, FACTORIES
+        host = ctl.address
     else:
         host = r["host"]
-    arm = UR5(host, limits=UR5Limits(tuple(lim["workspace_m"]), lim["max_speed"], lim["max_accel"]),
-              frequency=r["frequency_hz"], connect_retries=r["connect_retries"], watchdog_hz=r["watchdog_hz"],
-              factories=rtde_factories)
+    arm = IsolatedUR5(host, limits=UR5Limits(tuple(lim["workspace_m"]), lim["max_speed"], lim["max_accel"]),
+                      frequency=r["frequency_hz"], connect_retries=r["connect_retries"], watchdog_hz=r["watchdog_hz"])
     g, gc = lab["gripper"], cal["gripper"].values
     gcal = GripperCalibration(gc["open_counts"], gc["closed_counts"], float(gc["max_width_m"]))
     if dry_run:

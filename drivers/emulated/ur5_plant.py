@@ -119,6 +119,10 @@ class UR5Plant:
         elif self._seg is not None:
             self._decel = max(decel, 1e-3)
 
+    def clear_fault(self) -> None:
+        """The protective stop's cause is gone once the stop is unlocked."""
+        self.fault = None
+
     def halt(self) -> None:
         """An immediate stop (a safety stop, the program killed): the arm brakes where it is."""
         self._seg, self._v, self._decel = None, 0.0, None

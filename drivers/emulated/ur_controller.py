@@ -22,7 +22,13 @@ of ur_rtde 1.6 runs it, one loop iteration per controller cycle (the loop ends i
 
 A program that ends (stop script, a safety stop, the watchdog, the dashboard's stop, a killed
 script) leaves every output register as it was: a move that was running still reads running.
-The clock is injectable; ``cycle(now)`` is called once every ``period`` s by whoever drives it.
+The clock is injectable; ``cycle()`` is called once every ``period`` s by whoever drives it.
+The plant is ``UR5Plant``'s interface (``move_linear``, ``stop``, ``halt``, ``advance``,
+``moving``, ``pose``, ``q``, ``speed``, ``fault``, ``clear_fault``, ``stalled``); the twin's arm
+provides it too (``sim_twin.emulated.TwinArmPlant``).
+
+Where the vendor's behaviour is not known from a source, the emulation chooses and says so:
+a moveL in teach mode is acknowledged and ignored (the arm follows the hand).
 """
 
 from __future__ import annotations
@@ -211,7 +217,7 @@ class URController:
             return ("Cannot unlock protective stop until 5s after occurrence. Always inspect cause of "
                     "protective stop before unlocking")
         self.safety_mode = NORMAL
-        self.plant.fault = None
+        self.plant.clear_fault()
         self.log("protective stop released")
         return "Protective stop releasing"
 

@@ -27,6 +27,21 @@ RTDE_PORT, DASHBOARD_PORT, SCRIPT_PORT, CONTROL_PORT = 30004, 29999, 30003, 3020
 MAX_HZ = 125.0  # a CB3 sends at most one package a cycle
 
 
+def unused_loopback() -> str:
+    """A loopback address whose RTDE port nobody listens on (127.0.0.0/8 is all local)."""
+    import os
+
+    for k in range(1, 4000):
+        address = f"127.{1 + os.getpid() % 250}.{200 + k // 250}.{k % 250 + 1}"
+        with socket.socket() as s:
+            try:
+                s.bind((address, RTDE_PORT))
+                return address
+            except OSError:
+                continue
+    raise RuntimeError("no free loopback address for a UR controller emulator")
+
+
 class _Server(socketserver.ThreadingTCPServer):
     allow_reuse_address = True
     daemon_threads = True
