@@ -297,3 +297,33 @@ def write_recording(path, frames, *, serial: str = "recorded", depth_scale: floa
     path.with_name(path.name + ".json").write_text(json.dumps(
         {"serial": serial, "T_world_camera": np.asarray(frames[0].T_world_camera, float).round(6).tolist()}) + "\n")
     return path
+
+
+class RecordingPerCaptureCamera(Camera):
+    """A camera whose every capture is a fresh RealSense recording, played back through
+    ``RealSenseCamera`` as ``dagrd capture --recording`` plays one: the virtual lab's cameras,
+    which render each capture where the physics runs. ``request()`` returns the recording's path
+    once it is written; its registration comes from the recording's ``.json``."""
+
+    def __init__(self, name: str, request):
+        self.name, self._request = name, request
+        self._up = False
+
+    def connect(self) -> None:
+        self._up = True
+
+    def close(self) -> None:
+        self._up = False
+
+    @property
+    def connected(self) -> bool:
+        return self._up
+
+    def capture(self) -> RGBDFrame:
+        self._require_connected()
+        player = RealSenseCamera(recording=self._request())
+        player.connect()
+        try:
+            return player.capture()
+        finally:
+            player.close()

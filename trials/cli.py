@@ -183,7 +183,12 @@ def _lab_trial(args, spec, out) -> int:
             if not args.config:
                 raise ValueError("--config: --backend real needs the lab config (write one with `dagrd config init`)")
             lab, devices, grounder = load_lab_config(args.config), None, None
-            operator = ConsoleOperator(assume_yes=args.yes)
+            if "virtual_lab" in lab.sections:  # `dagrd lab emulate`: the virtual lab answers for the operator
+                from .virtual_lab_client import VirtualLabClient, VirtualLabOperator
+
+                operator = VirtualLabOperator(VirtualLabClient(lab["virtual_lab"]["control"]))
+            else:
+                operator = ConsoleOperator(assume_yes=args.yes)
         else:
             from .emulated import emulated_backend
 
@@ -341,6 +346,22 @@ def _capture(args) -> int:
         print(f"recorded as RealSense recordings; replay: dagrd capture {replay} --out DIR")
     print("read a part's box off the overlay (the grid is in pixels), then run:")
     print("  " + part_box_hint(info, f"{what} --out runs/NAME"))
+    return 0
+
+
+def _lab_emulate(args) -> int:
+    import threading
+
+    from .virtual_lab import serve
+
+    if args.speedup <= 0:
+        print("dagrd lab emulate: --speedup must be > 0", file=sys.stderr)
+        return 2
+    done = threading.Event()
+    if args.exit_with_stdin:  # started by a trial: end with it
+        threading.Thread(target=lambda: (sys.stdin.read(), done.set()), daemon=True).start()
+    serve(args.object, args.out, seed=args.seed, speedup=args.speedup, address=args.address,
+          echo=lambda line: print(line, flush=True), until=done)
     return 0
 
 
@@ -647,6 +668,17 @@ def build_parser() -> argparse.ArgumentParser:
                        help="emulated: inject one fault, to see the line it fails (default: none)")
     check.add_argument("--out", metavar="DIR", help="emulated: where its lab.toml goes (default: a temporary dir)")
     check.set_defaults(func=_lab_check)
+    emu = lsub.add_parser("emulate", help="the virtual lab: the whole lab in this process, every device on its wire "
+                                          "(UR controller, gripper, FT300, FSRs, cameras as RealSense recordings) "
+                                          "coupled to the twin; writes DIR/lab.toml and runs until Ctrl-C")
+    emu.add_argument("--out", required=True, metavar="DIR", help="where lab.toml, calibration/ and captures/ go")
+    emu.add_argument("--object", default="hammer", choices=OBJECT_NAMES, help="the twin object on the table "
+                                                                              "(default: hammer)")
+    emu.add_argument("--seed", type=int, default=0, help="the twin's noise and free perturbations (default: 0)")
+    emu.add_argument("--speedup", type=float, default=4.0, help="simulated time per wall second (default: 4)")
+    emu.add_argument("--address", help="the loopback address its devices listen on (default: a free 127.x.y.z)")
+    emu.add_argument("--exit-with-stdin", action="store_true", help=argparse.SUPPRESS)
+    emu.set_defaults(func=_lab_emulate)
     bench = sub.add_parser("bench", help="the paper's benchmark: objects x methods x episodes in the twin")
     bench.add_argument("--object-set", default="paper", choices=("paper", "lab"),
                        help="paper: the paper's ten twin objects; lab: the lab-like mesh set of "

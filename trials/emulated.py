@@ -1,67 +1,34 @@
-"""``--backend emulated``: the real backend's code path (lab.toml, calibration files, the real
-drivers, operator prompts answered by the twin) against the emulated lab of ``sim_twin.emulated``.
-
-It writes a lab.toml naming the emulated ports and host, and calibration files for the emulated
-units, under ``DIR/emulated-lab/``, then builds the devices from them exactly as for the robot.
+"""``--backend emulated``: a virtual lab (``trials.virtual_lab``, ``dagrd lab emulate``) started
+in a process of its own for the run, and the real backend's code against it: its lab.toml and
+calibration files, the real drivers on its wires, the arm through the installed ur_rtde, the
+cameras as RealSense recordings, the grounder from ``--part-box`` (or the box the twin knows its
+part to cover, if none is given), and the operator's prompts answered by the virtual lab.
 """
 
 from __future__ import annotations
 
 import re
-
-import numpy as np
+from pathlib import Path
 
 from calibration.files import Calibration, file_name
+from dagrd.grounding import PartNameGrounder, match_part
+from drivers.emulated.ur_process import ControlChannel
 from sim_twin.emulated import EMULATED_GRIPPER_UNIT, EmulatedLab
-from sim_twin.world import TwinConfig, TwinWorld, sample_perturbation
 
-from .capture import twin_grounder
+from .capture import twin_part_regions
 from .executor import MotionLimits
 from .lab import TEMPLATE, load_lab_config
-from .evaluate import LIFT_RISE_M
-from .protocol import NOMINAL, TrialSpec, resolve_object
+from .protocol import NOMINAL, TrialSpec, parse_part_box, resolve_object
 from .real import LabDevices, build_devices
+from .virtual_lab_client import VirtualLabClient, VirtualLabOperator, VirtualLabProcess
 
 UNITS = {"gripper": "emulated-2f140", "ft": "emulated-ft300", "fsr": "emulated-fsr"}
 
 
-class TwinOperator:
-    """Answers the operator's prompts from the twin: it places and moves the object as asked
-    and judges the lift by the object's height, as a person watching would."""
-
-    def __init__(self, lab: EmulatedLab, echo=print, seed: int = 0):
-        self.lab, self.echo = lab, echo
-        self.world = lab.world
-        self.heights: list[float] = []
-        self._free = (0.0, 0.0, 0.0)
-        self._rng = np.random.default_rng([seed, 77])
-        self.world.sim.every(0.05, lambda: self.heights.append(self.world.evaluator.object_height()))
-
-    def confirm(self, text: str) -> bool:
-        self.echo(text)
-        return True
-
-    def place_object(self, name: str) -> None:
-        self.lab.do(self.world.reset_object)
-        self.heights = []
-
-    def perturb(self, d, pivot_xy) -> None:
-        self.lab.do(self.world.perturb, *d, pivot_xy=pivot_xy)
-
-    def free_perturbation(self) -> None:
-        self._free = sample_perturbation(self._rng)
-        o = self.world.evaluator.object_pose()
-        self.lab.do(self.world.perturb, *self._free, pivot_xy=o[:2])
-
-    def measure_perturbation(self) -> tuple[float, float, float]:
-        return self._free
-
-    def judge_lift(self) -> bool:
-        return bool(self.heights) and max(self.heights) - self.world.rest_height >= LIFT_RISE_M
-
-
-def write_emulated_lab(lab: EmulatedLab, directory) -> object:
-    """lab.toml for the emulated peers, and calibration files of the emulated units."""
+def write_emulated_lab(lab: EmulatedLab, directory, *, virtual_lab: str | None = None) -> object:
+    """lab.toml for the emulated peers, and calibration files of the emulated units;
+    ``virtual_lab`` (``address:port`` of its channel) names the virtual lab that renders the
+    cameras and answers the operator's prompts."""
     directory.mkdir(parents=True, exist_ok=True)
     z = lab.world.sim.cfg.table_z
     ws = MotionLimits().workspace
@@ -83,8 +50,11 @@ def write_emulated_lab(lab: EmulatedLab, directory) -> object:
     text = TEMPLATE
     for old, new in edits.items():
         text = text.replace(old, new, 1)
+    if virtual_lab is not None:
+        text += ("\n[virtual_lab]\n"
+                 f'control = "{virtual_lab}"   # its channel: cameras rendered as RealSense recordings, the operator\n')
     path = directory / "lab.toml"
-    path.write_text("# written by dagrd for --backend emulated: the ports are this run's pseudo-terminals\n" + text)
+    path.write_text("# written by dagrd for a virtual lab: the ports are its pseudo-terminals and sockets\n" + text)
     cal = directory / "calibration"
     w, fsr = lab.world.cfg.wrench, lab.world.cfg.fsr
     u = EMULATED_GRIPPER_UNIT
@@ -104,51 +74,94 @@ def write_emulated_lab(lab: EmulatedLab, directory) -> object:
     return load_lab_config(path)
 
 
-def _emulated_devices(obj, seed: int, out, *, speedup: float = 4.0, dry_run: bool = False, echo=print,
-                      edit_config=None):
-    """The emulated lab, its lab.toml (``edit_config`` may rewrite the text) and the devices
-    built from it (which own the lab and close it)."""
-    world = TwinWorld(obj, NOMINAL, TwinConfig(), seed=seed)
-    elab = EmulatedLab(world, speedup=speedup)
+class VirtualLabHandles:
+    """What a run holds of its virtual lab: the process, its channel and the controller's."""
+
+    def __init__(self, process: VirtualLabProcess, client: VirtualLabClient, controller: ControlChannel):
+        self.process, self.client, self.controller = process, client, controller
+
+    def close(self) -> None:
+        for thing in (self.controller, self.client, self.process):
+            thing.close()
+
+
+def start_virtual_lab(object_name: str, out: Path, *, seed: int = 0, speedup: float = 4.0, dry_run: bool = False,
+                      echo=print, edit_config=None):
+    """A virtual lab for this run in ``out/virtual-lab``, its lab.toml (``edit_config`` may
+    rewrite the text) and the devices built from it, which own the lab and close it."""
+    vlab = VirtualLabProcess(object_name, out / "virtual-lab", seed=seed, speedup=speedup)
     try:
-        lab = write_emulated_lab(elab, out / "emulated-lab")
+        lab = load_lab_config(vlab.lab_toml)
         if edit_config is not None:
-            lab.path.write_text(edit_config(lab.path.read_text()))
-            lab = load_lab_config(lab.path)
-        devices: LabDevices = build_devices(lab, dry_run=dry_run, echo=echo, cameras=elab.cameras())
+            edited = vlab.lab_toml.with_name("lab-edited.toml")
+            edited.write_text(edit_config(vlab.lab_toml.read_text()))
+            lab = load_lab_config(edited)
+        client = VirtualLabClient(lab["virtual_lab"]["control"])
+        handles = VirtualLabHandles(vlab, client, ControlChannel(lab["robot"]["host"]))
+        devices: LabDevices = build_devices(lab, dry_run=dry_run, echo=echo)
     except BaseException:
-        elab.close()
+        vlab.close()
         raise
-    devices._owned.append(elab)
-    return lab, devices, elab
+    devices._owned.append(handles)
+    return lab, devices, handles
+
+
+def suggested_part_box(spec: TrialSpec, client: VirtualLabClient) -> str:
+    """The --part-box a person would draw for the instruction's part, as the twin knows it:
+    NAME:CAMERA:u0,v0,u1,v1 on the camera that sees most of it."""
+    obj = resolve_object(spec)
+    names = [r.name for r in twin_part_regions(obj, NOMINAL, 0.0)]
+    part = match_part(spec.instruction or obj.instruction, names)
+    best = None
+    for cam in range(client.call("state")["cameras"]):
+        try:
+            b = client.call("part_box", part=part, camera=cam)["box"]
+        except Exception:
+            continue
+        area = (b[2] - b[0]) * (b[3] - b[1])
+        if best is None or area > best[0]:
+            best = (area, cam, b)
+    if best is None:
+        raise ValueError(f"--part-box: no camera of the virtual lab sees the {obj.name}'s {part}; draw one")
+    return f"{part}:{best[1]}:{','.join(str(v) for v in best[2])}"
 
 
 def emulated_backend(spec: TrialSpec, out, *, speedup: float = 4.0, dry_run: bool = False, echo=print):
-    """The lab config, devices, operator and grounder of an emulated run (the devices own the lab)."""
+    """The lab config, devices, operator and grounder of an emulated run (the devices own the
+    virtual lab). ``--part-box`` is honoured and checked as on the robot; without one, the box
+    the twin knows its part to cover is drawn, and said so."""
+    if spec.mesh:
+        raise ValueError("--object-mesh: the virtual lab runs a twin object by name (--object)")
     obj = resolve_object(spec)
-    lab, devices, elab = _emulated_devices(obj, 1000 * spec.seed, out, speedup=speedup, dry_run=dry_run, echo=echo)
-    return lab, devices, TwinOperator(elab, echo, spec.seed), twin_grounder(obj, NOMINAL, elab.world.sim.cfg.table_z)
+    lab, devices, handles = start_virtual_lab(obj.name, Path(out), seed=1000 * spec.seed, speedup=speedup,
+                                              dry_run=dry_run, echo=echo)
+    grounder = None
+    if not spec.part_boxes and spec.grounder != "owlv2":
+        box = suggested_part_box(spec, handles.client)
+        echo(f"--part-box {box} (the box the twin knows its part to cover; give --part-box to draw your own)")
+        grounder = PartNameGrounder([parse_part_box(box)])
+    return lab, devices, VirtualLabOperator(handles.client, echo), grounder
 
 
 INJECTIONS = ("missing-port", "silent-stream", "gripper-fault", "script-stopped")
 
 
 def emulated_lab_check(out, inject: str | None = None):
-    """The lab config, devices and after-connect hooks for ``dagrd lab check --backend emulated``,
-    with one fault injected if asked: the FSR's port missing from the machine, an FT300 that
-    answers the start but sends no frames, a gripper reporting an overcurrent fault, or the UR
-    control script stopped (from the pendant) after the arm connected."""
+    """The lab config, devices and after-connect hooks for ``dagrd lab check --backend emulated``
+    (a virtual lab started for it), with one fault injected if asked: the FSR's port missing from
+    the machine, an FT300 that answers the start but sends no frames, a gripper reporting an
+    overcurrent fault, or the UR control script stopped (from the pendant) after the arm
+    connected."""
     if inject is not None and inject not in INJECTIONS:
         raise ValueError(f"--inject: {inject!r} is not one of {', '.join(INJECTIONS)}")
     edit = (lambda text: re.sub(r'(\[fsr\]\nport = )"[^"]*"', r'\1"/dev/dagrd-no-such-port"', text)) \
         if inject == "missing-port" else None
-    lab, devices, elab = _emulated_devices(resolve_object(TrialSpec("hammer", "da-grd-pi", 1)), 0, out,
-                                           edit_config=edit)
+    lab, devices, handles = start_virtual_lab("hammer", Path(out), edit_config=edit)
     hooks = {}
     if inject == "silent-stream":
-        hooks["ft300"] = lambda: setattr(elab.ft300, "silent", True)
+        hooks["ft300"] = lambda: handles.client.call("inject", fault="ft300-silent")
     elif inject == "gripper-fault":
-        elab.gripper.plant.fault = 0x0E
+        handles.client.call("inject", fault="gripper-fault")
     elif inject == "script-stopped":
-        hooks["arm"] = lambda: elab.robot.control({"op": "kill_script"})
+        hooks["arm"] = lambda: handles.controller.call("kill_script")
     return lab, devices, hooks

@@ -81,7 +81,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     "camera": {"serial": (str, False), "width": (int, False), "height": (int, False), "fps": (int, False),
                "unit": (str, True)},
     "calibration": {"dir": (str, True)},
+    "virtual_lab": {"control": (str, True)},
 }
+OPTIONAL = {"virtual_lab"}  # present only in a virtual lab's lab.toml (``dagrd lab emulate``)
 DEFAULTS = tomllib.loads(TEMPLATE)
 
 
@@ -112,6 +114,8 @@ def load_lab_config(path) -> LabConfig:
     out = {}
     for section, keys in SCHEMA.items():
         given = doc.get(section)
+        if given is None and section in OPTIONAL:
+            continue
         if not isinstance(given, dict):
             raise LabConfigError(f"{path}: section [{section}] is missing")
         for key in given:

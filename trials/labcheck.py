@@ -237,7 +237,9 @@ def run_lab_check(lab: LabConfig, *, move: bool = False, echo=print, devices: La
     ck = _Checks(echo)
     hooks = after_connect or {}
     cal = {}
-    kinds = ("fsr", "ft", "gripper") + (("camera",) if devices is None else ())
+    # A virtual lab's cameras carry their registration in each recording (no calibration file).
+    own_cameras = devices is not None or "virtual_lab" in lab.sections
+    kinds = ("fsr", "ft", "gripper") + (() if own_cameras else ("camera",))
     for kind in kinds:
         try:
             cal.update(load_calibrations(lab, (kind,)))

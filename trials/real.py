@@ -158,10 +158,16 @@ def build_devices(lab: LabConfig, *, dry_run: bool = False, echo=print, cameras=
     """The arm, gripper, sensors and camera the lab config names, with their calibrations.
     ``cameras`` lets the emulated backend substitute its own. The arm's ur_rtde runs in a child
     process (``IsolatedUR5``): a crash or a GIL-holding call there cannot take the trial down."""
+    owned = []
+    if cameras is None and "virtual_lab" in lab.sections:  # its cameras are rendered there, as recordings
+        from .virtual_lab_client import VirtualLabClient
+
+        client = VirtualLabClient(lab["virtual_lab"]["control"])
+        owned.append(client)
+        cameras = client.cameras()
     kinds = ("fsr", "ft", "gripper") + (() if cameras is not None else ("camera",))
     cal = load_calibrations(lab, kinds)
     r, lim = lab["robot"], lab["limits"]
-    owned = []
     if dry_run:
         ctl = EmulatedController(unused_loopback(), URController(_EchoingPlant(r["home_tcp_pose"], echo)))
         owned.append(ctl)

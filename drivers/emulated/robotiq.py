@@ -219,11 +219,11 @@ URCAP_VARS = URCAP_SET_VARS + ("OBJ", "STA", "FLT", "PRE")  # what the URCap ser
 
 
 class URCapGripperServer:
-    """The URCap's gripper socket (ASCII ``SET``/``GET`` lines) on localhost; ``port`` is the one
-    bound. Its variables are ACT GTO ATR ARD FOR SPE OBJ STA FLT POS PRE; a ``SET`` line's pairs
+    """The URCap's gripper socket (ASCII ``SET``/``GET`` lines) on ``host`` (a loopback address);
+    ``port`` is the one bound (63352 on a robot; 0 picks a free one). Its variables are ACT GTO ATR ARD FOR SPE OBJ STA FLT POS PRE; a ``SET`` line's pairs
     reach the gripper one after another, in the order written."""
 
-    def __init__(self, plant=None, port: int = 0, relay_s: float = 0.02):
+    def __init__(self, plant=None, port: int = 0, relay_s: float = 0.02, host: str = "127.0.0.1"):
         self.plant = plant or KinematicGripper()
         self.relay_s = relay_s
         outer = self
@@ -233,7 +233,8 @@ class URCapGripperServer:
                 for raw in self.rfile:
                     self.wfile.write((outer.reply(raw.decode(errors="replace").strip()) + "\n").encode())
 
-        self._server = socketserver.ThreadingTCPServer(("127.0.0.1", port), Handler)
+        socketserver.ThreadingTCPServer.allow_reuse_address = True
+        self._server = socketserver.ThreadingTCPServer((host, port), Handler)
         self._server.daemon_threads = True
         self.host, self.port = self._server.server_address
         self._thread = threading.Thread(target=self._server.serve_forever, name="emulated URCap gripper", daemon=True)

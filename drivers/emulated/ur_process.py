@@ -16,35 +16,14 @@ import tempfile
 import time
 
 
-class ControllerProcess:
-    """``ControllerProcess("127.0.0.5")`` starts an emulated UR5 controller there and waits until
-    it listens; ``call(op, **args)`` speaks to its control channel (faults, state, events)."""
+class ControlChannel:
+    """The controller emulator's control channel (TCP 30200 on its address, JSON lines):
+    faults, its state, its event log."""
 
-    def __init__(self, address: str = "127.0.0.1", *, unlock_delay_s: float = 5.0, tcp_offset_m: float = 0.0,
-                 start_timeout_s: float = 20.0):
+    def __init__(self, address: str, port: int = 30200, timeout_s: float = 10.0):
         self.address = address
-        cmd = [sys.executable, "-m", "drivers.emulated.ur_servers", "--address", address,
-               "--unlock-delay-s", str(unlock_delay_s), "--tcp-offset-m", str(tcp_offset_m), "--exit-with-stdin"]
-        self._log = tempfile.TemporaryFile("w+")
-        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._log, text=True)
-        ready = self._ready_line(start_timeout_s)
-        self.ports = ready["ports"]
-        self._sock = socket.create_connection((address, self.ports["control"]), timeout=10.0)
+        self._sock = socket.create_connection((address, port), timeout=timeout_s)
         self._file = self._sock.makefile("rw")
-
-    def _ready_line(self, timeout_s: float) -> dict:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                self._log.seek(0)
-                raise RuntimeError(f"UR controller emulator at {self.address} exited with {self.proc.returncode}: "
-                                   f"{self._log.read().strip()[-800:]}")
-            if select.select([self.proc.stdout], [], [], 0.1)[0]:
-                line = self.proc.stdout.readline()
-                if line.startswith("{"):
-                    return json.loads(line)
-        self.proc.kill()
-        raise RuntimeError(f"UR controller emulator at {self.address} did not listen within {timeout_s} s")
 
     def call(self, op: str, **args) -> dict:
         self._file.write(json.dumps({"op": op, **args}) + "\n")
@@ -77,6 +56,39 @@ class ControllerProcess:
             self._sock.close()
         except OSError:
             pass
+
+
+class ControllerProcess(ControlChannel):
+    """``ControllerProcess("127.0.0.5")`` starts an emulated UR5 controller there and waits until
+    it listens; ``call(op, **args)`` speaks to its control channel (faults, state, events)."""
+
+    def __init__(self, address: str = "127.0.0.1", *, unlock_delay_s: float = 5.0, tcp_offset_m: float = 0.0,
+                 start_timeout_s: float = 20.0):
+        self.address = address
+        cmd = [sys.executable, "-m", "drivers.emulated.ur_servers", "--address", address,
+               "--unlock-delay-s", str(unlock_delay_s), "--tcp-offset-m", str(tcp_offset_m), "--exit-with-stdin"]
+        self._log = tempfile.TemporaryFile("w+")
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._log, text=True)
+        ready = self._ready_line(start_timeout_s)
+        self.ports = ready["ports"]
+        super().__init__(address, self.ports["control"])
+
+    def _ready_line(self, timeout_s: float) -> dict:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                self._log.seek(0)
+                raise RuntimeError(f"UR controller emulator at {self.address} exited with {self.proc.returncode}: "
+                                   f"{self._log.read().strip()[-800:]}")
+            if select.select([self.proc.stdout], [], [], 0.1)[0]:
+                line = self.proc.stdout.readline()
+                if line.startswith("{"):
+                    return json.loads(line)
+        self.proc.kill()
+        raise RuntimeError(f"UR controller emulator at {self.address} did not listen within {timeout_s} s")
+
+    def close(self) -> None:
+        super().close()
         if self.proc.poll() is None:
             self.proc.terminate()
             try:

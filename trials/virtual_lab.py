@@ -1,0 +1,198 @@
+"""The virtual lab: the whole lab in a process of its own (``dagrd lab emulate``), every device
+on its wire, all coupled to the twin's physics, and a ``lab.toml`` that points at them.
+
+* the arm: the UR controller emulator (RTDE 30004, dashboard 29999, script port 30003, its
+  control channel 30200) on a loopback address of the lab's own, and the URCap gripper socket on
+  63352 there, as on the robot;
+* the gripper (Modbus RTU), the FT300 (stream mode) and the FSR Arduino on pseudo-terminals;
+* the cameras, the one device without a wire: each capture is rendered here and handed over as
+  a RealSense recording, which the trial's RealSense driver plays back as ``dagrd capture
+  --recording`` does;
+* the operator's hands and eyes: placing and moving the object, judging the lift (the object's
+  height, as a person watching would), and faults injected while it runs, through the lab's
+  channel (TCP 30201, JSON lines).
+
+The trial process runs the real backend's code against it unchanged (``dagrd trial --backend
+real --config DIR/lab.toml``); ``--backend emulated`` starts one for its run.
+"""
+
+from __future__ import annotations
+
+import json
+import socketserver
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from drivers.emulated.robotiq import URCapGripperServer
+from drivers.emulated.ur_servers import unused_loopback
+from drivers.realsense import write_recording
+from sim_twin.emulated import EmulatedLab, TwinGripperPlant
+from sim_twin.world import TwinConfig, TwinWorld, sample_perturbation
+
+from .capture import twin_part_regions
+from .emulated import write_emulated_lab
+from .evaluate import LIFT_RISE_M
+from .protocol import NOMINAL, TrialSpec, resolve_object
+
+LAB_PORT, URCAP_GRIPPER_PORT = 30201, 63352
+FAULTS = ("fsr-silent", "ft300-silent", "gripper-fault", "fsr-port-gone")
+
+
+class VirtualLab:
+    """The twin with ``object_name`` on its table behind every device; ``directory`` gets
+    ``lab.toml``, the calibration files and each capture's recordings. ``close()`` ends it all."""
+
+    def __init__(self, object_name: str, directory, *, seed: int = 0, speedup: float = 4.0,
+                 address: str | None = None):
+        self.directory = Path(directory)
+        self.object_name = object_name
+        self.obj = resolve_object(TrialSpec(object_name, "da-grd-pi", 1))
+        self.world = TwinWorld(self.obj, NOMINAL, TwinConfig(), seed=seed)
+        self.lab = EmulatedLab(self.world, speedup=speedup, host=address or unused_loopback())
+        self.address = self.lab.host
+        for cam in self.world.cameras:
+            cam.connect()
+        self.urcap = URCapGripperServer(TwinGripperPlant(self.lab), host=self.address, port=URCAP_GRIPPER_PORT)
+        self._rng = np.random.default_rng([seed, 77])
+        self._free = (0.0, 0.0, 0.0)
+        self._captures = 0
+        self.heights: list[float] = []
+        self.world.sim.every(0.05, lambda: self.heights.append(self.world.evaluator.object_height()))
+        self.server = _Server((self.address, LAB_PORT), _Session, self)
+        self._thread = threading.Thread(target=self.server.serve_forever, kwargs={"poll_interval": 0.05},
+                                        daemon=True, name="virtual lab channel")
+        self._thread.start()
+        self.config = write_emulated_lab(self.lab, self.directory, virtual_lab=f"{self.address}:{LAB_PORT}")
+
+    # ----- the operator's hands and eyes ---------------------------------------------------------
+    def place(self) -> dict:
+        self.lab.do(self.world.reset_object)
+        self.heights = []
+        return {}
+
+    def perturb(self, d, pivot) -> dict:
+        self.lab.do(self.world.perturb, *d, pivot_xy=tuple(pivot))
+        return {}
+
+    def free_perturbation(self) -> dict:
+        self._free = sample_perturbation(self._rng)
+        o = self.world.evaluator.object_pose()
+        self.lab.do(self.world.perturb, *self._free, pivot_xy=o[:2])
+        return {}
+
+    def measure_perturbation(self) -> dict:
+        return {"d": list(self._free)}
+
+    def judge_lift(self) -> dict:
+        rise = max(self.heights) - self.world.rest_height if self.heights else 0.0
+        return {"lifted": bool(rise >= LIFT_RISE_M), "rise_m": float(rise)}
+
+    # ----- the cameras ----------------------------------------------------------------------------
+    def capture(self, camera: int) -> dict:
+        """Render camera ``camera`` and write it as a RealSense recording; returns its path."""
+        cams = self.world.cameras
+        if not 0 <= camera < len(cams):
+            raise ValueError(f"camera {camera}: the virtual lab has cameras 0..{len(cams) - 1}")
+        frame = self.lab.do(cams[camera].capture)
+        self._captures += 1
+        path = self.directory / "captures" / f"{self._captures:05d}-camera{camera}.db3"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_recording(path, [frame], serial=f"virtual-camera{camera}")
+        return {"recording": str(path)}
+
+    def part_box(self, part: str, camera: int = 0) -> dict:
+        """Where ``part`` lies in camera ``camera``'s image, as a person would draw it: the pixel
+        box of the object's points inside the part (the twin knows where its parts are)."""
+        frame = self.lab.do(self.world.cameras[camera].capture)
+        regions = {r.name: r for r in twin_part_regions(self.obj, NOMINAL, self.world.sim.cfg.table_z)}
+        if part not in regions:
+            raise ValueError(f"part {part!r}: the {self.object_name} has {', '.join(regions)}")
+        h, w = frame.depth_m.shape
+        v, u = np.mgrid[0:h, 0:w]
+        z = np.asarray(frame.depth_m, float)
+        ok = np.isfinite(z) & (z > 0)
+        K = np.asarray(frame.K, float)
+        cam = np.stack(((u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z), -1)[ok]
+        T = np.asarray(frame.T_world_camera, float)
+        inside = regions[part].contains(cam @ T[:3, :3].T + T[:3, 3])
+        if not inside.any():
+            raise ValueError(f"part {part!r} is not seen by camera {camera}")
+        uu, vv = u[ok][inside], v[ok][inside]
+        return {"box": [int(uu.min()), int(vv.min()), int(uu.max()) + 1, int(vv.max()) + 1], "camera": camera}
+
+    # ----- faults ---------------------------------------------------------------------------------
+    def inject(self, fault: str) -> dict:
+        if fault == "fsr-silent":
+            self.lab.fsr.silent = True
+        elif fault == "ft300-silent":
+            self.lab.ft300.silent = True
+        elif fault == "gripper-fault":
+            self.lab.gripper.plant.fault = 0x0E
+        elif fault == "fsr-port-gone":
+            self.lab.fsr.close()
+        else:
+            raise ValueError(f"fault {fault!r}: one of {', '.join(FAULTS)} (the arm's faults go to the controller's "
+                             "channel on port 30200)")
+        return {}
+
+    def state(self) -> dict:
+        o = self.world.evaluator.object_pose()
+        return {"address": self.address, "object": self.object_name, "lab_toml": str(self.config.path),
+                "cameras": len(self.world.cameras), "object_pose": [float(v) for v in o]}
+
+    def handle(self, req: dict) -> dict:
+        op = req.get("op")
+        ops = {"place": lambda: self.place(), "perturb": lambda: self.perturb(req["d"], req["pivot"]),
+               "free_perturbation": self.free_perturbation, "measure_perturbation": self.measure_perturbation,
+               "judge_lift": self.judge_lift, "capture": lambda: self.capture(int(req.get("camera", 0))),
+               "part_box": lambda: self.part_box(req["part"], int(req.get("camera", 0))),
+               "inject": lambda: self.inject(req["fault"]), "state": self.state}
+        if op not in ops:
+            raise ValueError(f"unknown op {op!r} (one of {', '.join(ops)})")
+        return ops[op]()
+
+    def close(self) -> None:
+        self.server.shutdown()
+        self.server.server_close()
+        self.urcap.close()
+        self.lab.close()
+
+
+class _Server(socketserver.ThreadingTCPServer):
+    allow_reuse_address = True
+    daemon_threads = True
+
+    def __init__(self, address, handler, lab: VirtualLab):
+        self.lab = lab
+        super().__init__(address, handler)
+
+
+class _Session(socketserver.StreamRequestHandler):
+    def handle(self):
+        for raw in self.rfile:
+            try:
+                reply = {"ok": True, **self.server.lab.handle(json.loads(raw))}
+            except Exception as e:  # answered, so that the channel outlives a bad request
+                reply = {"ok": False, "error": f"{type(e).__name__}: {e}"}
+            self.wfile.write((json.dumps(reply) + "\n").encode())
+
+
+def serve(object_name: str, directory, *, seed: int = 0, speedup: float = 4.0, address: str | None = None,
+          echo=print, until=None) -> None:
+    """``dagrd lab emulate``: run a virtual lab until ``until`` (an Event) is set or Ctrl-C."""
+    lab = VirtualLab(object_name, directory, seed=seed, speedup=speedup, address=address)
+    try:
+        echo(json.dumps({"ready": True, **lab.state()}))
+        echo(f"virtual lab on {lab.address}: {lab.config.path}; run against it: dagrd trial --backend real "
+             f"--config {lab.config.path} --object {object_name} --part-box PART:0:U0,V0,U1,V1 "
+             f"(dagrd capture --backend real --config {lab.config.path} draws the cameras' views); Ctrl-C stops")
+        done = until or threading.Event()
+        while not done.wait(0.2):
+            pass
+    except KeyboardInterrupt:
+        pass
+    finally:
+        lab.close()
+

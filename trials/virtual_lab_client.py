@@ -1,0 +1,119 @@
+"""The trial's side of a virtual lab (``trials.virtual_lab``): its channel, its cameras as
+RealSense recordings, the operator it stands in for, and starting one in a process of its own
+(what ``--backend emulated`` does for its run)."""
+
+from __future__ import annotations
+
+import json
+import select
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from drivers.interfaces import DeviceError
+from drivers.realsense import RecordingPerCaptureCamera
+
+START_TIMEOUT_S = 120.0  # building the twin and its meshes takes a while on a loaded machine
+
+
+class VirtualLabClient:
+    """JSON lines to the virtual lab at ``control`` (``address:port``)."""
+
+    def __init__(self, control: str, timeout_s: float = 60.0):
+        host, port = control.rsplit(":", 1)
+        self.control = control
+        try:
+            self._sock = socket.create_connection((host, int(port)), timeout=timeout_s)
+        except OSError as e:
+            raise DeviceError(f"virtual lab at {control}: no answer ({e}); is `dagrd lab emulate` running?") from e
+        self._file = self._sock.makefile("rw")
+
+    def call(self, op: str, **args) -> dict:
+        try:
+            self._file.write(json.dumps({"op": op, **args}) + "\n")
+            self._file.flush()
+            line = self._file.readline()
+        except OSError as e:
+            raise DeviceError(f"virtual lab at {self.control}: {op} failed ({e})") from e
+        if not line:
+            raise DeviceError(f"virtual lab at {self.control}: it closed the channel during {op} (did it stop?)")
+        reply = json.loads(line)
+        if not reply.pop("ok"):
+            raise DeviceError(f"virtual lab at {self.control}: {op}: {reply['error']}")
+        return reply
+
+    def cameras(self) -> list[RecordingPerCaptureCamera]:
+        n = self.call("state")["cameras"]
+        return [RecordingPerCaptureCamera(f"virtual lab camera {k}",
+                                          lambda k=k: self.call("capture", camera=k)["recording"]) for k in range(n)]
+
+    def close(self) -> None:
+        self._sock.close()
+
+
+class VirtualLabOperator:
+    """The operator's prompts, answered by the virtual lab: it places and moves the object as
+    asked and judges the lift by the object's height, as a person watching would."""
+
+    def __init__(self, client: VirtualLabClient, echo=print):
+        self.client, self.echo = client, echo
+
+    def confirm(self, text: str) -> bool:
+        self.echo(text)
+        return True
+
+    def place_object(self, name: str) -> None:
+        self.client.call("place")
+
+    def perturb(self, d, pivot_xy) -> None:
+        self.client.call("perturb", d=[float(v) for v in d], pivot=[float(v) for v in pivot_xy])
+
+    def free_perturbation(self) -> None:
+        self.client.call("free_perturbation")
+
+    def measure_perturbation(self) -> tuple[float, float, float]:
+        return tuple(self.client.call("measure_perturbation")["d"])
+
+    def judge_lift(self) -> bool:
+        return self.client.call("judge_lift")["lifted"]
+
+
+class VirtualLabProcess:
+    """``dagrd lab emulate`` in a child process; ``lab_toml`` once it is ready."""
+
+    def __init__(self, object_name: str, directory, *, seed: int = 0, speedup: float = 4.0):
+        self.directory = Path(directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self._log = open(self.directory / "virtual-lab.log", "w")
+        cmd = [sys.executable, "-m", "trials.cli", "lab", "emulate", "--out", str(self.directory), "--object",
+               object_name, "--seed", str(seed), "--speedup", str(speedup), "--exit-with-stdin"]
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._log, text=True)
+        self.state = self._ready()
+        self.lab_toml = Path(self.state["lab_toml"])
+
+    def _ready(self) -> dict:
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                self._log.flush()
+                tail = (self.directory / "virtual-lab.log").read_text()[-800:]
+                raise DeviceError(f"virtual lab: `dagrd lab emulate` exited with {self.proc.returncode}: {tail}")
+            if select.select([self.proc.stdout], [], [], 0.2)[0]:
+                line = self.proc.stdout.readline()
+                if line.startswith("{"):
+                    return json.loads(line)
+        self.proc.kill()
+        raise DeviceError(f"virtual lab: not ready within {START_TIMEOUT_S:.0f} s")
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10.0)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        for f in (self.proc.stdin, self.proc.stdout, self._log):
+            f.close()
