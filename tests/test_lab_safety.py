@@ -30,37 +30,31 @@ def _inject_after_perturbation(operator, delay_s, inject):
 
 
 FAULTS = {
-    "fsr-silent": (lambda lab, dev: setattr(lab.fsr, "silent", True), r"Arduino FSR on .*stalled"),
-    "fsr-port-gone": (lambda lab, dev: lab.fsr.close(), r"Arduino FSR on .*(stream stopped|stalled)"),
-    "ft300-silent": (lambda lab, dev: setattr(lab.ft300, "silent", True), r"FT300 on .*stalled"),
-    "gripper-fault": (lambda lab, dev: setattr(lab.gripper.plant, "fault", 0x0E), r"Robotiq gripper on .*0x0E"),
-    "script-died": (lambda lab, dev: lab.robot.control({"op": "kill_script"}), r"UR5 at .*control script"),
-    "rtde-link-drop": (lambda lab, dev: _mid_move(lab, lambda: lab.robot.control({"op": "drop", "link": "rtde"})),
+    "fsr-silent": (lambda lab, dev: lab.client.call("inject", fault="fsr-silent"), r"Arduino FSR on .*stalled"),
+    "fsr-port-gone": (lambda lab, dev: lab.client.call("inject", fault="fsr-port-gone"),
+                      r"Arduino FSR on .*(stream stopped|stalled)"),
+    "ft300-silent": (lambda lab, dev: lab.client.call("inject", fault="ft300-silent"), r"FT300 on .*stalled"),
+    "gripper-fault": (lambda lab, dev: lab.client.call("inject", fault="gripper-fault"), r"Robotiq gripper on .*0x0E"),
+    "script-died": (lambda lab, dev: lab.controller.call("kill_script"), r"UR5 at .*control script"),
+    "rtde-link-drop": (lambda lab, dev: _mid_move(lab, lambda: lab.controller.call("drop", link="rtde")),
                        r"UR5 at "),
     "arm-client-crash": (lambda lab, dev: os.kill(dev.arm.child_pid, signal.SIGSEGV),
                          r"UR5 at .*ur_rtde client process died .*SIGSEGV"),
 }
 
 
-def _mid_move(elab, inject) -> None:
-    """Inject once the twin's arm is moving (a drop between moves is survived: ur_rtde
-    reconnects by itself and the driver arms the watchdog in the new script)."""
-    deadline = time.monotonic() + 10.0
-    while time.monotonic() < deadline:
-        with elab.lock:
-            if elab.world.arm.is_moving():
-                break
-        time.sleep(0.002)
+def _mid_move(lab, inject) -> None:
+    """Inject once the arm is moving (a drop between moves is survived: ur_rtde reconnects by
+    itself and the driver arms the watchdog in the new script)."""
+    lab.controller.wait_for(lambda st: st["moving"], 10.0, "a move")
     inject()
 
 
-def arm_stopped(elab) -> bool:
-    """The twin's arm stands still, and either a stopL reached the controller or its program
-    had ended (a dead script has halted the arm; ur_rtde sends nothing then)."""
-    ctl = elab.robot.controller
-    with elab.lock:
-        still = not elab.world.arm.is_moving()
-    return still and (any(cmd == STOPL for _, cmd in ctl.arrivals) or ctl.runtime_state != PLAYING)
+def arm_stopped(lab) -> bool:
+    """The arm stands still, and either a stopL reached the controller or its program had ended
+    (a dead script has halted the arm; ur_rtde sends nothing then)."""
+    st = lab.controller.state()
+    return not st["moving"] and (any(cmd == STOPL for _, cmd in st["arrivals"]) or st["runtime_state"] != PLAYING)
 
 
 @pytest.mark.parametrize("fault", list(FAULTS))
@@ -80,12 +74,18 @@ def test_a_device_lost_or_faulted_mid_episode_aborts_it_safely(tmp_path, fault):
             threading.Timer(1.0, inject, [elab, devices]).start()
 
     operator.perturb = perturb_then_fault
-    lines = []
+    lines, at_abort = [], []
+
+    def echo(line):  # the abort's line comes after the episode stopped the arm, before the devices close
+        if line.startswith("stopped after episode"):
+            at_abort.append(arm_stopped(elab) or elab.controller.state())
+        lines.append(line)
+
     records = run_lab_trial(spec, lab, tmp_path, operator, backend="emulated", devices=devices, grounder=grounder,
-                            progress=False, echo=lines.append)
+                            progress=False, echo=echo)
     assert [r["outcome"] for r in records][-1] == "aborted" and len(records) == 2, [r["outcome"] for r in records]
     assert re.search(reason, records[-1]["abort_reason"]), records[-1]["abort_reason"]
-    assert arm_stopped(elab)
+    assert at_abort == [True]
     assert "--resume" in lines[-1]
     logged = [json.loads(x) for x in (tmp_path / "episodes.jsonl").read_text().splitlines()]
     assert logged[-1]["outcome"] == "aborted" and logged[-1]["episode"] == 1
@@ -96,12 +96,14 @@ def test_ctrl_c_mid_episode_stops_the_arm_logs_it_and_resumes(tmp_path):
     spec = TrialSpec("hammer", "da-grd-pi", episodes=2, seed=0)
     lab, devices, operator, grounder = emulated_backend(spec, tmp_path)
     elab = devices._owned[-1]
+    stops = []
+    close = elab.close
+    elab.close = lambda: (stops.extend(e["kind"] for e in elab.controller.events("stop")), close())
     _inject_after_perturbation(operator, 0.8, lambda: os.kill(os.getpid(), signal.SIGINT))
     with pytest.raises(TrialInterrupted, match="interrupted during episode 0.*--resume"):
         run_lab_trial(spec, lab, tmp_path, operator, backend="emulated", devices=devices, grounder=grounder,
                       progress=False, echo=lambda *a: None)
-    kinds = [e.detail["kind"] for e in elab.robot.controller.events if e.what == "stop"]
-    assert "stopl" in kinds  # the running script stopped the arm
+    assert stops.count("stopl") >= 2  # the interrupted episode's stop, then the close's
     assert not devices.arm.connected
     rec = json.loads((tmp_path / "episodes.jsonl").read_text().splitlines()[-1])
     assert (rec["episode"], rec["outcome"], rec["abort_reason"]) == (0, "aborted", "interrupted")
@@ -141,3 +143,32 @@ def test_the_cli_ends_an_interrupted_trial_with_130_and_one_line(tmp_path, backe
     assert "--resume" in stderr
     last = json.loads((out / "episodes.jsonl").read_text().splitlines()[-1])
     assert last["outcome"] == "aborted" and last["abort_reason"] == "interrupted" and last["episode"] == 1
+
+
+def test_a_crash_of_the_arm_client_mid_move_is_logged_and_the_trial_resumes(tmp_path):
+    """ur_rtde dying with SIGSEGV in the middle of a probe (what its own reconnect does after a
+    link drop): the trial's process lives on, the episode is logged aborted naming the arm, the
+    arm stands still, and --resume goes on with the next episode (a device's abort is a logged
+    outcome; only an interrupted episode runs again)."""
+    spec = TrialSpec("hammer", "da-grd-pi", episodes=2, seed=0)
+    lab, devices, operator, grounder = emulated_backend(spec, tmp_path)
+    handles = devices._owned[-1]
+    perturb = operator.perturb
+
+    def perturb_then_crash(d, pivot):
+        perturb(d, pivot)
+        threading.Thread(target=_mid_move, args=(handles, lambda: os.kill(devices.arm.child_pid, signal.SIGSEGV)),
+                         daemon=True).start()
+
+    operator.perturb = perturb_then_crash
+    at_abort = []
+    records = run_lab_trial(spec, lab, tmp_path, operator, backend="emulated", devices=devices, grounder=grounder,
+                            progress=False, echo=lambda line: at_abort.append(handles.controller.state())
+                            if line.startswith("stopped after episode") else None)
+    assert records[-1]["outcome"] == "aborted" and records[-1]["episode"] == 0
+    assert re.search(r"UR5 at .*died during .*SIGSEGV.*stopped through the dashboard", records[-1]["abort_reason"])
+    assert not at_abort[0]["moving"] and at_abort[0]["runtime_state"] != PLAYING
+    lab, devices, operator, grounder = emulated_backend(spec, tmp_path)
+    records = run_lab_trial(spec, lab, tmp_path, operator, backend="emulated", devices=devices, grounder=grounder,
+                            progress=False, echo=lambda *a: None, resume=True)
+    assert [(r["episode"], r["outcome"] == "aborted") for r in records] == [(0, True), (1, False)], records

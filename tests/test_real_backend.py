@@ -92,21 +92,28 @@ def check_recording(run, rec):
 def test_a_protective_stop_mid_episode_aborts_it_safely_and_is_logged(tmp_path):
     spec = TrialSpec("hammer", "da-grd-pi", episodes=3, seed=0)
     lab, devices, operator, grounder = emulated_backend(spec, tmp_path)
-    robot = devices._owned[-1].robot
+    robot = devices._owned[-1].controller
     perturb = operator.perturb
 
     def perturb_then_stop(d, pivot):
         perturb(d, pivot)
-        threading.Timer(0.5, robot.trigger_protective_stop).start()
+        threading.Timer(0.5, lambda: robot.call("protective_stop")).start()
 
     operator.perturb = perturb_then_stop
-    lines = []
+    lines, at_abort = [], []
+
+    def echo(line):  # before the devices (and the virtual lab) close
+        if line.startswith("stopped after episode"):
+            at_abort.append(robot.state())
+        lines.append(line)
+
     records = run_lab_trial(spec, lab, tmp_path, operator, backend="emulated", devices=devices, grounder=grounder,
-                            progress=False, echo=lines.append)
+                            progress=False, echo=echo)
     assert len(records) == 1 and records[0]["outcome"] == "aborted"
     assert "protective stop" in records[0]["abort_reason"] and records[0]["safety"] == "protective_stop"
     assert "--resume" in lines[-1]  # the trial stops and says how to go on
-    assert robot.protective and robot.stop_calls  # the episode sent stopL after the stop
+    (st,) = at_abort  # the arm stands in the protective stop (ur_rtde sends no command during one)
+    assert st["safety_mode"] == "PROTECTIVE_STOP" and not st["moving"]
 
 
 def test_dry_run_prints_motions_and_moves_nothing(tmp_path, capsys):

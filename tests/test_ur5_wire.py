@@ -210,3 +210,22 @@ def test_connect_fails_with_the_hosts_name_when_no_controller_answers(loopback):
 
     with pytest.raises(ConnectionLost, match=f"UR5 at {loopback}: connecting RTDE receive failed after 2 tries"):
         UR5(loopback, connect_retries=2, retry_delay_s=0.05).connect()
+
+
+def test_unlock_waits_out_the_controllers_five_seconds_and_the_script_restart(loopback):
+    with ControllerProcess(loopback, tcp_offset_m=TCP_OFFSET) as emu:  # the 5 s refusal, as on a CB3
+        arm = UR5(emu.address)  # the driver's defaults
+        _OPEN.append(arm)
+        arm.connect()
+        arm.move_linear(UP, 0.25, 1.2)
+        emu.call("protective_stop")
+        t0 = time.monotonic()
+        while arm.safety_state() is not SafetyState.PROTECTIVE_STOP:  # as a trial sees it first
+            assert time.monotonic() - t0 < 1.0
+            time.sleep(0.005)
+        arm.clear_protective_stop()
+        assert time.monotonic() - t0 >= 5.0 and emu.state()["safety_mode"] == "NORMAL"
+        assert not emu.events("unlock of a released robot")
+        assert emu.state()["watchdog"] == ["input_int_register_0", arm.watchdog_hz]  # armed in the new script
+        arm.move_linear(DOWN, 0.25, 1.2)
+        assert same_pose(arm.tcp_pose(), DOWN)

@@ -8,6 +8,7 @@ part to cover, if none is given), and the operator's prompts answered by the vir
 from __future__ import annotations
 
 import re
+import time
 from pathlib import Path
 
 from calibration.files import Calibration, file_name
@@ -163,5 +164,6 @@ def emulated_lab_check(out, inject: str | None = None):
     elif inject == "gripper-fault":
         handles.client.call("inject", fault="gripper-fault")
     elif inject == "script-stopped":
-        hooks["arm"] = lambda: handles.controller.call("kill_script")
+        # then a few RTDE cycles, so that the client's next package already says so
+        hooks["arm"] = lambda: (handles.controller.call("kill_script"), time.sleep(0.05))
     return lab, devices, hooks

@@ -99,7 +99,9 @@ class VirtualLab:
         self._captures += 1
         path = self.directory / "captures" / f"{self._captures:05d}-camera{camera}.db3"
         path.parent.mkdir(parents=True, exist_ok=True)
-        write_recording(path, [frame], serial=f"virtual-camera{camera}")
+        # Three copies of the frame: the player pairs depth and colour by timestamp, and one
+        # lone pair was not always handed out on a loaded machine.
+        write_recording(path, [frame], serial=f"virtual-camera{camera}", repeat=3)
         return {"recording": str(path)}
 
     def part_box(self, part: str, camera: int = 0) -> dict:

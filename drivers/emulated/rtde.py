@@ -1,7 +1,9 @@
 """A fake UR controller behind fakes of ur_rtde's ``RTDEControlInterface``,
 ``RTDEReceiveInterface`` and ``DashboardClient``, with the same constructor and method names and
-parameters (``tests/test_ur5_driver.py`` checks them against the installed ur_rtde), so the UR5
-adapter is tested as it will talk to the robot.
+parameters (``tests/test_ur5_driver.py`` checks them against the installed ur_rtde). Only the
+unit tests of ``tests/test_ur5_driver.py`` use it, for what needs no robot; every other test,
+benchmark and backend drives the installed ur_rtde against the controller emulator on the wire
+(``drivers.emulated.ur_servers``).
 
 The controller is found by hostname, as the real classes find the robot. It moves a plant
 (``LinearPlant``: the TCP at the commanded speed in wall time, or the twin's arm through

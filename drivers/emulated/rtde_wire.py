@@ -9,7 +9,6 @@ included), ``uint8 type``, then its payload.
 
 from __future__ import annotations
 
-import re
 import struct
 from dataclasses import dataclass
 
@@ -147,5 +146,3 @@ def text_message(message: str, source: str = "dagrd-emulator", level: int = INFO
     m, s = message.encode()[:255], source.encode()[:255]
     return encode(TEXT_MESSAGE, bytes([len(m)]) + m + bytes([len(s)]) + s + bytes([level]))
 
-
-REGISTER = re.compile(r"^(input|output)_(int|double)_register_(\d+)$")

@@ -111,6 +111,7 @@ class URController:
         self.unlock_delay_s, self.script_start_s = unlock_delay_s, script_start_s
         self.lock = threading.RLock()
         self.started = clock()
+        self.cycles = 0  # control cycles run; the RTDE timestamp counts them, exactly a period apart
         self.inputs = {name: _zero(t) for name, t in INPUTS.items()}
         self.input_updated = {name: self.started for name in INPUTS}
         self.int_out = [0] * 48
@@ -143,7 +144,7 @@ class URController:
     def output(self, name: str):
         """The value of an RTDE output variable now."""
         if name == "timestamp":
-            return self.clock() - self.started
+            return self.cycles * self.period
         if name in ("actual_q", "target_q"):
             return self.plant.q()
         if name in ("actual_TCP_pose", "target_TCP_pose"):
@@ -212,6 +213,7 @@ class URController:
     def unlock_protective_stop(self) -> str:
         """The dashboard's reply to ``unlock protective stop``."""
         if self.safety_mode != PROTECTIVE_STOP:
+            self.log("unlock of a released robot")
             return "Protective stop releasing"  # a released robot answers as if it released
         if self.clock() - self._stopped_at < self.unlock_delay_s:
             return ("Cannot unlock protective stop until 5s after occurrence. Always inspect cause of "
@@ -224,6 +226,7 @@ class URController:
     # ----- the controller's cycle --------------------------------------------------------------
     def cycle(self) -> None:
         with self.lock:
+            self.cycles += 1
             now = self.clock()
             if self._script_due is not None and now >= self._script_due[0]:
                 if self.safety_mode in (NORMAL, REDUCED):
