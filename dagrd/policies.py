@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 
 import numpy as np
 from scipy.stats import qmc
@@ -42,7 +44,7 @@ class Decision:
 class Policy(ABC):
     name: str = ""
     recovers: bool = True  # False: the episode ends with the nominal attempt
-    overrides: dict = {}  # a variant's settings, applied over the configuration it is given
+    overrides: Mapping = MappingProxyType({})  # a variant's settings over its configuration (read-only)
 
     def __init__(self, cfg: PlannerConfig | None = None, rng: np.random.Generator | None = None):
         self.cfg = (cfg or PlannerConfig()).with_overrides(**self.overrides)
@@ -346,12 +348,17 @@ PAPER = _merge([o for _, o in ADDITIONS.values()])
 
 
 def _variant(base: type[Policy], name: str, overrides: dict, doc: str) -> type[Policy]:
-    return type(base.__name__ + "Variant", (base,), {"name": name, "overrides": overrides, "__doc__": doc})
+    """A policy class of its own per variant, named after it (da-grd-pi-no-stall -> DAGRDNoStall)."""
+    suffix = name.split("-", 3)[-1] if name.count("-") >= 3 else name
+    cls_name = base.__name__ + "".join(w.capitalize() for w in suffix.split("-"))
+    return type(cls_name, (base,), {"name": name, "overrides": MappingProxyType(overrides), "__doc__": doc,
+                                    "__module__": __name__, "__qualname__": cls_name})
 
 
+_WITHOUT = "; ".join(what for what, _ in ADDITIONS.values())
 VARIANTS = [
-    _variant(DAGRD, "da-grd-pi-paper", PAPER, "DA-GRD-PI as the paper writes it: its score terms and its stopping "
-             "rule only (no stall rule, no expected gain, no sure-hit filter), budget 15."),
+    _variant(DAGRD, "da-grd-pi-paper", PAPER, f"DA-GRD-PI as the paper writes it: without the {len(ADDITIONS)} "
+             f"additions of ours ({_WITHOUT})."),
     _variant(DAGRDPoseSensitive, "da-grd-ps-paper", PAPER, "DA-GRD-PS as the paper writes it (see da-grd-pi-paper)."),
     *(_variant(DAGRD, f"da-grd-pi-{key}", o, f"DA-GRD-PI with {what}.") for key, (what, o) in ADDITIONS.items()),
 ]

@@ -7,6 +7,8 @@ over particles in Python.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -18,6 +20,18 @@ def wrap_angle(a):
 def wrap_half_turn(a):
     """Wrap to [-pi/2, pi/2): a parallel-jaw grasp at yaw + pi is the same grasp."""
     return (np.asarray(a) + np.pi / 2.0) % np.pi - np.pi / 2.0
+
+
+def compose(a, b) -> tuple[float, float, float]:
+    """One pose composed with another, ``a * b`` (b expressed in a's frame); yaw unwrapped."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2])
+
+
+def inverse(a) -> tuple[float, float, float]:
+    """The pose that undoes ``a``: ``compose(inverse(a), a)`` is the identity."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return (-(c * a[0] + s * a[1]), s * a[0] - c * a[1], -a[2])
 
 
 def to_object_frame(poses: np.ndarray, pts_world: np.ndarray) -> np.ndarray:

@@ -167,6 +167,7 @@ class UR5(Arm):
         self._quit = threading.Event()
         self._move: _Move | None = None
         self.watchdog_arms = 0  # how often the watchdog was set (each script start needs one)
+        self._armed_at = 0.0  # when it was last set (the kicker re-arms it every rearm_s)
         self.kick_error: Exception | None = None  # the kicker's last failure, if any
 
     # ----- calls on ur_rtde, with its RuntimeError mapped ----------------------------------------

@@ -24,14 +24,49 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from multiprocessing.connection import Connection
 
-from .interfaces import Arm, ConnectionLost, NotConnectedError, SafetyState
+from .interfaces import Arm, ConnectionLost, DeviceError, NotConnectedError, SafetyState
 from .ur5 import UR5, UR5Limits
 
 CALL_TIMEOUT_S = 5.0  # a call the child has not answered by then has hung
 DASHBOARD_PORT = 29999
+
+
+# What ur_rtde prints when an RTDE link drops (and it starts reconnecting on its own).
+LINK_DROPPED = ("Could not receive data from robot", "Robot is disconnected", "RTDEReceiveInterface boost system "
+                "Exception", "Reconnecting")
+
+
+class _LinkWatch:
+    """ur_rtde reports a dropped link only on its standard streams, and then reconnects by
+    itself, re-uploading the control script: a move under way ends without a word to the
+    caller, and the cached state may read "running" meanwhile. In the child, fds 1 and 2 go
+    through this reader, which passes every line on and remembers the first that says the link
+    dropped, so the next call fails with it."""
+
+    def __init__(self):
+        self.dropped: str | None = None
+        out = os.dup(2)
+        r, w = os.pipe()
+        os.dup2(w, 1)
+        os.dup2(w, 2)
+        os.close(w)
+        threading.Thread(target=self._read, args=(r, out), daemon=True, name="ur_rtde output").start()
+
+    def _read(self, r: int, out: int) -> None:
+        with os.fdopen(r, "rb", buffering=0) as pipe:
+            for line in pipe:
+                os.write(out, line)
+                text = line.decode(errors="replace").strip()
+                if self.dropped is None and any(m in text for m in LINK_DROPPED):
+                    self.dropped = text
+
+    def take(self) -> str | None:
+        what, self.dropped = self.dropped, None
+        return what
 
 
 def _serve(fd: int) -> None:
@@ -39,6 +74,7 @@ def _serve(fd: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
     conn = Connection(fd)
     host, kwargs = conn.recv()
+    watch = _LinkWatch()
     arm = UR5(host, **kwargs)
     while True:
         try:
@@ -47,6 +83,14 @@ def _serve(fd: int) -> None:
             arm.close()
             return
         try:
+            dropped = watch.take() if name not in ("connect", "close") else None
+            if dropped:
+                try:
+                    arm.stop()
+                except DeviceError:
+                    pass  # a re-uploaded script has halted the arm already
+                raise ConnectionLost(f"{arm.name}: the RTDE link dropped during the last call (ur_rtde: "
+                                     f"{dropped!r}); ur_rtde reconnected by itself, so the move it ran was ended")
             value = getattr(arm, name)(*args, **kw) if name != "attr" else getattr(arm, args[0])
             conn.send(("ok", value))
         except BaseException as e:

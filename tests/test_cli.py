@@ -217,3 +217,13 @@ def test_progress_is_a_bar_with_rate_and_time_left():
     quiet = io.StringIO()  # not a terminal: no bar in a log file
     Progress(4, stream=quiet).close()
     assert quiet.getvalue() == ""
+
+
+def test_the_emulated_backend_checks_a_part_box_as_the_robot_does(tmp_path, capsys):
+    """--backend emulated runs the real backend's grounder on the virtual lab's recordings: a box
+    outside the camera's image is refused in one line naming it, as on the robot."""
+    rc = main(["trial", "--backend", "emulated", "--object", "hammer", "--part-box", "handle:0:300,200,900,900",
+               "--episodes", "1", "--out", str(tmp_path / "run"), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--part-box handle:0:300,200,900,900: the box leaves camera 0's 320 x 240 image" in err, err
+    assert err.count("\n") == 1

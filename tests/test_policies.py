@@ -7,7 +7,7 @@ import pytest
 from dagrd.config import PlannerConfig
 from dagrd.policies import POLICIES, make_policy
 from dagrd.recovery import run_recovery
-from trials.demo import sample_perturbation
+from trials.demo import demo_perturbation
 
 from conftest import memory_for, oracle_for
 
@@ -17,7 +17,7 @@ CFG = PlannerConfig()
 def episodes(shape, method, n, cfg=CFG, report="exact"):
     m = memory_for(shape)
     for ep in range(n):
-        truth = m.nominal_pose + sample_perturbation(0, ep)
+        truth = m.nominal_pose + demo_perturbation(0, ep)
         oracle = oracle_for(shape, truth, report)
         res = run_recovery(make_policy(method, cfg, np.random.default_rng(ep)), oracle, m)
         yield res, oracle.evaluate(res.final_grasp, res.lifted)
@@ -187,3 +187,14 @@ def test_a_committed_grasp_that_lands_on_the_object_is_observed_and_planning_goe
     kinds = [s.kind for s in res.steps]
     assert kinds == ["nominal"] + ["grasp"] * grasps
     assert [bool(s.info.get("landed_and_observed")) for s in res.steps[1:]] == [True] * probes + [False] * (grasps - probes)
+
+
+def test_each_variant_is_a_class_of_its_own_with_read_only_settings():
+    from dagrd.policies import ADDITIONS, VARIANTS
+
+    names = [v.__name__ for v in VARIANTS]
+    assert len(set(names)) == len(names) and "DAGRDNoStall" in names
+    with pytest.raises(TypeError):
+        VARIANTS[0].overrides["stall_probes"] = 3  # a variant cannot change another's settings
+    paper = next(v for v in VARIANTS if v.name == "da-grd-pi-paper")
+    assert all(what in paper.__doc__ for what, _ in ADDITIONS.values())  # it drops every addition it says

@@ -1,6 +1,7 @@
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -59,3 +60,15 @@ def test_circular_mean_across_the_wrap():
     mean, std = weighted_pose_stats(poses, np.ones(2))
     assert abs(abs(mean[2]) - math.pi) < 1e-9
     assert 0.05 < std[2] < 0.15
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.tuples(*[st.floats(-1, 1)] * 2, st.floats(-4, 4)), st.tuples(*[st.floats(-1, 1)] * 2, st.floats(-4, 4)))
+def test_compose_and_inverse_agree_with_the_vectorised_frames(a, b):
+    from dagrd.se2 import compose, inverse, to_world_frame
+
+    ident = compose(inverse(a), a)
+    assert np.allclose(ident[:2], 0, atol=1e-12) and abs(ident[2]) < 1e-12
+    p = compose(a, b)  # b's origin carried into the world by a, as to_world_frame carries points
+    assert np.allclose(p[:2], to_world_frame(np.array([a]), np.array([b[:2]]))[0, 0], atol=1e-12)
+    assert p[2] == pytest.approx(a[2] + b[2])

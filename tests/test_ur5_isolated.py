@@ -64,7 +64,7 @@ def test_a_client_that_dies_mid_move_is_a_connection_lost_and_the_watchdog_stops
         arm.tcp_pose()  # every later call says why, at once
     arm.connect()  # a new client: the trial's --resume starts here
     arm.move_linear(UP, 0.25, 1.2)
-    assert arm.tcp_pose()[2] == pytest.approx(0.3, abs=1e-5)
+    assert arm.tcp_pose()[2] == pytest.approx(0.3, abs=1e-3)
 
 
 def test_without_the_dashboard_the_watchdog_stops_the_arm_of_a_dead_client(robot, arm, monkeypatch):

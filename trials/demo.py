@@ -15,13 +15,14 @@ from dagrd.oracle import GeometricOracle, memory_from_shape
 from dagrd.policies import make_policy
 from dagrd.recovery import RecoveryResult, run_recovery
 from dagrd.shapes import get_shape
+from sim_twin.world import sample_perturbation
 
 
-def sample_perturbation(seed: int, episode: int, support_xy: float = 0.05,
-                        support_yaw: float = math.radians(45)) -> np.ndarray:
-    rng = np.random.default_rng([seed, episode, 7])
-    return np.array([rng.uniform(-support_xy, support_xy), rng.uniform(-support_xy, support_xy),
-                     rng.uniform(-support_yaw, support_yaw)])
+def demo_perturbation(seed: int, episode: int, support_xy: float = 0.05,
+                      support_yaw: float = math.radians(45)) -> np.ndarray:
+    """The twin's perturbation draw (``sim_twin.world.sample_perturbation``) on the demo's own
+    stream, seeded by (seed, episode)."""
+    return np.array(sample_perturbation(np.random.default_rng([seed, episode, 7]), support_xy, support_yaw))
 
 
 @dataclass
@@ -39,7 +40,7 @@ def run_demo(shape_name: str, method: str, episodes: int, seed: int, *, contact_
     memory = memory_from_shape(shape, seed=seed)
     cfg = cfg or PlannerConfig()
     for ep in range(episodes):
-        pert = sample_perturbation(seed, ep, cfg.belief.support_xy, cfg.belief.support_yaw)
+        pert = demo_perturbation(seed, ep, cfg.belief.support_xy, cfg.belief.support_yaw)
         oracle = GeometricOracle(shape, memory.nominal_pose + pert, memory.table_z, memory.finger,
                                  contact_report=contact_report)
         policy = make_policy(method, cfg, np.random.default_rng([seed, ep, 11]))

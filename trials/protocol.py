@@ -20,6 +20,7 @@ from dagrd.config import PlannerConfig
 from dagrd.grounding import ImageBoxPart, PartNameGrounder, match_part
 from dagrd.policies import POLICIES, make_policy
 from dagrd.registration import register_se2
+from dagrd.se2 import compose, inverse
 from dagrd.recovery import run_recovery
 from drivers.contact import ContactDetector
 from drivers.interfaces import DeviceError
@@ -138,16 +139,6 @@ class _ScoringExecutor:
         m = self._marks
         self.window = (m["lift"], m["held"]) if "lift" in m and "held" in m else None
         return out
-
-
-def _compose(a, b):
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2])
-
-
-def _inverse(a):
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return (-(c * a[0] + s * a[1]), s * a[0] - c * a[1], -a[2])
 
 
 def measure_perturbation(cameras, memory, workspace, seed: int) -> dict:
@@ -278,7 +269,7 @@ def _run_episode(spec: TrialSpec, episode: int, memory_dir: Path | None, viewer:
     world.perturb(*d, pivot_xy=memory.origin_xy)
     rec["perturbation"] = {"dx_m": d[0], "dy_m": d[1], "dyaw_rad": d[2]}
     # O in the body frame, fixed at capture: the true O pose is the body's pose composed with it.
-    o_in_body = _compose(_inverse(body0), placed)
+    o_in_body = compose(inverse(body0), placed)
     if spec.perturbation != "none":  # the lab's measurement, run beside the truth to know its error
         # The same scene for every method of a benchmark episode: measured once, like the capture.
         key = ("measured", spec.capture_key(episode), spec.perturbation)
@@ -318,7 +309,7 @@ def _run_episode(spec: TrialSpec, episode: int, memory_dir: Path | None, viewer:
                    executed_grasp=None, steps=[], abort_reason=str(e), safety=world.arm.safety_state().value)
     else:
         rise = lift_window_rise(heights, ex.window, world.rest_height)
-        true_o = _compose(ex.pose_before_grasp, o_in_body)
+        true_o = compose(ex.pose_before_grasp, o_in_body)
         tg = memory.task_grasp.in_world(true_o, memory.table_z)
         scores = score_episode(result.final_grasp, tg, lift=lift_success(result.lifted, rise),
                                axis_xy=ex.pose_before_grasp[:2], fold=obj.yaw_symmetry)

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from dagrd.policies import ABLATION
+from dagrd.types import FingerGeometry
 
 from .episode_log import ERROR, read_log
 from .evaluate import bootstrap_mean, overall_interval, paired, wilson
@@ -386,8 +387,9 @@ def compare_csv(cmp: dict, path: Path) -> None:
                 w.writerow(["" if v is None else v for v in line])
 
 
-def finger_boxes(g: dict, thickness: float = 0.012, pad: float = 0.027):
+def finger_boxes(g: dict, hand: FingerGeometry = FingerGeometry()):
     """The two fingertip rectangles of a grasp (world xy corners)."""
+    thickness, pad = hand.thickness, hand.pad_width
     u = np.array([np.cos(g["yaw"]), np.sin(g["yaw"])])
     v = np.array([-u[1], u[0]])
     out = []

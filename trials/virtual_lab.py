@@ -122,7 +122,7 @@ class VirtualLab:
         if not inside.any():
             raise ValueError(f"part {part!r} is not seen by camera {camera}")
         uu, vv = u[ok][inside], v[ok][inside]
-        return {"box": [int(uu.min()), int(vv.min()), int(uu.max()) + 1, int(vv.max()) + 1], "camera": camera}
+        return {"box": [int(uu.min()), int(vv.min()), int(uu.max()), int(vv.max())], "camera": camera}
 
     # ----- faults ---------------------------------------------------------------------------------
     def inject(self, fault: str) -> dict:
