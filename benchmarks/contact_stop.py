@@ -77,8 +77,8 @@ def _arm(client: str, host: str):
     return IsolatedUR5(host) if client == "child" else UR5(host)
 
 
-def _stopl_arrivals(emu) -> list[float]:
-    return [t for t, cmd in emu.state()["arrivals"] if cmd == STOPL]
+def _stopl_arrivals(emu, since: float) -> list[float]:
+    return [t for t, cmd in emu.call("arrivals", since=since)["arrivals"] if cmd == STOPL]
 
 
 def latency(trials: int, rate_hz: float, seed: int, client: str = "child") -> tuple[list[float], int]:
@@ -98,16 +98,16 @@ def latency(trials: int, rate_hz: float, seed: int, client: str = "child") -> tu
             arm.move_linear(tcp_pose_for(0.5, y0, 0.1, 0.0), 0.25, 1.0)
             press.reset()
             time.sleep(0.05)  # let the last pressed lines of the previous trial pass (the tare reads one sample)
-            n_stops = len(_stopl_arrivals(robot))
+            t_sweep = time.monotonic()
             timer = threading.Timer(rng.uniform(0.2, 0.6), press.press)
             timer.start()
             event, _, _ = ex._monitored(tcp_pose_for(0.5, y1, 0.1, 0.0), 0.05, vertical=False)
             timer.join()
-            stops = _stopl_arrivals(robot)
-            if event is None or len(stops) == n_stops or press.first_written is None:
+            stops = _stopl_arrivals(robot, t_sweep)
+            if event is None or not stops or press.first_written is None:
                 missed += 1
                 continue
-            out.append(stops[n_stops] - press.first_written)
+            out.append(stops[0] - press.first_written)
     finally:
         fsr.close()
         arm.close()

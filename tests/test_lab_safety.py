@@ -83,7 +83,7 @@ def test_a_device_lost_or_faulted_mid_episode_aborts_it_safely(tmp_path, fault):
 
     records = run_lab_trial(spec, lab, tmp_path, operator, backend="emulated", devices=devices, grounder=grounder,
                             progress=False, echo=echo)
-    assert [r["outcome"] for r in records][-1] == "aborted" and len(records) == 2, [r["outcome"] for r in records]
+    assert [r["outcome"] for r in records][-1] == "aborted" and len(records) == 2, [r.get("abort_reason") for r in records]
     assert re.search(reason, records[-1]["abort_reason"]), records[-1]["abort_reason"]
     assert at_abort == [True]
     assert "--resume" in lines[-1]

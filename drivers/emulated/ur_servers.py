@@ -316,6 +316,8 @@ class EmulatedController:
         with ctl.lock:
             if op == "state":
                 return self.state()
+            if op == "arrivals":  # commands as they arrived on the wire, since a time
+                return {"arrivals": [a for a in ctl.arrivals if a[0] >= req.get("since", 0.0)]}
             if op == "events":
                 return {"events": [dict(t=e.t, what=e.what, **e.detail) for e in ctl.events
                                    if e.t >= req.get("since", 0.0)]}
@@ -334,7 +336,7 @@ class EmulatedController:
             elif op == "silence":  # the controller stops sending RTDE packages (a hang)
                 self._quiet_until = time.monotonic() + float(req["s"])
             elif op != "drop":
-                raise ValueError(f"unknown op {op!r} (state, events, protective_stop, safety_mode, kill_script, "
+                raise ValueError(f"unknown op {op!r} (state, arrivals, events, protective_stop, safety_mode, kill_script, "
                                  "unlock_delay, plant_fault, stall, silence, drop)")
         if op == "drop":
             kinds = {"rtde": _RTDESession, "dashboard": _DashboardSession, "script": _ScriptSession}
