@@ -13,6 +13,7 @@ level).
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 
@@ -142,6 +143,7 @@ class EmulatedLab:
                  fsr_rate_hz: float = 250.0):
         self.world, self.speedup = world, speedup
         self.lock = threading.RLock()
+        self._press: tuple | None = None  # (sensor, channel, amplitude, start, seconds) of an operator's press
         for dev in (world.arm, world.gripper):
             dev.connect()
         self.fsr = ArduinoEmulator(self._fsr_counts, rate_hz=fsr_rate_hz)
@@ -153,13 +155,32 @@ class EmulatedLab:
         self._thread = threading.Thread(target=self._run, name="twin plant", daemon=True)
         self._thread.start()
 
+    def press(self, sensor: str, channel: int = 0, amplitude: float = 400.0, seconds: float = 1.5) -> None:
+        """An operator's press as the sensor sees it (a half-sine bump on one FSR channel's
+        counts, or on the wrist's Fz in N), for rehearsing the calibrations that ask for one;
+        it adds to the signal and moves nothing."""
+        if sensor not in ("fsr", "ft"):
+            raise ValueError(f"press: sensor {sensor!r} is fsr or ft")
+        self._press = (sensor, int(channel), float(amplitude), time.monotonic(), float(seconds))
+
+    def _bump(self, sensor: str) -> tuple[int, float]:
+        p = self._press
+        if p is None or p[0] != sensor:
+            return 0, 0.0
+        u = (time.monotonic() - p[3]) / p[4]
+        return p[1], (p[2] * math.sin(math.pi * u) if 0.0 <= u <= 1.0 else 0.0)
+
     def _fsr_counts(self):
         with self.lock:
-            return self.world.fsr.counts_now()
+            counts = self.world.fsr.counts_now()
+        k, add = self._bump("fsr")
+        return counts if not add else tuple(min(1023, round(c + add)) if i == k else c for i, c in enumerate(counts))
 
     def _wrench(self):
         with self.lock:
-            return self.world.wrench.wrench_now()
+            force, torque = self.world.wrench.wrench_now()
+        _, add = self._bump("ft")
+        return (force if not add else (force[0], force[1], force[2] - add)), torque
 
     def _run(self) -> None:
         """Step the twin so that simulated time runs ``speedup`` x the wall clock; if it cannot

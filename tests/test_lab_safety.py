@@ -53,8 +53,8 @@ def _mid_move(lab, inject) -> None:
 def arm_stopped(lab) -> bool:
     """The arm stands still, and either a stopL reached the controller or its program had ended
     (a dead script has halted the arm; ur_rtde sends nothing then)."""
-    st = lab.controller.state()
-    return not st["moving"] and (any(cmd == STOPL for _, cmd in st["arrivals"]) or st["runtime_state"] != PLAYING)
+    st, arrived = lab.controller.state(), lab.controller.call("arrivals")["arrivals"]
+    return not st["moving"] and (any(cmd == STOPL for _, cmd in arrived) or st["runtime_state"] != PLAYING)
 
 
 @pytest.mark.parametrize("fault", list(FAULTS))

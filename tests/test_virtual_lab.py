@@ -32,6 +32,18 @@ def test_a_real_backend_trial_runs_against_the_virtual_lab(vlab, tmp_path, capsy
     assert len(list((vlab.directory / "captures").glob("*.db3"))) >= 6  # each capture a RealSense recording
 
 
+@pytest.mark.parametrize("kind", ["gripper", "fsr", "ft"])
+def test_the_calibrations_rehearse_on_it_with_its_hand_pressing(vlab, tmp_path, kind, capsys, monkeypatch):
+    import io
+
+    monkeypatch.setattr("sys.stdin", io.StringIO("\n" * 10))  # the gripper's "press Enter"
+    assert main(["calibrate", kind, "--backend", "real", "--config", str(vlab.lab_toml), "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert f"wrote {tmp_path}" in out
+    if kind != "gripper":
+        assert "presses detected" in out and "virtual lab: pressing" in out
+
+
 def test_the_lab_check_passes_against_it_and_an_injected_fault_fails_its_line(vlab, capsys):
     assert main(["lab", "check", "--config", str(vlab.lab_toml)]) == 0
     assert "lab check: all" in capsys.readouterr().out

@@ -93,6 +93,22 @@ class DownPresser:
         return True
 
 
+class VirtualLabPresser:
+    """The virtual lab's hand: each press asked for is made there, on the sensor's signal."""
+
+    def __init__(self, client, sensor: str, echo=print, seconds: float = 1.5):
+        self.client, self.sensor, self.echo, self.seconds = client, sensor, echo, seconds
+        self._t0 = 0.0
+
+    def start(self, channel: int) -> None:
+        self.echo(f"virtual lab: pressing {'pad ' + str(channel) if self.sensor == 'fsr' else 'the tool'}")
+        self.client.call("press", sensor=self.sensor, channel=channel, seconds=self.seconds)
+        self._t0 = time.monotonic()
+
+    def done(self) -> bool:
+        return time.monotonic() - self._t0 > self.seconds + 0.3
+
+
 class OperatorPresser:
     """The operator presses when prompted; each press is a fixed recording window (wall time)."""
 
@@ -158,6 +174,15 @@ def pose_error(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
             math.degrees(Rotation.from_matrix(a[:3, :3].T @ b[:3, :3]).magnitude()))
 
 
+def _virtual_presser(lab, sensor: str, echo):
+    """On a virtual lab (``dagrd lab emulate``) its hand presses; on the robot, None."""
+    if "virtual_lab" not in lab.sections:
+        return None
+    from .virtual_lab_client import VirtualLabClient
+
+    return VirtualLabPresser(VirtualLabClient(lab["virtual_lab"]["control"]), sensor, echo)
+
+
 def calibrate_real(kind: str, lab, out, *, ask=input, echo=print, placements: int = 4):
     """One procedure on the lab's devices (from lab.toml; no calibration files needed)."""
     from drivers.fsr import ArduinoFSR
@@ -172,8 +197,9 @@ def calibrate_real(kind: str, lab, out, *, ask=input, echo=print, placements: in
         s = lab["fsr"]
         with ArduinoFSR(s["port"], baudrate=s["baudrate"], channels=s["channels"]) as fsr:
             echo("Recording the untouched pads: keep clear of the fingers.")
-            presser = OperatorPresser("Press pad {channel} (finger {finger}'s outer face) firmly now, then release.",
-                                      echo=echo)
+            presser = (_virtual_presser(lab, "fsr", echo) or
+                       OperatorPresser("Press pad {channel} (finger {finger}'s outer face) firmly now, then release.",
+                                       echo=echo))
             cal, report = calibrate_fsr(fsr, presser, unit=unit, channels=s["channels"])
     elif kind == "ft":
         f = lab["ft300"]
@@ -181,8 +207,9 @@ def calibrate_real(kind: str, lab, out, *, ask=input, echo=print, placements: in
         with dev:
             dev.start()
             echo("Recording the wrist at rest: keep clear of the gripper.")
-            cal, report = calibrate_ft(dev, OperatorPresser("Push down on the closed fingertips now, then release.",
-                                                            echo=echo), unit=unit)
+            presser = (_virtual_presser(lab, "ft", echo) or
+                       OperatorPresser("Push down on the closed fingertips now, then release.", echo=echo))
+            cal, report = calibrate_ft(dev, presser, unit=unit)
     elif kind == "gripper":
         g = lab["gripper"]
         dev = (RobotiqGripper(g["port"], slave_id=g["slave_id"], baudrate=g["baudrate"]) if g["connection"] == "modbus"

@@ -9,7 +9,8 @@ on its wire, all coupled to the twin's physics, and a ``lab.toml`` that points a
   a RealSense recording, which the trial's RealSense driver plays back as ``dagrd capture
   --recording`` does;
 * the operator's hands and eyes: placing and moving the object, judging the lift (the object's
-  height, as a person watching would), and faults injected while it runs, through the lab's
+  height, as a person watching would), pressing a pad or the tool when a calibration asks (as
+  the sensor's signal, not the physics), and faults injected while it runs, through the lab's
   channel (TCP 30201, JSON lines).
 
 The trial process runs the real backend's code against it unchanged (``dagrd trial --backend
@@ -150,7 +151,10 @@ class VirtualLab:
                "free_perturbation": self.free_perturbation, "measure_perturbation": self.measure_perturbation,
                "judge_lift": self.judge_lift, "capture": lambda: self.capture(int(req.get("camera", 0))),
                "part_box": lambda: self.part_box(req["part"], int(req.get("camera", 0))),
-               "inject": lambda: self.inject(req["fault"]), "state": self.state}
+               "inject": lambda: self.inject(req["fault"]), "state": self.state,
+               "press": lambda: self.lab.press(req["sensor"], int(req.get("channel", 0)),
+                                               float(req.get("amplitude", 400.0 if req["sensor"] == "fsr" else 15.0)),
+                                               float(req.get("seconds", 1.5))) or {}}
         if op not in ops:
             raise ValueError(f"unknown op {op!r} (one of {', '.join(ops)})")
         return ops[op]()
