@@ -46,3 +46,27 @@ def fresh_loopback() -> str:
 @pytest.fixture
 def loopback() -> str:
     return fresh_loopback()
+
+
+# What a test module needs, read from what it uses, so that an engineer can run a fast subset
+# by hand (`pytest -m "not subprocess and not pty"`); CI runs everything.
+_NEEDS = {
+    "pty": ("ArduinoEmulator", "FT300Emulator", "ModbusGripperServer", "NullModem", "emulated_backend",
+            "emulated_lab_check", "VirtualLabProcess", "--backend\", \"emulated"),
+    "subprocess": ("subprocess.", "ControllerProcess", "IsolatedUR5", "VirtualLabProcess", "emulated_backend",
+                   "emulated_lab_check", "--backend\", \"emulated", "import ray", '"ray"'),
+    "realtime": ("time.sleep", "time.monotonic", "threading.Timer"),
+}
+_MODULE_NEEDS: dict = {}
+
+
+def pytest_collection_modifyitems(config, items):
+    import pathlib
+
+    for item in items:
+        path = pathlib.Path(str(item.fspath))
+        if path not in _MODULE_NEEDS:
+            text = path.read_text()
+            _MODULE_NEEDS[path] = [m for m, words in _NEEDS.items() if any(w in text for w in words)]
+        for mark in _MODULE_NEEDS[path]:
+            item.add_marker(getattr(pytest.mark, mark))

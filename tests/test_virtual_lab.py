@@ -32,6 +32,16 @@ def test_a_real_backend_trial_runs_against_the_virtual_lab(vlab, tmp_path, capsy
     assert len(list((vlab.directory / "captures").glob("*.db3"))) >= 6  # each capture a RealSense recording
 
 
+def test_the_urcap_gripper_socket_answers_on_the_controllers_address(vlab):
+    import socket
+
+    with socket.create_connection((vlab.state["address"], 63352), timeout=5) as s:
+        f = s.makefile("rw")
+        f.write("GET STA\n")
+        f.flush()
+        assert f.readline().split()[0] == "STA"  # as the URCap on a robot answers
+
+
 @pytest.mark.parametrize("kind", ["gripper", "fsr", "ft"])
 def test_the_calibrations_rehearse_on_it_with_its_hand_pressing(vlab, tmp_path, kind, capsys, monkeypatch):
     import io
