@@ -5,13 +5,11 @@ RealSense recordings, the operator it stands in for, and starting one in a proce
 from __future__ import annotations
 
 import json
-import select
 import socket
-import subprocess
 import sys
-import time
 from pathlib import Path
 
+from drivers.emulated.ur_process import PeerProcess
 from drivers.interfaces import DeviceError
 from drivers.realsense import RecordingPerCaptureCamera
 
@@ -86,34 +84,15 @@ class VirtualLabProcess:
     def __init__(self, object_name: str, directory, *, seed: int = 0, speedup: float = 4.0):
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
-        self._log = open(self.directory / "virtual-lab.log", "w")
         cmd = [sys.executable, "-m", "trials.cli", "lab", "emulate", "--out", str(self.directory), "--object",
-               object_name, "--seed", str(seed), "--speedup", str(speedup), "--exit-with-stdin"]
-        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._log, text=True)
-        self.state = self._ready()
+               object_name, "--seed", str(seed), "--speedup", str(speedup)]
+        try:
+            self.peer = PeerProcess(cmd, "virtual lab (`dagrd lab emulate`)",
+                                    open(self.directory / "virtual-lab.log", "w+"), START_TIMEOUT_S)
+        except RuntimeError as e:
+            raise DeviceError(str(e)) from None
+        self.state = self.peer.ready
         self.lab_toml = Path(self.state["lab_toml"])
 
-    def _ready(self) -> dict:
-        deadline = time.monotonic() + START_TIMEOUT_S
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                self._log.flush()
-                tail = (self.directory / "virtual-lab.log").read_text()[-800:]
-                raise DeviceError(f"virtual lab: `dagrd lab emulate` exited with {self.proc.returncode}: {tail}")
-            if select.select([self.proc.stdout], [], [], 0.2)[0]:
-                line = self.proc.stdout.readline()
-                if line.startswith("{"):
-                    return json.loads(line)
-        self.proc.kill()
-        raise DeviceError(f"virtual lab: not ready within {START_TIMEOUT_S:.0f} s")
-
     def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(10.0)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        for f in (self.proc.stdin, self.proc.stdout, self._log):
-            f.close()
+        self.peer.stop(10.0)

@@ -35,28 +35,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .ur_controller import (NORMAL, PROTECTIVE_STOP, RECOVERY, REDUCED, ROBOT_EMERGENCY_STOP, SAFEGUARD_STOP,
+                            STOPPING_MODES, SYSTEM_EMERGENCY_STOP, UNLOCK_REFUSED, safety_status_bits)
+
 CONTROLLERS: dict[str, "FakeController"] = {}
 CB3_RTDE_HZ = 125.0  # a CB3 controller sends an RTDE package every 8 ms
 
-# getSafetyMode() values (UR's SafetyMode) and the getSafetyStatusBits() bit of each.
-SAFETY_NORMAL, SAFETY_REDUCED, SAFETY_PROTECTIVE_STOP, SAFETY_RECOVERY, SAFETY_SAFEGUARD_STOP = 1, 2, 3, 4, 5
-SAFETY_SYSTEM_EMERGENCY_STOP, SAFETY_ROBOT_EMERGENCY_STOP, SAFETY_VIOLATION, SAFETY_FAULT = 6, 7, 8, 9
-_STATUS_BIT = {SAFETY_NORMAL: 0, SAFETY_REDUCED: 1, SAFETY_PROTECTIVE_STOP: 2, SAFETY_RECOVERY: 3,
-               SAFETY_SAFEGUARD_STOP: 4, SAFETY_SYSTEM_EMERGENCY_STOP: 5, SAFETY_ROBOT_EMERGENCY_STOP: 6,
-               SAFETY_VIOLATION: 8, SAFETY_FAULT: 9}
-_STOPPED_BY_SAFETY = (SAFETY_PROTECTIVE_STOP, SAFETY_SAFEGUARD_STOP, SAFETY_SYSTEM_EMERGENCY_STOP,
-                      SAFETY_ROBOT_EMERGENCY_STOP, SAFETY_VIOLATION, SAFETY_FAULT)
-UNLOCK_REFUSED = ("Cannot unlock protective stop until 5s after occurrence. Always inspect cause of protective "
-                  "stop before unlocking")
-
-
-def safety_status_bits(mode: int) -> int:
-    bits = 1 << _STATUS_BIT[mode]
-    if mode in (SAFETY_SYSTEM_EMERGENCY_STOP, SAFETY_ROBOT_EMERGENCY_STOP):
-        bits |= 1 << 7  # "is emergency stopped"
-    if mode in _STOPPED_BY_SAFETY:
-        bits |= 1 << 10  # "is stopped due to safety"
-    return bits
+# getSafetyMode() values (UR's SafetyMode) and the status bits of each: the controller emulator's.
+SAFETY_NORMAL, SAFETY_REDUCED, SAFETY_PROTECTIVE_STOP, SAFETY_RECOVERY, SAFETY_SAFEGUARD_STOP = (
+    NORMAL, REDUCED, PROTECTIVE_STOP, RECOVERY, SAFEGUARD_STOP)
+SAFETY_SYSTEM_EMERGENCY_STOP, SAFETY_ROBOT_EMERGENCY_STOP = SYSTEM_EMERGENCY_STOP, ROBOT_EMERGENCY_STOP
+_STOPPED_BY_SAFETY = STOPPING_MODES
 
 
 class LinearPlant:

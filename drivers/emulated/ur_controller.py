@@ -66,6 +66,8 @@ CHECKED_UR_RTDE = {
     "1.6.5": {"input_recipes": [10, 12, 26, 1, 10, 7, 5, 2, 2, 15, 1, 13, 9, 15, 2, 14, 13, 9, 3, 11, 8, 19, 2],
               "control_outputs": 13, "receive_outputs": 57},
 }
+UNLOCK_REFUSED = ("Cannot unlock protective stop until 5s after occurrence. Always inspect cause of protective "
+                  "stop before unlocking")
 _OFFSET = re.compile(r"reg_offset_int\s*=\s*(\d+)")
 
 
@@ -216,8 +218,7 @@ class URController:
             self.log("unlock of a released robot")
             return "Protective stop releasing"  # a released robot answers as if it released
         if self.clock() - self._stopped_at < self.unlock_delay_s:
-            return ("Cannot unlock protective stop until 5s after occurrence. Always inspect cause of "
-                    "protective stop before unlocking")
+            return UNLOCK_REFUSED
         self.safety_mode = NORMAL
         self.plant.clear_fault()
         self.log("protective stop released")

@@ -58,6 +58,43 @@ class ControlChannel:
             pass
 
 
+class PeerProcess:
+    """An emulated peer in a process of its own: started with ``--exit-with-stdin`` (so that it
+    ends with whoever started it), ready once it prints a JSON line on stdout; its stderr goes to
+    ``log`` (a file opened for writing and reading)."""
+
+    def __init__(self, cmd: list[str], what: str, log, timeout_s: float):
+        self.what, self._log = what, log
+        self.proc = subprocess.Popen([*cmd, "--exit-with-stdin"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     stderr=log, text=True)
+        self.ready = self._ready_line(timeout_s)
+
+    def _ready_line(self, timeout_s: float) -> dict:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                self._log.flush()
+                self._log.seek(0)
+                raise RuntimeError(f"{self.what} exited with {self.proc.returncode}: {self._log.read().strip()[-800:]}")
+            if select.select([self.proc.stdout], [], [], 0.1)[0]:
+                line = self.proc.stdout.readline()
+                if line.startswith("{"):
+                    return json.loads(line)
+        self.proc.kill()
+        raise RuntimeError(f"{self.what} was not ready within {timeout_s} s")
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        for f in (self.proc.stdin, self.proc.stdout, self._log):
+            f.close()
+
+
 class ControllerProcess(ControlChannel):
     """``ControllerProcess("127.0.0.5")`` starts an emulated UR5 controller there and waits until
     it listens; ``call(op, **args)`` speaks to its control channel (faults, state, events)."""
@@ -66,38 +103,16 @@ class ControllerProcess(ControlChannel):
                  start_timeout_s: float = 20.0):
         self.address = address
         cmd = [sys.executable, "-m", "drivers.emulated.ur_servers", "--address", address,
-               "--unlock-delay-s", str(unlock_delay_s), "--tcp-offset-m", str(tcp_offset_m), "--exit-with-stdin"]
-        self._log = tempfile.TemporaryFile("w+")
-        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._log, text=True)
-        ready = self._ready_line(start_timeout_s)
-        self.ports = ready["ports"]
+               "--unlock-delay-s", str(unlock_delay_s), "--tcp-offset-m", str(tcp_offset_m)]
+        self.peer = PeerProcess(cmd, f"UR controller emulator at {address}", tempfile.TemporaryFile("w+"),
+                                start_timeout_s)
+        self.proc = self.peer.proc
+        self.ports = self.peer.ready["ports"]
         super().__init__(address, self.ports["control"])
-
-    def _ready_line(self, timeout_s: float) -> dict:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                self._log.seek(0)
-                raise RuntimeError(f"UR controller emulator at {self.address} exited with {self.proc.returncode}: "
-                                   f"{self._log.read().strip()[-800:]}")
-            if select.select([self.proc.stdout], [], [], 0.1)[0]:
-                line = self.proc.stdout.readline()
-                if line.startswith("{"):
-                    return json.loads(line)
-        self.proc.kill()
-        raise RuntimeError(f"UR controller emulator at {self.address} did not listen within {timeout_s} s")
 
     def close(self) -> None:
         super().close()
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(5.0)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        for f in (self.proc.stdin, self.proc.stdout, self._log):
-            f.close()
+        self.peer.stop(5.0)
 
     def __enter__(self):
         return self
