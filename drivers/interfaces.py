@@ -86,6 +86,23 @@ class Device(ABC):
         return False
 
 
+class NothingToOpen:
+    """For a device with nothing to open (a dry run's gripper, a camera that plays one recording
+    per capture): connecting and closing only mark it, so that its users see the usual states."""
+
+    _up = False
+
+    def connect(self) -> None:
+        self._up = True
+
+    def close(self) -> None:
+        self._up = False
+
+    @property
+    def connected(self) -> bool:
+        return self._up
+
+
 class Tapped:
     """A device whose samples can be watched as they arrive, whoever reads them: the raw
     recordings and the live view see every sample, also those a probe discards. A tap runs on

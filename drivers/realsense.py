@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .interfaces import Camera, DeviceError, RGBDFrame
+from .interfaces import Camera, DeviceError, NothingToOpen, RGBDFrame
 
 PLAYBACK_QUEUE = 8  # frames a recording's player reads ahead; it then waits for the reader
 _playing: Path | None = None  # the recording open now, if any
@@ -299,7 +299,7 @@ def write_recording(path, frames, *, serial: str = "recorded", depth_scale: floa
     return path
 
 
-class RecordingPerCaptureCamera(Camera):
+class RecordingPerCaptureCamera(NothingToOpen, Camera):
     """A camera whose every capture is a fresh RealSense recording, played back through
     ``RealSenseCamera`` as ``dagrd capture --recording`` plays one: the virtual lab's cameras,
     which render each capture where the physics runs. ``request()`` returns the recording's path
@@ -307,17 +307,6 @@ class RecordingPerCaptureCamera(Camera):
 
     def __init__(self, name: str, request):
         self.name, self._request = name, request
-        self._up = False
-
-    def connect(self) -> None:
-        self._up = True
-
-    def close(self) -> None:
-        self._up = False
-
-    @property
-    def connected(self) -> bool:
-        return self._up
 
     def capture(self) -> RGBDFrame:
         self._require_connected()

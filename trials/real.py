@@ -25,7 +25,7 @@ from drivers.emulated.ur_controller import URController
 from drivers.emulated.ur_servers import EmulatedController, unused_loopback
 from drivers.fsr import ArduinoFSR
 from drivers.ft300 import FT300, FT300Socket
-from drivers.interfaces import DeviceError, Gripper, GripperState
+from drivers.interfaces import DeviceError, Gripper, GripperState, NothingToOpen
 from drivers.realsense import RealSenseCamera
 from drivers.robotiq import GripperCalibration, RobotiqGripper, RobotiqSocketGripper
 from drivers.ur5 import UR5Limits
@@ -68,7 +68,7 @@ def contact_thresholds(cal: dict) -> ContactThresholds:
                              float(t["fz_release_n"]))
 
 
-class DryRunGripper(Gripper):
+class DryRunGripper(NothingToOpen, Gripper):
     """--dry-run: prints each gripper command; the fingers are where they were told to go."""
 
     name = "gripper (dry run)"
@@ -76,17 +76,6 @@ class DryRunGripper(Gripper):
     def __init__(self, echo, max_width_m: float):
         self.echo, self.max_width_m = echo, max_width_m
         self.width = max_width_m
-        self._up = False
-
-    def connect(self) -> None:
-        self._up = True
-
-    def close(self) -> None:
-        self._up = False
-
-    @property
-    def connected(self) -> bool:
-        return self._up
 
     def activate(self) -> None:
         self.echo("[dry-run] gripper: activate")
