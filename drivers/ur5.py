@@ -238,8 +238,10 @@ class UR5(Arm):
     def connected(self) -> bool:
         return self._c is not None
 
-    def close(self) -> None:
-        """Stop the arm and the script and let go of every interface; closing never throws."""
+    def close(self, *, disconnect: bool = True) -> None:
+        """Stop the arm and the script and let go of every interface; closing never throws.
+        ``disconnect=False`` leaves the sockets to a process that is about to exit: ur_rtde's
+        disconnects sleep 500 ms each, holding the GIL in its destructors."""
         self._quit.set()
         if self._kicker is not None:
             self._kicker.join(1.0)
@@ -252,6 +254,8 @@ class UR5(Arm):
                 self._ctl("stopScript")
         except DeviceError:
             pass  # the arm halts with the script or the link anyway
+        if not disconnect:
+            return
         for lock, iface in ((self._c_lock, self._c), (self._r_lock, self._r), (self._d_lock, self._dash)):
             with lock:
                 try:

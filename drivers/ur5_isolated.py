@@ -80,8 +80,8 @@ def _serve(fd: int) -> None:
         try:
             name, args, kw = conn.recv()
         except EOFError:  # the parent is gone: stop the arm and the script
-            arm.close()
-            return
+            arm.close(disconnect=False)
+            os._exit(0)
         try:
             dropped = watch.take() if name not in ("connect", "close") else None
             if dropped:
@@ -91,12 +91,14 @@ def _serve(fd: int) -> None:
                     pass  # a re-uploaded script has halted the arm already
                 raise ConnectionLost(f"{arm.name}: the RTDE link dropped during the last call (ur_rtde: "
                                      f"{dropped!r}); ur_rtde reconnected by itself, so the move it ran was ended")
+            if name == "close":  # the script and the arm stopped; the exit closes the sockets at once
+                arm.close(disconnect=False)
+                conn.send(("ok", None))
+                os._exit(0)
             value = getattr(arm, name)(*args, **kw) if name != "attr" else getattr(arm, args[0])
             conn.send(("ok", value))
         except BaseException as e:
             conn.send(("err", e))
-        if name == "close":
-            return
 
 
 def _package_root() -> str:
