@@ -230,3 +230,34 @@ def test_unlock_waits_out_the_controllers_five_seconds_and_the_script_restart(lo
         assert emu.state()["watchdog"] == ["input_int_register_0", arm.watchdog_hz]  # armed in the new script
         arm.move_linear(DOWN, 0.25, 1.2)
         assert same_pose(arm.tcp_pose(), DOWN)
+
+
+def test_ur_rtdes_dashboard_client_reads_the_cb3_replies(robot):
+    import dashboard_client
+    import rtde_control
+
+    d = dashboard_client.DashboardClient(robot.address)
+    d.connect()
+    assert (d.robotmode(), d.safetymode(), d.polyscopeVersion()) == ("Robotmode: RUNNING", "Safetymode: NORMAL",
+                                                                    "3.15.7.106331")
+    c = rtde_control.RTDEControlInterface(robot.address)
+    assert d.running() and d.programState().startswith("PLAYING")
+    d.stop()
+    robot.wait_for(lambda s: s["runtime_state"] == 1, 1.0, "the dashboard's stop")
+    assert not d.running()
+    with pytest.raises(RuntimeError, match="Failed to execute: play"):
+        d.play()  # a script sent to the script port is no loaded program
+    with pytest.raises(RuntimeError, match="File not found"):
+        d.loadURP("dagrd.urp")
+    d.closeSafetyPopup()
+    robot.call("protective_stop")
+    deadline = time.monotonic() + 1.0
+    while d.safetymode() != "Safetymode: PROTECTIVE_STOP":
+        assert time.monotonic() < deadline
+    with pytest.raises(RuntimeError, match="Cannot unlock protective stop until 5s"):
+        d.unlockProtectiveStop()
+    time.sleep(0.35)  # the fixture's controller refuses for 0.3 s
+    d.unlockProtectiveStop()
+    assert d.safetymode() == "Safetymode: NORMAL"
+    c.disconnect()
+    d.disconnect()

@@ -123,7 +123,7 @@ class URController:
         self.teach = False
         self.script: _Script | None = None
         self.script_starts = 0
-        self.loaded_program = "<unnamed>"
+        self.loaded_program = "<unnamed>"  # the dashboard's programState names it
         self._script_due: tuple[float, int] | None = None
         self._stopped_at = -1e9  # when the last protective stop happened
         self.events: list[Event] = []
@@ -184,16 +184,7 @@ class URController:
             self.log("program ignored", head=program[:40])
             return
         m = _OFFSET.search(program)
-        self.loaded_program = "rtde_control"
         self._script_due = (self.clock() + self.script_start_s, int(m.group(1)) if m else 0)
-
-    def play(self) -> bool:
-        """The dashboard's play: runs the loaded program again (refused in a safety stop)."""
-        if self.safety_mode in STOPPING_MODES or self.loaded_program != "rtde_control":
-            return False
-        if self.runtime_state != PLAYING:
-            self._script_due = (self.clock(), self.script.offset if self.script else 0)
-        return True
 
     def end_program(self, why: str) -> None:
         """The program stops; the arm brakes; the registers keep what they held."""

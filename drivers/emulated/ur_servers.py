@@ -169,8 +169,8 @@ def _dashboard_reply(lab: "EmulatedController", line: str) -> str:
             return ctl.unlock_protective_stop()
         if cmd == "close safety popup":
             return "closing safety popup"
-        if cmd == "play":
-            return "Starting program" if ctl.play() else "Failed to execute: play"
+        if cmd == "play":  # plays the loaded program: a script sent to 30003 is none, and none loads here
+            return "Failed to execute: play"
         if cmd == "stop":  # a stopped program stops again without complaint
             ctl.end_program("dashboard stop")
             return "Stopped"
