@@ -77,8 +77,10 @@ def check_recording(run, rec):
     assert np.isfinite(col("wrench", "fz_n")).all()
     tc, meta = col("arm", "t_controller_s"), files["arm"][1]
     packages = round((tc[-1] - tc[0]) / 0.008) + 1
-    # ur_rtde's recorder thread drifts by its own running time: a few packages skipped, all counted
-    assert len(tc) + meta["missed"] == packages and len(tc) >= 0.8 * packages  # 4-6 % skipped here
+    # ur_rtde's recorder thread (the installed one, in the arm's child process) drifts by its own
+    # running time: packages are skipped, every one counted; 22 % were once with the suite
+    # running beside other work, so the share is only bounded loosely
+    assert len(tc) + meta["missed"] == packages and len(tc) >= 0.5 * packages
     assert np.all(np.diff(tc) > 0) and meta["repeated"] >= 0  # one row per package
     assert col("arm", "z_m").min() > 0 and np.ptp(col("arm", "q5_rad")) > 0  # the arm moved, the wrist turned
     w = col("gripper", "width_m")
