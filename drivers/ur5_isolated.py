@@ -150,6 +150,8 @@ class IsolatedUR5(Arm):
         except (EOFError, OSError):
             self._lost(name, self._exit_cause())
         if status == "err":
+            if isinstance(value, ConnectionLost):  # the link is bad: ur_rtde's own stop may not reach the arm
+                raise ConnectionLost(f"{value}; {self._dashboard_stop()}") from None
             raise value
         return value
 
