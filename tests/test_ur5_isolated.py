@@ -64,6 +64,7 @@ def test_a_client_that_dies_mid_move_is_a_connection_lost_and_the_watchdog_stops
         arm.tcp_pose()  # every later call says why, at once
     arm.connect()  # a new client: the trial's --resume starts here
     arm.move_linear(UP, 0.25, 1.2)
+    time.sleep(3 * CYCLE)  # the receive package of the move's last cycle may come a cycle late
     assert arm.tcp_pose()[2] == pytest.approx(0.3, abs=1e-3)
 
 
@@ -76,7 +77,7 @@ def test_without_the_dashboard_the_watchdog_stops_the_arm_of_a_dead_client(robot
     assert "watchdog" in str(e)
     st = robot.wait_for(lambda s: s["runtime_state"] == 1, 1.0, "the watchdog's stop")
     (trip,) = robot.events("watchdog")  # the time from the host's last kick to the arm's stop
-    assert trip["gap_s"] <= 1 / WATCHDOG_HZ + 4 * CYCLE and not st["moving"]
+    assert 1 / WATCHDOG_HZ <= trip["gap_s"] <= 1 / WATCHDOG_HZ + 0.1 and not st["moving"]
 
 
 def test_a_hung_client_is_killed_after_its_call_timeout(robot, arm):

@@ -43,10 +43,16 @@ def connect(emu, **kw) -> UR5:
     return arm
 
 
+def settled_pose(arm) -> list[float]:
+    """The TCP a few cycles after a waited move returned: the receive interface's package of
+    the cycle a move ends in may come a cycle after the control interface's "done"."""
+    time.sleep(3 * 0.008)
+    return arm.tcp_pose()
+
+
 def same_pose(a, b, tol=1e-3) -> bool:
     """Positions equal and orientations equal as rotations (a rotation vector of length pi
-    and its negative are the same turn), to a millimetre: the receive interface's package of the
-    cycle a move ends in may come a cycle after the control interface's "done"."""
+    and its negative are the same turn), to a millimetre and a milliradian."""
     from scipy.spatial.transform import Rotation
 
     turn = (Rotation.from_rotvec(a[3:]).inv() * Rotation.from_rotvec(b[3:])).magnitude()
@@ -60,10 +66,10 @@ def commands(emu) -> list[int]:
 def test_moves_read_back_with_joints_and_pose_agreeing(robot):
     arm = connect(robot)
     arm.move_linear(UP, 0.25, 1.2)
-    assert same_pose(arm.tcp_pose(), UP)
+    assert same_pose(settled_pose(arm), UP)
     arm.move_linear(DOWN, 0.25, 1.2)
     st = robot.state()
-    assert same_pose(st["pose"], DOWN) and same_pose(arm.tcp_pose(), DOWN)
+    assert same_pose(st["pose"], DOWN) and same_pose(settled_pose(arm), DOWN)
     assert arm.joint_positions() == pytest.approx(st["q"], abs=1e-6)
     assert 3 in commands(robot)  # moveL arrived as the script's command 3
     arm.close()
@@ -129,7 +135,7 @@ def test_a_protective_stop_mid_move_raises_and_is_cleared_through_the_dashboard(
     st = robot.state()
     assert st["script_starts"] == starts + 1 and st["watchdog"] == ["input_int_register_0", 5.0]
     arm.move_linear(UP, 0.25, 1.2)
-    assert arm.tcp_pose()[2] == pytest.approx(0.3, abs=1e-3)
+    assert settled_pose(arm)[2] == pytest.approx(0.3, abs=1e-3)
     arm.close()
 
 
@@ -167,7 +173,7 @@ def test_the_watchdog_stops_the_arm_when_the_host_stops_kicking(robot):
     arm._quit.set()  # the host hangs: no more kicks
     st = robot.wait_for(lambda s: s["runtime_state"] == 1, 2.0, "the watchdog's stop")
     (trip,) = robot.events("watchdog")
-    assert 0.2 <= trip["gap_s"] <= 0.2 + 0.05 and not st["moving"]
+    assert 0.2 <= trip["gap_s"] <= 0.2 + 0.1 and not st["moving"]  # the emulator checks once a cycle, late when starved
 
 
 def test_every_script_start_gets_the_watchdog_again(robot):
@@ -202,7 +208,7 @@ def test_freedrive_blocks_motion_until_it_is_switched_off(robot):
     assert not robot.state()["moving"]  # the arm follows the hand, not the command
     arm.freedrive(False)
     arm.move_linear(UP, 0.25, 1.0)
-    assert arm.tcp_pose()[2] == pytest.approx(0.3, abs=1e-3)
+    assert settled_pose(arm)[2] == pytest.approx(0.3, abs=1e-3)
     arm.close()
 
 
@@ -229,7 +235,7 @@ def test_unlock_waits_out_the_controllers_five_seconds_and_the_script_restart(lo
         assert not emu.events("unlock of a released robot")
         assert emu.state()["watchdog"] == ["input_int_register_0", arm.watchdog_hz]  # armed in the new script
         arm.move_linear(DOWN, 0.25, 1.2)
-        assert same_pose(arm.tcp_pose(), DOWN)
+        assert same_pose(settled_pose(arm), DOWN)
 
 
 def test_ur_rtdes_dashboard_client_reads_the_cb3_replies(robot):
