@@ -25,15 +25,15 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from trials.bench import ENGINES  # noqa: E402
-from trials.episode_log import episode_key, without_timings  # noqa: E402
+from trials.episodes.bench import ENGINES  # noqa: E402
+from trials.results.log import episode_key, without_timings  # noqa: E402
 FULL = 10 * 100 * 5  # the paper's benchmark: objects x episodes x methods
 METHODS = ("ag", "lgws", "lgws-a", "da-grd-pi", "da-grd-ps")
 CHILD = """
 import sys, time
 from pathlib import Path
 from sim_twin.objects import OBJECT_NAMES
-from trials.bench import run_bench
+from trials.episodes.bench import run_bench
 out, episodes, workers, engine = Path(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
 t0 = time.perf_counter()
 run_bench(list(OBJECT_NAMES), {methods}, episodes, 0, workers, out, progress=False,

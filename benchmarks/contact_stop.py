@@ -41,7 +41,7 @@ from drivers.interfaces import StreamStalled
 from drivers.stream import DEFAULT_STALL_S
 from drivers.ur5 import UR5
 from drivers.ur5_isolated import IsolatedUR5
-from trials.executor import DeviceExecutor, tcp_pose_for
+from trials.episodes.executor import DeviceExecutor, tcp_pose_for
 
 ADDRESS = "127.0.3.1"
 

@@ -11,7 +11,7 @@ import time
 
 from sim_twin.objects import OBJECT_NAMES, get_object
 from sim_twin.world import TwinWorld
-from trials.capture import capture, twin_grounder
+from trials.episodes.capture import capture, twin_grounder
 
 NOMINAL = (0.5, 0.0, 0.0)
 

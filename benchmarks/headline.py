@@ -16,8 +16,8 @@ import math
 from pathlib import Path
 
 from dagrd.policies import ABLATION, ADDITIONS, MAIN_METHODS
-from trials.episode_log import read_log
-from trials.report import PAPER, _ci, summarize
+from trials.results.log import read_log
+from trials.results.report import PAPER, _ci, summarize
 
 
 def _cell(row: dict | None, key: str, ci: str, probes: bool = False) -> str:

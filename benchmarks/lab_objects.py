@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 from sim_twin.lab_objects import LAB_OBJECTS
-from trials.episode_log import read_log
-from trials.evaluate import wilson
+from trials.results.log import read_log
+from trials.results.evaluate import wilson
 
 
 def records(run: Path) -> dict[str, list[dict]]:

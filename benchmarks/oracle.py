@@ -17,7 +17,7 @@ from dagrd.config import CONTACT_MODELS, PlannerConfig
 from dagrd.oracle import CONTACT_REPORTS
 from dagrd.policies import POLICIES
 from dagrd.shapes import SHAPES
-from trials.demo import run_demo
+from trials.episodes.demo import run_demo
 
 
 def _run(job):

@@ -20,11 +20,11 @@ from pathlib import Path
 
 from sim_twin.objects import OBJECT_NAMES
 from sim_twin.realism import FACTORS, load_profile
-from trials.bench import KNOWN_METHODS, METHOD_GROUPS, parse_list, run_bench
-from trials.episode_log import read_log
-from trials.evaluate import paired
-from trials.protocol import TrialSpec
-from trials.report import PAPER, _ci, summarize
+from trials.episodes.bench import KNOWN_METHODS, METHOD_GROUPS, parse_list, run_bench
+from trials.results.log import read_log
+from trials.results.evaluate import paired
+from trials.episodes.protocol import TrialSpec
+from trials.results.report import PAPER, _ci, summarize
 
 PAPER_METHODS = ("ag", "lgws", "lgws-a", "da-grd-pi", "da-grd-ps")
 SENSITIVITY_METHOD = "da-grd-pi"

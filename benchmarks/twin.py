@@ -24,7 +24,7 @@ from dagrd.types import Grasp, HorizontalProbe, VerticalProbe
 from sim_twin.objects import get_object
 from sim_twin.scene import SceneConfig
 from sim_twin.world import TwinConfig, TwinWorld
-from trials.executor import DeviceExecutor
+from trials.episodes.executor import DeviceExecutor
 
 NOMINAL = (0.5, 0.0, 0.0)
 

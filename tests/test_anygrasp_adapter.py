@@ -42,7 +42,7 @@ def _fake_sdk(grasps_cam):
 
 
 def test_missing_sdk_is_a_clear_error(monkeypatch):
-    from trials.anygrasp import AnyGraspProposer
+    from trials.grounders.anygrasp import AnyGraspProposer
 
     monkeypatch.setitem(sys.modules, "gsnet", None)
     with pytest.raises(RuntimeError, match="AnyGrasp SDK .* is not importable"):
@@ -50,7 +50,7 @@ def test_missing_sdk_is_a_clear_error(monkeypatch):
 
 
 def test_top_down_grasps_in_the_region_come_out_in_the_world(monkeypatch):
-    from trials.anygrasp import _R_WORLD_CAM, AnyGraspProposer
+    from trials.grounders.anygrasp import _R_WORLD_CAM, AnyGraspProposer
 
     pts = np.array([[0.5, 0.0, 0.02], [0.52, 0.0, 0.02], [0.6, 0.1, 0.02]])
     region = np.array([True, True, False])

@@ -10,10 +10,10 @@ from pathlib import Path
 
 import pytest
 
-from trials import bench
-from trials.bench import run_bench
+from trials.episodes import bench
+from trials.episodes.bench import run_bench
 from trials.cli import main
-from trials.episode_log import read_log, without_timings as comparable
+from trials.results.log import read_log, without_timings as comparable
 
 
 def logged(out: Path) -> dict:

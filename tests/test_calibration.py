@@ -11,7 +11,7 @@ from calibration.files import load
 from drivers.contact import ContactDetector, ContactThresholds
 from drivers.robotiq import GripperCalibration
 from sim_twin.rig import BLOCK, BLOCK_XY, CalibrationRig
-from trials.calibrate import PadPresser, calibrate_sim, pose_error
+from trials.lab.calibrate import PadPresser, calibrate_sim, pose_error
 from trials.cli import main
 
 

@@ -99,9 +99,9 @@ def test_a_plan_nobody_can_confirm_reads_as_no_in_one_line(tmp_path, monkeypatch
     """The real backend's operator at a prompt whose standard input is not a terminal and empty."""
     import io
 
-    from trials.emulated import emulated_backend
-    from trials.protocol import TrialSpec
-    from trials.real import ConsoleOperator, run_lab_trial
+    from trials.lab.virtual_backend import emulated_backend
+    from trials.episodes.protocol import TrialSpec
+    from trials.lab.real import ConsoleOperator, run_lab_trial
 
     spec = TrialSpec("hammer", "da-grd-pi", episodes=1)
     lab, devices, _, grounder = emulated_backend(spec, tmp_path)
@@ -182,7 +182,7 @@ def test_the_bench_perturbation_help_names_only_its_choices():
 def test_resume_says_what_it_skipped_and_what_it_runs_again(tmp_path, capsys):
     import json
 
-    from trials.episode_log import INTERRUPTED
+    from trials.results.log import INTERRUPTED
 
     out = tmp_path / "run"
     base = ["trial", "--object", "cube", "--method", "ag", "--perturbation", "none", "--out", str(out), "--quiet"]
@@ -201,7 +201,7 @@ def test_resume_says_what_it_skipped_and_what_it_runs_again(tmp_path, capsys):
 def test_progress_is_a_bar_with_rate_and_time_left():
     import io
 
-    from trials.protocol import Progress
+    from trials.episodes.protocol import Progress
 
     class Terminal(io.StringIO):
         def isatty(self):

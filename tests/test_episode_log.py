@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from trials.cli import main
-from trials.episode_log import QUARANTINE, EpisodeLog, RunDirError, read_log, read_records
+from trials.results.log import QUARANTINE, EpisodeLog, RunDirError, read_log, read_records
 
 
 def _rec(k, method="ag", obj="cube"):

@@ -16,9 +16,9 @@ from dagrd.coverage import best_grasp
 from dagrd.policies import LGWSAdapted, make_policy
 from dagrd.registration import register_se2
 from dagrd.types import Grasp
-from trials.evaluate import (LIFT_RISE_M, bootstrap_mean, lift_success, lift_window_rise, paired,
+from trials.results.evaluate import (LIFT_RISE_M, bootstrap_mean, lift_success, lift_window_rise, paired,
                              registration_error, score_episode, scored_fold, wilson)
-from trials.report import summarize, tables_md
+from trials.results.report import summarize, tables_md
 
 from conftest import memory_for
 

@@ -4,7 +4,7 @@ slipping object still moves the fingers."""
 import pytest
 
 from drivers.interfaces import GripperState
-from trials.executor import DeviceExecutor
+from trials.episodes.executor import DeviceExecutor
 
 
 class ScriptedGripper:

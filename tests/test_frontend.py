@@ -10,8 +10,8 @@ from dagrd.grounding import ImageBoxPart, PartNameGrounder, match_part
 from dagrd.perception import fit_table_plane, largest_cluster, segment_object
 from sim_twin.objects import OBJECT_NAMES, get_object
 from sim_twin.world import TwinWorld
-from trials.capture import capture, twin_grounder, twin_part_regions
-from trials.executor import DeviceExecutor
+from trials.episodes.capture import capture, twin_grounder, twin_part_regions
+from trials.episodes.executor import DeviceExecutor
 
 NOMINAL = (0.5, 0.0, 0.0)
 WORKSPACE = (0.3, 0.7, -0.25, 0.25)

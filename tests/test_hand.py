@@ -19,7 +19,7 @@ from dagrd.types import ContactObservation, FingerGeometry, Grasp, ProbeOutcome,
 from sim_twin.objects import KnownGrasp, TwinObject, _box
 from sim_twin.scene import SceneConfig
 from sim_twin.world import TwinWorld
-from trials.executor import DeviceExecutor
+from trials.episodes.executor import DeviceExecutor
 
 HAND = FingerGeometry()
 # A low slab with a 16 cm post on one end: beside the post the fingers find the slab, but the

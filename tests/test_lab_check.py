@@ -4,9 +4,9 @@ fails exactly the line that names it (the rest still run, or are skipped for tha
 import pytest
 
 from trials.cli import main
-from trials.emulated import emulated_lab_check
-from trials.lab import write_template
-from trials.labcheck import run_lab_check
+from trials.lab.virtual_backend import emulated_lab_check
+from trials.lab.config import write_template
+from trials.lab.check import run_lab_check
 
 
 def _failed(lines):

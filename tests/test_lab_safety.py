@@ -14,9 +14,9 @@ import time
 import pytest
 
 from drivers.emulated.ur_controller import PLAYING, STOPL
-from trials.emulated import emulated_backend
-from trials.protocol import TrialInterrupted, TrialSpec
-from trials.real import run_lab_trial
+from trials.lab.virtual_backend import emulated_backend
+from trials.episodes.protocol import TrialInterrupted, TrialSpec
+from trials.lab.real import run_lab_trial
 
 
 def _inject_after_perturbation(operator, delay_s, inject):

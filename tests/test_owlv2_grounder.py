@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from trials.cli import main
-from trials.owlv2 import OwlV2Grounder, load_detector, part_phrase
+from trials.grounders.owlv2 import OwlV2Grounder, load_detector, part_phrase
 
 
 def test_the_part_phrase_comes_from_the_instruction():

@@ -7,7 +7,7 @@ import pytest
 from dagrd.config import PlannerConfig
 from dagrd.policies import POLICIES, make_policy
 from dagrd.recovery import run_recovery
-from trials.demo import demo_perturbation
+from trials.episodes.demo import demo_perturbation
 
 from conftest import memory_for, oracle_for
 

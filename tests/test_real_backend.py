@@ -9,17 +9,17 @@ import pytest
 
 from calibration.files import Calibration, CalibrationError, file_name, load
 from trials.cli import main
-from trials.emulated import emulated_backend
-from trials.lab import TEMPLATE, LabConfigError, load_lab_config, write_template
-from trials.protocol import TrialSpec
-from trials.real import ConsoleOperator, build_devices, run_lab_trial
+from trials.lab.virtual_backend import emulated_backend
+from trials.lab.config import TEMPLATE, LabConfigError, load_lab_config, write_template
+from trials.episodes.protocol import TrialSpec
+from trials.lab.real import ConsoleOperator, build_devices, run_lab_trial
 
 
 def test_the_real_code_path_runs_episodes_against_emulated_devices(tmp_path):
     spec = TrialSpec("hammer", "da-grd-pi", episodes=2, seed=0)
     lab, devices, operator, grounder = emulated_backend(spec, tmp_path)
     fsr, ft, gripper = devices.fsr, devices.wrench, devices.gripper
-    from trials.view import ViewSinks
+    from trials.view.episode import ViewSinks
 
     view = ViewSinks(save=tmp_path / "view.rrd")  # streamed from the drivers' reader threads
     records = run_lab_trial(spec, lab, tmp_path, operator, backend="emulated", devices=devices, grounder=grounder,
@@ -62,7 +62,7 @@ def check_recording(run, rec):
 
     import numpy as np
 
-    from trials.recording import read_recording
+    from trials.results.recording import read_recording
 
     files = read_recording(run / rec["recording"]["dir"])
     assert sorted(files) == ["arm", "fsr", "gripper", "wrench"]
@@ -208,7 +208,7 @@ def test_the_real_backend_needs_calibration_files_for_the_configured_units(tmp_p
 
 
 def test_the_real_path_takes_any_object_label_and_logs_it_with_its_instruction(tmp_path):
-    from trials.protocol import validate
+    from trials.episodes.protocol import validate
 
     spec = TrialSpec("mallet", "da-grd-pi", episodes=1, seed=0, perturbation="none",
                      part_boxes=("handle:0:0,0,319,239",))
@@ -233,7 +233,7 @@ def test_the_arm_recording_keeps_each_package_once_as_ur_rtde_writes_them(tmp_pa
     """ur_rtde's recorder writes the latest package once a cycle of its own thread (6 decimals,
     header ``name_k`` per vector entry): a row repeating the package before is dropped, a
     skipped package is counted."""
-    from trials.recording import ArmRecording
+    from trials.results.recording import ArmRecording
 
     head = ["timestamp", *(f"actual_TCP_pose_{k}" for k in range(6)), *(f"actual_q_{k}" for k in range(6))]
     rows = [0.0, 0.008, 0.008, 0.016, 0.032, 0.040]  # package 0.008 written twice, 0.024 skipped

@@ -14,9 +14,9 @@ from sim_twin.objects import get_object
 from sim_twin.realism import FACTORS, RealismError, draw, load_profile
 from sim_twin.scene import SceneConfig
 from sim_twin.world import TwinConfig, TwinWorld
-from trials import protocol
-from trials.executor import MotionLimits, tcp_pose_for
-from trials.protocol import NOMINAL, TrialSpec, run_episode
+from trials.episodes import protocol
+from trials.episodes.executor import MotionLimits, tcp_pose_for
+from trials.episodes.protocol import NOMINAL, TrialSpec, run_episode
 
 LAB = load_profile("lab")
 
@@ -241,7 +241,7 @@ def write_calibration(d, fsr_base=(112.0, 95.0), fsr_noise=(4.0, 6.0), trigger=4
 
 
 def test_calibration_dir_gives_the_twin_the_labs_baselines_noise_and_thresholds(tmp_path):
-    from trials.twin_setup import episode_world
+    from trials.episodes.twin_setup import episode_world
 
     write_calibration(tmp_path)
     for realism in ("nominal", "lab"):
@@ -259,7 +259,7 @@ def test_calibration_dir_gives_the_twin_the_labs_baselines_noise_and_thresholds(
 
 def test_calibration_dir_errors_name_the_dir_and_file(tmp_path):
     from calibration.files import CalibrationError
-    from trials.twin_setup import calibrated
+    from trials.episodes.twin_setup import calibrated
 
     with pytest.raises(CalibrationError, match="no fsr-<unit>.toml"):
         calibrated(str(tmp_path))

@@ -6,7 +6,7 @@ import json
 import pytest
 
 from trials.cli import main
-from trials.report import compare
+from trials.results.report import compare
 
 
 def write_run(d, rows):

@@ -11,7 +11,7 @@ from dagrd.config import CoverageConfig
 from dagrd.coverage import best_grasp
 from dagrd.symmetry import SymmetryAxis, detect_symmetry, turn_to_reference
 from dagrd.types import Grasp
-from trials.evaluate import grasp_error_modulo_turn
+from trials.results.evaluate import grasp_error_modulo_turn
 
 from conftest import memory_for
 

@@ -11,8 +11,8 @@ import pytest
 
 from dagrd.memory import VisualMemory
 from trials.cli import main
-from trials.protocol import TrialSpec, run_trial
-from trials.report import read_log, summarize
+from trials.episodes.protocol import TrialSpec, run_trial
+from trials.results.report import read_log, summarize
 
 REPO = Path(__file__).resolve().parents[1]
 FIELDS = {"method", "object", "episode", "seed", "perturbation", "outcome", "lift_success", "task_success",
@@ -75,7 +75,7 @@ def test_the_bench_shares_captures_streams_records_and_resumes(tmp_path):
     """On two workers: every (object, method) episode once, each method's record what a
     separate trial gives (the capture is shared, not changed), and a resumed bench runs only
     what the log lacks."""
-    from trials.bench import run_bench
+    from trials.episodes.bench import run_bench
 
     out = tmp_path / "bench"
     recs = run_bench(["cube", "phone"], ["ag", "lgws"], 1, 4, 2, out, progress=False)
@@ -197,7 +197,7 @@ def test_a_mesh_trial_is_logged_under_the_mesh_name():
 def test_a_failed_capture_ends_its_episode_not_the_trial(tmp_path, monkeypatch):
     """Under lab realism a capture can fail (the first look lost two whole trials to one
     grounding failure): the episode is logged as aborted with the reason, the others run."""
-    from trials import capture as cap
+    from trials.episodes import capture as cap
 
     real = cap.segment_object
     calls = []
@@ -218,7 +218,7 @@ def test_a_failed_capture_ends_its_episode_not_the_trial(tmp_path, monkeypatch):
 
 
 def test_the_report_counts_mujoco_warnings_and_says_none_when_healthy():
-    from trials.report import summary_table
+    from trials.results.report import summary_table
 
     def rec(ep, warn):
         return {"method": "ag", "object": "cube", "episode": ep, "seed": 0, "outcome": "failure", "lift_success": False,

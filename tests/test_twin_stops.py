@@ -4,7 +4,7 @@ benchmark before this was fixed."""
 
 import pytest
 
-from trials.protocol import TrialSpec, run_episode
+from trials.episodes.protocol import TrialSpec, run_episode
 
 
 @pytest.mark.parametrize("method, episode, why", [

@@ -9,7 +9,7 @@ from dagrd.perception import frame_points
 from dagrd.types import Grasp, HorizontalProbe, VerticalProbe
 from sim_twin.objects import OBJECT_NAMES, get_object, object_from_mesh
 from sim_twin.world import TwinWorld, sample_perturbation
-from trials.executor import BACK_OFF, DeviceExecutor, MotionLimits, MotionOutsideLimits
+from trials.episodes.executor import BACK_OFF, DeviceExecutor, MotionLimits, MotionOutsideLimits
 
 NOMINAL = (0.5, 0.0, 0.0)
 
@@ -160,7 +160,7 @@ def test_lab_meshes_load_with_clear_errors(tmp_path):
 def test_a_part_annotation_next_to_a_mesh_names_its_parts(tmp_path):
     import trimesh
 
-    from trials.capture import twin_part_regions
+    from trials.episodes.capture import twin_part_regions
 
     mesh = trimesh.util.concatenate([trimesh.creation.box((200, 25, 25)),  # a hammer in mm
                                      trimesh.creation.box((30, 100, 30)).apply_translation((100, 0, 2.5))])

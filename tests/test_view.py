@@ -14,7 +14,7 @@ import pytest
 pytest.importorskip("rerun")
 
 from trials.cli import main  # noqa: E402
-from trials.trace import BeliefTrace  # noqa: E402
+from trials.results.trace import BeliefTrace  # noqa: E402
 
 RERUN = Path(sys.executable).with_name("rerun")
 CHUNK = re.compile(r"with (\d+) rows .* - (/\S+) - data columns: \[(.*)\]")

@@ -6,7 +6,7 @@ import json
 import pytest
 
 from trials.cli import main
-from trials.virtual_lab_client import VirtualLabClient, VirtualLabProcess
+from trials.lab.virtual_client import VirtualLabClient, VirtualLabProcess
 
 pytestmark = pytest.mark.timeout(600)
 

@@ -7,7 +7,7 @@ benchmark and backend drives the installed ur_rtde against the controller emulat
 
 The controller is found by hostname, as the real classes find the robot. It moves a plant
 (``LinearPlant``: the TCP at the commanded speed in wall time, or the twin's arm through
-``sim_twin.emulated``) and behaves as ur_rtde 1.6's control script (``scripts/rtde_control.script``)
+``sim_twin.lab_peers``) and behaves as ur_rtde 1.6's control script (``scripts/rtde_control.script``)
 and C++ client (``src/rtde_control_interface.cpp``, ``src/dashboard_client.cpp``) do:
 
 * an asynchronous moveL returns at once; the script picks the command up a couple of RTDE cycles

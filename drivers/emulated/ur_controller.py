@@ -25,7 +25,7 @@ script) leaves every output register as it was: a move that was running still re
 The clock is injectable; ``cycle()`` is called once every ``period`` s by whoever drives it.
 The plant is ``UR5Plant``'s interface (``move_linear``, ``stop``, ``halt``, ``advance``,
 ``moving``, ``pose``, ``q``, ``speed``, ``fault``, ``clear_fault``, ``stalled``); the twin's arm
-provides it too (``sim_twin.emulated.TwinArmPlant``).
+provides it too (``sim_twin.lab_peers.TwinArmPlant``).
 
 Where the vendor's behaviour is not known from a source, the emulation chooses and says so:
 a moveL in teach mode is acknowledged and ignored (the arm follows the hand).

@@ -12,11 +12,11 @@ from dagrd.oracle import CONTACT_REPORTS
 from dagrd.policies import POLICIES
 from dagrd.shapes import SHAPES
 from sim_twin.objects import OBJECT_NAMES
-from trials.executor import CONTACT_POSITIONS
+from trials.episodes.executor import CONTACT_POSITIONS
 
 
 def _demo(args) -> int:
-    from .demo import run_demo
+    from trials.episodes.demo import run_demo
 
     cfg = PlannerConfig().with_overrides(belief={"contact_model": args.contact_model})
     print(f"geometric demo: shape={args.shape} method={args.method} episodes={args.episodes} "
@@ -63,7 +63,7 @@ def out_error(path, *, file_ok: bool = False) -> str | None:
 
 
 def _twin_demo(args) -> int:
-    from .twin_demo import run_twin_demo
+    from trials.episodes.twin_demo import run_twin_demo
 
     run_twin_demo(args.object, seed=args.seed, perturbation=args.perturbation,
                   contact_position=args.contact_position, viewer=args.viewer)
@@ -74,7 +74,7 @@ def trial_spec(args):
     """The trial's spec from its options; with --object-mesh the log names the mesh (its stem)."""
     from pathlib import Path
 
-    from .protocol import TrialSpec
+    from trials.episodes.protocol import TrialSpec
 
     name = Path(args.object_mesh).stem if args.object_mesh else args.object
     return TrialSpec(name, args.method, args.episodes, args.seed, args.perturbation, args.contact_model,
@@ -92,7 +92,7 @@ def view_sinks(args):
     """--view, --view-save, --view-serve -> where the episodes' recordings go (None: no view)."""
     if not (args.view or args.view_save or args.view_serve):
         return None
-    from .view import ViewSinks
+    from trials.view.episode import ViewSinks
 
     return ViewSinks(spawn=args.view, save=args.view_save, serve=args.view_serve)
 
@@ -100,7 +100,7 @@ def view_sinks(args):
 def _view(args) -> int:
     from pathlib import Path
 
-    from .view import replay
+    from trials.view.episode import replay
 
     if not (args.view_save or args.view_serve):
         args.view = True  # no file, no server: a viewer
@@ -127,9 +127,9 @@ def _twin_only(args) -> str | None:
 def _trial(args) -> int:
     from pathlib import Path
 
-    from .episode_log import RunDirError
-    from .protocol import episode_line, run_trial
-    from .report import summary_table, write_report
+    from trials.results.log import RunDirError
+    from trials.episodes.protocol import episode_line, run_trial
+    from trials.results.report import summary_table, write_report
 
     spec = trial_spec(args)
     out = Path(args.out)
@@ -171,11 +171,11 @@ def _lab_trial(args, spec, out) -> int:
     from calibration.files import CalibrationError
     from drivers.interfaces import DeviceError
 
-    from .lab import LabConfigError, load_lab_config
-    from .episode_log import RunDirError
-    from .protocol import validate
-    from .real import ConsoleOperator, run_lab_trial
-    from .report import summary_table, write_report
+    from trials.lab.config import LabConfigError, load_lab_config
+    from trials.results.log import RunDirError
+    from trials.episodes.protocol import validate
+    from trials.lab.real import ConsoleOperator, run_lab_trial
+    from trials.results.report import summary_table, write_report
 
     try:
         validate(spec, any_label=args.backend == "real")
@@ -184,13 +184,13 @@ def _lab_trial(args, spec, out) -> int:
                 raise ValueError("--config: --backend real needs the lab config (write one with `dagrd config init`)")
             lab, devices, grounder = load_lab_config(args.config), None, None
             if "virtual_lab" in lab.sections:  # `dagrd lab emulate`: the virtual lab answers for the operator
-                from .virtual_lab_client import VirtualLabClient, VirtualLabOperator
+                from trials.lab.virtual_client import VirtualLabClient, VirtualLabOperator
 
                 operator = VirtualLabOperator(VirtualLabClient(lab["virtual_lab"]["control"]))
             else:
                 operator = ConsoleOperator(assume_yes=args.yes)
         else:
-            from .emulated import emulated_backend
+            from trials.lab.virtual_backend import emulated_backend
 
             if args.config:
                 raise ValueError("--config: --backend emulated writes its own lab.toml (under DIR/emulated-lab)")
@@ -218,8 +218,8 @@ def _calibrate(args) -> int:
     from calibration.files import CalibrationError
     from drivers.interfaces import DeviceError
 
-    from .calibrate import calibrate_real, calibrate_sim
-    from .lab import LabConfigError, load_lab_config
+    from trials.lab.calibrate import calibrate_real, calibrate_sim
+    from trials.lab.config import LabConfigError, load_lab_config
 
     try:
         if args.out and (err := out_error(args.out, file_ok=True)) is not None:
@@ -245,7 +245,7 @@ def _calibrate(args) -> int:
 
 
 def _config_init(args) -> int:
-    from .lab import LabConfigError, write_template
+    from trials.lab.config import LabConfigError, write_template
 
     try:
         path = write_template(args.path)
@@ -262,8 +262,8 @@ def _capture(args) -> int:
 
     from drivers.interfaces import DeviceError
 
-    from .capture_files import part_box_hint, write_capture
-    from .executor import MotionLimits
+    from trials.episodes.capture_files import part_box_hint, write_capture
+    from trials.episodes.executor import MotionLimits
 
     out = Path(args.out)
     owned = []
@@ -277,8 +277,8 @@ def _capture(args) -> int:
                 raise ValueError("--object-mesh: a recording already holds its scene")
             T, workspace = None, MotionLimits().workspace[:4]
             if args.config:  # the lab's camera registration and workspace
-                from .lab import load_lab_config
-                from .real import load_calibrations, motion_limits
+                from trials.lab.config import load_lab_config
+                from trials.lab.real import load_calibrations, motion_limits
 
                 lab = load_lab_config(args.config)
                 T = load_calibrations(lab, ("camera",))["camera"].values["T_world_camera"]
@@ -288,7 +288,7 @@ def _capture(args) -> int:
         elif args.backend == "sim":
             from sim_twin.world import TwinWorld
 
-            from .protocol import NOMINAL, TrialSpec, resolve_object
+            from trials.episodes.protocol import NOMINAL, TrialSpec, resolve_object
 
             if args.config:
                 raise ValueError("--config: --backend sim needs no lab config")
@@ -298,13 +298,13 @@ def _capture(args) -> int:
             cameras, workspace = world.cameras, MotionLimits().workspace[:4]
             what = f"--backend sim {'--object-mesh ' + args.object_mesh if args.object_mesh else '--object ' + args.object}"
         else:
-            from .real import build_devices
+            from trials.lab.real import build_devices
 
             if args.object_mesh:
                 raise ValueError("--object-mesh: only --backend sim builds an object from a mesh")
             if args.backend == "real":
-                from .lab import load_lab_config
-                from .real import motion_limits
+                from trials.lab.config import load_lab_config
+                from trials.lab.real import motion_limits
 
                 if not args.config:
                     raise ValueError("--config: --backend real needs the lab config")
@@ -315,7 +315,7 @@ def _capture(args) -> int:
             else:
                 import tempfile
 
-                from .emulated import emulated_lab_check
+                from trials.lab.virtual_backend import emulated_lab_check
 
                 lab, devices, _ = emulated_lab_check(Path(tempfile.mkdtemp(prefix="dagrd-capture-")))
                 owned.append(devices)
@@ -352,7 +352,7 @@ def _capture(args) -> int:
 def _lab_emulate(args) -> int:
     import threading
 
-    from .virtual_lab import serve
+    from trials.lab.virtual import serve
 
     if args.speedup <= 0:
         print("dagrd lab emulate: --speedup must be > 0", file=sys.stderr)
@@ -369,8 +369,8 @@ def _lab_check(args) -> int:
     import tempfile
     from pathlib import Path
 
-    from .lab import LabConfigError, load_lab_config
-    from .labcheck import run_lab_check, summary_line
+    from trials.lab.config import LabConfigError, load_lab_config
+    from trials.lab.check import run_lab_check, summary_line
 
     try:
         if args.backend == "real":
@@ -380,7 +380,7 @@ def _lab_check(args) -> int:
                 raise ValueError("--inject: faults are injected only into --backend emulated")
             lab, devices, hooks = load_lab_config(args.config), None, None
         else:
-            from .emulated import emulated_lab_check
+            from trials.lab.virtual_backend import emulated_lab_check
 
             if args.config:
                 raise ValueError("--config: --backend emulated writes its own lab.toml")
@@ -400,10 +400,10 @@ def _bench(args) -> int:
 
     from sim_twin.lab_objects import LAB_OBJECT_NAMES, write_lab_objects
 
-    from .bench import KNOWN_METHODS, KNOWN_OBJECTS, METHOD_GROUPS, parse_list, run_bench
-    from .episode_log import RunDirError
-    from .protocol import TrialSpec
-    from .report import summary_table, write_report
+    from trials.episodes.bench import KNOWN_METHODS, KNOWN_OBJECTS, METHOD_GROUPS, parse_list, run_bench
+    from trials.results.log import RunDirError
+    from trials.episodes.protocol import TrialSpec
+    from trials.results.report import summary_table, write_report
 
     try:
         if (err := out_error(args.out)) is not None:
@@ -442,7 +442,7 @@ def _objects(args) -> int:
 def _report(args) -> int:
     from pathlib import Path
 
-    from .report import compare, compare_csv, compare_table, episode_figure, summary_table, write_report
+    from trials.results.report import compare, compare_csv, compare_table, episode_figure, summary_table, write_report
 
     dirs = [Path(d) for d in args.dir]
     try:
@@ -731,7 +731,7 @@ def main(argv=None) -> int:
     import signal
     import threading
 
-    from .protocol import TrialInterrupted
+    from trials.episodes.protocol import TrialInterrupted
 
     ap = build_parser()
     args = ap.parse_args(argv)

@@ -21,8 +21,8 @@ from pathlib import Path
 from dagrd.policies import ABLATION, MAIN_METHODS, POLICIES
 from sim_twin.objects import OBJECT_NAMES
 
-from .episode_log import ERROR, EpisodeLog, episode_key
-from .protocol import Progress, TrialSpec, run_episode, validate
+from trials.results.log import ERROR, EpisodeLog, episode_key
+from trials.episodes.protocol import Progress, TrialSpec, run_episode, validate
 
 ENGINES = ("local", "ray")
 

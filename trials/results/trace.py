@@ -29,7 +29,7 @@ def logged_episode(run_dir: Path, obj: str, method: str, episode: int):
     """A logged episode's record and visual memory (for its figure and its replay)."""
     from dagrd.memory import VisualMemory
 
-    from .episode_log import read_log
+    from trials.results.log import read_log
 
     recs = [r for r in read_log(run_dir) if (r["object"], r["method"], r["episode"]) == (obj, method, episode)]
     if not recs:

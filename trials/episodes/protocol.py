@@ -28,12 +28,12 @@ from sim_twin.objects import OBJECT_NAMES, get_object, object_from_mesh
 from sim_twin.viewer import NO_DISPLAY, attach_viewer, display_available
 from sim_twin.world import TwinWorld, sample_perturbation
 
-from .capture import capture, on_known_table, twin_grounder
-from .episode_log import INTERRUPTED, EpisodeLog
-from .evaluate import UPRIGHT_TILT, lift_success, lift_window_rise, registration_error, score_episode, scored_fold, tilt
-from .executor import DeviceExecutor, MotionLimits, transit_height
-from .trace import BeliefTrace, episode_stem, trace_path
-from .twin_setup import calibrated, episode_world, profile
+from trials.episodes.capture import capture, on_known_table, twin_grounder
+from trials.results.log import INTERRUPTED, EpisodeLog
+from trials.results.evaluate import UPRIGHT_TILT, lift_success, lift_window_rise, registration_error, score_episode, scored_fold, tilt
+from trials.episodes.executor import DeviceExecutor, MotionLimits, transit_height
+from trials.results.trace import BeliefTrace, episode_stem, trace_path
+from trials.episodes.twin_setup import calibrated, episode_world, profile
 
 NOMINAL = (0.5, 0.0, 0.0)
 
@@ -201,7 +201,7 @@ def untap(taps: list) -> None:
 def run_episode(spec: TrialSpec, episode: int, memory_dir: Path | None = None, viewer: bool = False,
                 captures: dict | None = None, view=None) -> dict:
     """One episode in the twin; returns its log record. ``captures``: see ``capture_memory``;
-    ``view``: a ``trials.view.ViewSinks`` the episode is streamed to."""
+    ``view``: a ``trials.view.episode.ViewSinks`` the episode is streamed to."""
     stream = None if view is None else view.open(f"{resolve_object(spec).name}:{spec.method}:{episode}")
     try:
         return _run_episode(spec, episode, memory_dir, viewer, captures, stream)
@@ -287,7 +287,7 @@ def _run_episode(spec: TrialSpec, episode: int, memory_dir: Path | None, viewer:
                 captures[key] = dict(rec["perturbation_measured"])
     ev = None
     if stream is not None:
-        from .view import EpisodeView
+        from trials.view.episode import EpisodeView
 
         ev = EpisodeView(stream, memory, "sim_time", truth=True)
         ev.at(world.sim.t)
@@ -384,7 +384,7 @@ class Progress:
 @functools.lru_cache(maxsize=2)
 def owlv2_grounder(model: str | None):
     """One detector per process and model: loading the weights takes seconds."""
-    from .owlv2 import OwlV2Grounder
+    from trials.grounders.owlv2 import OwlV2Grounder
 
     return OwlV2Grounder(model)
 

@@ -32,13 +32,13 @@ from drivers.ur5 import UR5Limits
 from drivers.ur5_isolated import IsolatedUR5
 from sim_twin.world import sample_perturbation
 
-from .executor import DeviceExecutor, MotionLimits
-from .recording import SensorRecorder
-from .trace import BeliefTrace, episode_stem, trace_path
-from .lab import LabConfig
-from .evaluate import REGISTRATION_MAX_RESIDUAL, score_episode
-from .episode_log import EpisodeLog
-from .protocol import Progress, TrialInterrupted, TrialSpec, capture_memory, episode_line, step_observer, tap_view, untap, \
+from trials.episodes.executor import DeviceExecutor, MotionLimits
+from trials.results.recording import SensorRecorder
+from trials.results.trace import BeliefTrace, episode_stem, trace_path
+from trials.lab.config import LabConfig
+from trials.results.evaluate import REGISTRATION_MAX_RESIDUAL, score_episode
+from trials.results.log import EpisodeLog
+from trials.episodes.protocol import Progress, TrialInterrupted, TrialSpec, capture_memory, episode_line, step_observer, tap_view, untap, \
     interrupted_record, lab_object, measure_perturbation, owlv2_grounder, parse_part_box, planner_config, validate
 
 
@@ -149,7 +149,7 @@ def build_devices(lab: LabConfig, *, dry_run: bool = False, echo=print, cameras=
     process (``IsolatedUR5``): a crash or a GIL-holding call there cannot take the trial down."""
     owned = []
     if cameras is None and "virtual_lab" in lab.sections:  # its cameras are rendered there, as recordings
-        from .virtual_lab_client import VirtualLabClient
+        from trials.lab.virtual_client import VirtualLabClient
 
         client = VirtualLabClient(lab["virtual_lab"]["control"])
         owned.append(client)
@@ -259,7 +259,7 @@ def _true_pose(memory, d):
 def run_lab_episode(spec: TrialSpec, episode: int, devices: LabDevices, operator, grounder, *,
                     memory_dir: Path | None = None, recordings_dir: Path | None = None, view=None) -> dict:
     """One episode on the lab's devices. ``recordings_dir``: every raw sample of the episode goes
-    to Parquet files there; ``view``: a ``trials.view.ViewSinks`` it is streamed to."""
+    to Parquet files there; ``view``: a ``trials.view.episode.ViewSinks`` it is streamed to."""
     stream = None if view is None else view.open(f"{lab_object(spec).name}:{spec.method}:{episode}")
     try:
         return _run_lab_episode(spec, episode, devices, operator, grounder, memory_dir, recordings_dir, stream)
@@ -298,7 +298,7 @@ def _run_lab_episode(spec, episode, devices, operator, grounder, memory_dir, rec
     recorder = SensorRecorder(devices, recordings_dir / stem) if recordings_dir is not None else None
     ev = None
     if stream is not None:
-        from .view import EpisodeView
+        from trials.view.episode import EpisodeView
 
         offset = time.time() - time.monotonic()
         ev = EpisodeView(stream, memory, "wall_time", to_time=lambda t: t + offset)

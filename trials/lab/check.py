@@ -2,7 +2,7 @@
 line with what was measured, pass or fail, and a one-line fix when it fails. Nothing moves more
 than a few millimetres unless ``move`` is asked for.
 
-The devices are the trial's own (``trials.real.build_devices`` from lab.toml and the calibration
+The devices are the trial's own (``trials.lab.real.build_devices`` from lab.toml and the calibration
 files), so a check that passes here exercises the code a trial will run.
 """
 
@@ -18,8 +18,8 @@ import numpy as np
 from calibration.files import CalibrationError
 from drivers.interfaces import DeviceError, SafetyState
 
-from .lab import LabConfig
-from .real import LabDevices, build_devices, load_calibrations
+from trials.lab.config import LabConfig
+from trials.lab.real import LabDevices, build_devices, load_calibrations
 
 FSR_MIN_HZ = 200.0
 FT_HZ = (95.0, 105.0)

@@ -1,4 +1,4 @@
-"""``--backend emulated``: a virtual lab (``trials.virtual_lab``, ``dagrd lab emulate``) started
+"""``--backend emulated``: a virtual lab (``trials.lab.virtual``, ``dagrd lab emulate``) started
 in a process of its own for the run, and the real backend's code against it: its lab.toml and
 calibration files, the real drivers on its wires, the arm through the installed ur_rtde, the
 cameras as RealSense recordings, the grounder from ``--part-box`` (or the box the twin knows its
@@ -14,14 +14,14 @@ from pathlib import Path
 from calibration.files import Calibration, file_name
 from dagrd.grounding import PartNameGrounder, match_part
 from drivers.emulated.ur_process import ControlChannel
-from sim_twin.emulated import EMULATED_GRIPPER_UNIT, EmulatedLab
+from sim_twin.lab_peers import EMULATED_GRIPPER_UNIT, EmulatedLab
 
-from .capture import twin_part_regions
-from .executor import MotionLimits
-from .lab import TEMPLATE, load_lab_config
-from .protocol import NOMINAL, TrialSpec, parse_part_box, resolve_object
-from .real import LabDevices, build_devices
-from .virtual_lab_client import VirtualLabClient, VirtualLabOperator, VirtualLabProcess
+from trials.episodes.capture import twin_part_regions
+from trials.episodes.executor import MotionLimits
+from trials.lab.config import TEMPLATE, load_lab_config
+from trials.episodes.protocol import NOMINAL, TrialSpec, parse_part_box, resolve_object
+from trials.lab.real import LabDevices, build_devices
+from trials.lab.virtual_client import VirtualLabClient, VirtualLabOperator, VirtualLabProcess
 
 UNITS = {"gripper": "emulated-2f140", "ft": "emulated-ft300", "fsr": "emulated-fsr"}
 

@@ -16,7 +16,7 @@ from dagrd.types import Grasp, HorizontalProbe
 from sim_twin.objects import get_object
 from sim_twin.viewer import attach_viewer
 from sim_twin.world import TwinWorld, sample_perturbation
-from trials.executor import DeviceExecutor
+from trials.episodes.executor import DeviceExecutor
 
 NOMINAL = (0.5, 0.0, 0.0)
 

@@ -13,8 +13,8 @@ import numpy as np
 from dagrd.policies import ABLATION
 from dagrd.types import FingerGeometry
 
-from .episode_log import ERROR, read_log
-from .evaluate import bootstrap_mean, overall_interval, paired, wilson
+from trials.results.log import ERROR, read_log
+from trials.results.evaluate import bootstrap_mean, overall_interval, paired, wilson
 
 PAPER = {  # simulation figures of the paper, overall: lift %, TCS %, probes
     "ag": (9.1, 4.9, None), "lgws": (21.2, 6.3, None), "lgws-a": (63.7, 49.2, None),
@@ -412,7 +412,7 @@ def episode_figure(out: Path, object_name: str, method: str, episode: int, *, st
 
     from dagrd.se2 import to_world_frame
 
-    from .trace import BeliefTrace, logged_episode, trace_path
+    from trials.results.trace import BeliefTrace, logged_episode, trace_path
 
     rec, memory = logged_episode(out, object_name, method, episode)
     trace = None

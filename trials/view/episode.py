@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .trace import TIMELINES
+from trials.results.trace import TIMELINES
 
 FIELDS_WRENCH = ("fx", "fy", "fz", "mx", "my", "mz")
 GREEN, GREY, RED, BLUE, PURPLE = (40, 170, 60), (150, 150, 150), (220, 40, 40), (40, 110, 220), (150, 60, 190)
@@ -65,7 +65,7 @@ def _grasp_segment(g: dict, z: float | None = None) -> list[list[float]]:
 
 def _finger_boxes(g: dict) -> list[list[list[float]]]:
     """The two fingertip rectangles of a grasp (the episode figure's), as closed strips at its height."""
-    from .report import finger_boxes
+    from trials.results.report import finger_boxes
 
     return [[[float(x), float(y), g["z"]] for x, y in box] for box in finger_boxes(g)]
 
@@ -313,8 +313,8 @@ class ViewSinks:
 def replay(run_dir: Path, obj: str, method: str, episode: int, sinks: ViewSinks) -> dict:
     """A logged episode into rerun, as its live view showed it: the scene, every step's belief
     (from its belief trace), and on the robot every recorded sensor sample. Returns its record."""
-    from .executor import MotionLimits
-    from .trace import BeliefTrace, logged_episode, trace_path
+    from trials.episodes.executor import MotionLimits
+    from trials.results.trace import BeliefTrace, logged_episode, trace_path
 
     rec, memory = logged_episode(run_dir, obj, method, episode)
     tp = trace_path(run_dir, obj, method, episode)
@@ -325,7 +325,7 @@ def replay(run_dir: Path, obj: str, method: str, episode: int, sinks: ViewSinks)
     lab = "backend" in rec  # real or emulated: wall time, recorded sensors
     recording = None
     if lab and rec.get("recording"):
-        from .recording import read_recording
+        from trials.results.recording import read_recording
 
         recording = read_recording(run_dir / rec["recording"]["dir"])
     offset = 0.0

@@ -29,13 +29,13 @@ import numpy as np
 from drivers.emulated.robotiq import URCapGripperServer
 from drivers.emulated.ur_servers import unused_loopback
 from drivers.realsense import write_recording
-from sim_twin.emulated import EmulatedLab, TwinGripperPlant
+from sim_twin.lab_peers import EmulatedLab, TwinGripperPlant
 from sim_twin.world import TwinConfig, TwinWorld, sample_perturbation
 
-from .capture import twin_part_regions
-from .emulated import write_emulated_lab
-from .evaluate import LIFT_RISE_M
-from .protocol import NOMINAL, TrialSpec, resolve_object
+from trials.episodes.capture import twin_part_regions
+from trials.lab.virtual_backend import write_emulated_lab
+from trials.results.evaluate import LIFT_RISE_M
+from trials.episodes.protocol import NOMINAL, TrialSpec, resolve_object
 
 LAB_PORT, URCAP_GRIPPER_PORT = 30201, 63352
 FAULTS = ("fsr-silent", "ft300-silent", "gripper-fault", "fsr-port-gone")

@@ -21,7 +21,7 @@ from calibration.files import file_name
 from calibration.gripper import calibrate_gripper
 from drivers.interfaces import Arm
 
-from .executor import tcp_pose_for
+from trials.episodes.executor import tcp_pose_for
 
 KINDS = ("fsr", "ft", "gripper", "camera")
 SIM_UNITS = {"fsr": "twin-fsr", "ft": "twin-ft300", "gripper": "emulated-2f140", "camera": "twin-front-left"}
@@ -178,7 +178,7 @@ def _virtual_presser(lab, sensor: str, echo):
     """On a virtual lab (``dagrd lab emulate``) its hand presses; on the robot, None."""
     if "virtual_lab" not in lab.sections:
         return None
-    from .virtual_lab_client import VirtualLabClient
+    from trials.lab.virtual_client import VirtualLabClient
 
     return VirtualLabPresser(VirtualLabClient(lab["virtual_lab"]["control"]), sensor, echo)
 

@@ -1,4 +1,4 @@
-"""The trial's side of a virtual lab (``trials.virtual_lab``): its channel, its cameras as
+"""The trial's side of a virtual lab (``trials.lab.virtual``): its channel, its cameras as
 RealSense recordings, the operator it stands in for, and starting one in a process of its own
 (what ``--backend emulated`` does for its run)."""
 

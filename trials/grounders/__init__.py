@@ -1,0 +1,1 @@
+"""Optional grounders behind the front end's interface (OWLv2, AnyGrasp)."""

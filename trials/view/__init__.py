@@ -1,0 +1,1 @@
+"""The rerun view of an episode, live or replayed."""
