@@ -15,6 +15,8 @@ from pathlib import Path
 
 import tomli_w
 
+from drivers.errors import InputError
+
 SCHEMA_VERSION = 1
 KINDS = ("fsr", "ft", "gripper", "camera")
 
@@ -28,7 +30,7 @@ FIELDS: dict[str, dict[str, type | tuple]] = {
 }
 
 
-class CalibrationError(ValueError):
+class CalibrationError(InputError):
     """A calibration file is missing, malformed, stale or of the wrong kind; names file and field."""
 
 

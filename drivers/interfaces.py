@@ -12,8 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from drivers.errors import DagrdError
 
-class DeviceError(RuntimeError):
+
+class DeviceError(DagrdError, RuntimeError):
     """A device failed; the message names the device."""
 
 

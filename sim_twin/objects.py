@@ -18,6 +18,8 @@ import trimesh
 from scipy.spatial import ConvexHull, cKDTree
 from scipy.spatial.transform import Rotation
 
+from drivers.errors import InputError
+
 PART_KINDS = ("box", "cylinder", "mesh")
 MESH_SUFFIXES = (".stl", ".obj", ".ply")
 
@@ -146,7 +148,7 @@ def _decompose(mesh: trimesh.Trimesh, label: str, max_hulls: int = 16) -> tuple:
     try:
         parts = trimesh.decomposition.convex_decomposition(mesh, maxConvexHulls=max_hulls, resolution=40000)
     except Exception as e:  # the backend is missing or failed on this mesh
-        raise RuntimeError(f"{label}: convex decomposition failed ({e}); is vhacdx installed?") from e
+        raise InputError(f"{label}: convex decomposition failed ({e}); is vhacdx installed?") from e
     parts = parts if isinstance(parts, list) else [parts]
     out = []
     for p in parts:
@@ -156,7 +158,7 @@ def _decompose(mesh: trimesh.Trimesh, label: str, max_hulls: int = 16) -> tuple:
             continue  # a flat sliver V-HACD sometimes leaves: no volume, and MuJoCo refuses it
         out.append((v, np.asarray(f, int)))
     if not out:
-        raise RuntimeError(f"{label}: convex decomposition left no solid piece")
+        raise InputError(f"{label}: convex decomposition left no solid piece")
     return tuple(out)
 
 
@@ -222,7 +224,7 @@ OBJECT_NAMES = ("airplane", "binoculars", "cube", "game-controller", "hammer", "
 def get_object(name: str) -> TwinObject:
     """One of the paper's ten objects."""
     if name not in OBJECT_NAMES:
-        raise ValueError(f"object: unknown object {name!r}; choose one of {', '.join(OBJECT_NAMES)}")
+        raise InputError(f"object: unknown object {name!r}; choose one of {', '.join(OBJECT_NAMES)}")
     return _torus() if name == "torus" else _primitive_objects()[name]
 
 
@@ -236,36 +238,36 @@ def load_part_annotation(path: pathlib.Path, scale: float, shift: np.ndarray) ->
     try:
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{path}: not valid TOML ({e})") from e
+        raise InputError(f"{path}: not valid TOML ({e})") from e
     extra = {}
     if "mass_kg" in data:
         if not (isinstance(data["mass_kg"], (int, float)) and data["mass_kg"] > 0):
-            raise ValueError(f"{path}: field 'mass_kg' must be a positive number (kg)")
+            raise InputError(f"{path}: field 'mass_kg' must be a positive number (kg)")
         extra["mass_kg"] = float(data["mass_kg"])
     if "instruction" in data:
         if not (isinstance(data["instruction"], str) and data["instruction"].strip()):
-            raise ValueError(f"{path}: field 'instruction' must be a non-empty string")
+            raise InputError(f"{path}: field 'instruction' must be a non-empty string")
         extra["instruction"] = data["instruction"].strip()
     parts = data.get("part")
     if not isinstance(parts, list) or not parts:
-        raise ValueError(f"{path}: needs at least one [[part]] table")
+        raise InputError(f"{path}: needs at least one [[part]] table")
     out = []
     for k, p in enumerate(parts):
         where = f"{path}: part {k + 1}"
         name = p.get("name")
         if not isinstance(name, str) or not name.strip():
-            raise ValueError(f"{where}: field 'name' must be a non-empty string")
+            raise InputError(f"{where}: field 'name' must be a non-empty string")
         vec = {}
         for field_name in ("centre", "half_extents"):
             v = p.get(field_name)
             if not (isinstance(v, list) and len(v) == 3 and all(isinstance(x, (int, float)) for x in v)):
-                raise ValueError(f"{where} ({name}): field '{field_name}' must be three numbers")
+                raise InputError(f"{where} ({name}): field '{field_name}' must be three numbers")
             vec[field_name] = np.asarray(v, float) * scale
         if np.any(vec["half_extents"] <= 0):
-            raise ValueError(f"{where} ({name}): field 'half_extents' must be positive")
+            raise InputError(f"{where} ({name}): field 'half_extents' must be positive")
         yaw = p.get("yaw", 0.0)
         if not isinstance(yaw, (int, float)):
-            raise ValueError(f"{where} ({name}): field 'yaw' must be a number (rad)")
+            raise InputError(f"{where} ({name}): field 'yaw' must be a number (rad)")
         out.append((name.strip(), tuple(vec["centre"] + shift), tuple(vec["half_extents"]), float(yaw)))
     return tuple(out), extra
 
@@ -319,11 +321,11 @@ def object_from_mesh(path, *, mass: float | None = None, scale: float = 1.0, nam
     ``body``, and 0.2 kg). Built once per file version and arguments."""
     path = pathlib.Path(path)
     if path.suffix.lower() not in MESH_SUFFIXES:
-        raise ValueError(f"{path}: not a mesh file (expected one of {', '.join(MESH_SUFFIXES)})")
+        raise InputError(f"{path}: not a mesh file (expected one of {', '.join(MESH_SUFFIXES)})")
     if not path.is_file():
-        raise ValueError(f"{path}: no such mesh file")
+        raise InputError(f"{path}: no such mesh file")
     if not ((mass is None or mass > 0) and scale > 0):
-        raise ValueError(f"{path}: mass and scale must be positive (got mass={mass}, scale={scale})")
+        raise InputError(f"{path}: mass and scale must be positive (got mass={mass}, scale={scale})")
     annotation = path.with_name(path.stem + ".parts.toml")
     stamp = tuple((p.stat().st_mtime_ns, p.stat().st_size) if p.exists() else None for p in (path, annotation))
     return _object_from_mesh(str(path.resolve()), stamp, mass, scale, name, instruction)
@@ -335,15 +337,15 @@ def _object_from_mesh(path: str, _stamp, mass, scale, name, instruction) -> Twin
     try:
         mesh = trimesh.load(path, force="mesh")
     except Exception as e:
-        raise ValueError(f"{path}: cannot read the mesh ({e})") from e
+        raise InputError(f"{path}: cannot read the mesh ({e})") from e
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        raise ValueError(f"{path}: the file holds no triangles")
+        raise InputError(f"{path}: the file holds no triangles")
     mesh = mesh.copy()
     mesh.apply_scale(scale)
     lo, hi = mesh.bounds
     size = float(np.max(hi - lo))
     if not MESH_SIZE_M[0] <= size <= MESH_SIZE_M[1]:
-        raise ValueError(f"{path}: {size:.4g} m across after scale {scale}: a table object is "
+        raise InputError(f"{path}: {size:.4g} m across after scale {scale}: a table object is "
                          f"{MESH_SIZE_M[0] * 100:.0f}-{MESH_SIZE_M[1] * 100:.0f} cm across; "
                          f"{_scale_hint(size, scale)}")
     foot = mesh.vertices[mesh.vertices[:, 2] < lo[2] + 0.25 * (hi[2] - lo[2])][:, :2].mean(axis=0)

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from drivers.errors import InputError
+
 PROFILE_DIR = Path(__file__).parent / "profiles"
 FACTORS = ("object", "shape", "camera", "fsr", "ft", "gripper", "latency", "inertia")
 
@@ -39,7 +41,7 @@ SCHEMA: dict[str, dict[str, str]] = {
 }
 
 
-class RealismError(ValueError):
+class RealismError(InputError):
     """A realism profile that cannot be used; names the file and the field."""
 
 
