@@ -1,3 +1,4 @@
+# long: one driver's connection, motion, stop and recovery protocol against ur_rtde; split, its locks and state would be shared across files
 """The lab's UR5 (CB3) over ur_rtde, behind the ``Arm`` interface.
 
 A CB3 has no moveUntilContact, so contact stops are the caller's loop: an asynchronous moveL,
@@ -38,13 +39,26 @@ from .interfaces import (Arm, ConnectionLost, DeviceError, EmergencyStop, Motion
                          SafetyState, SafetyStop)
 
 
+# The most ur_rtde 1.6 lets moveL ask for (rtde_control_interface.h: UR_TOOL_VELOCITY_MAX,
+# UR_TOOL_ACCELERATION_MAX); it refuses more with an exception, after the motion was planned.
+UR_TOOL_SPEED_MAX = 3.0  # m/s
+UR_TOOL_ACCEL_MAX = 150.0  # m/s^2
+
+
 @dataclass(frozen=True)
 class UR5Limits:
-    """TCP box ``(xmin, xmax, ymin, ymax, zmin, zmax)`` in the robot base frame (m) and caps."""
+    """TCP box ``(xmin, xmax, ymin, ymax, zmin, zmax)`` in the robot base frame (m) and caps.
+    The defaults are the lab's (``trials.limits.MotionLimits`` and lab.toml take them from here)."""
 
     workspace: tuple[float, float, float, float, float, float] = (0.2, 0.85, -0.4, 0.4, -0.005, 0.45)
     max_speed: float = 0.25  # m/s
-    max_accel: float = 1.2  # m/s^2
+    max_accel: float = 1.0  # m/s^2
+
+    def __post_init__(self):
+        if not 0 < self.max_speed <= UR_TOOL_SPEED_MAX:
+            raise ValueError(f"max_speed {self.max_speed} m/s outside (0, {UR_TOOL_SPEED_MAX}] (ur_rtde's moveL bound)")
+        if not 0 < self.max_accel <= UR_TOOL_ACCEL_MAX:
+            raise ValueError(f"max_accel {self.max_accel} m/s^2 outside (0, {UR_TOOL_ACCEL_MAX}] (ur_rtde's moveL bound)")
 
     def check(self, name: str, pose, speed: float, accel: float) -> None:
         x0, x1, y0, y1, z0, z1 = self.workspace

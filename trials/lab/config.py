@@ -1,14 +1,25 @@
-"""The lab config (``lab.toml``): where the devices are, the motion limits every real motion is
-checked against, and the directory of calibration files with the unit id of each device.
-``dagrd config init`` writes the commented template below."""
+"""The lab config (``lab.toml``) as typed, frozen sections: where the devices are, the motion
+limits every real motion is checked against, and the calibration files with each unit's id.
+
+Loaded with pydantic's dataclasses: every bad value is one line naming the file, the section,
+the key and what is allowed. ``dagrd config init`` writes the commented template below, whose
+values are the defaults (a test holds the two together).
+"""
 
 from __future__ import annotations
 
-import tomllib
-from dataclasses import dataclass
+import dataclasses
 from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import ConfigDict, Field, Strict, TypeAdapter, ValidationError, model_validator
+from pydantic.dataclasses import dataclass
 
 from calibration.files import read_toml
+from drivers.errors import InputError
+from drivers.ur5 import UR_TOOL_ACCEL_MAX, UR_TOOL_SPEED_MAX
+
+from trials.limits import MotionLimits
 
 TEMPLATE = """\
 # dagrd lab configuration: the UR5, its gripper and sensors, the camera, the motion limits
@@ -64,96 +75,210 @@ unit = "d435-1"
 dir = "calibration"          # relative to this file; one TOML file per unit, written by dagrd calibrate
 """
 
-_NUM = (int, float)
-# section -> key -> (type, required). Defaults are the template's values.
-SCHEMA: dict[str, dict[str, tuple]] = {
-    "robot": {"host": (str, True), "frequency_hz": (_NUM, False), "watchdog_hz": (_NUM, False),
-              "connect_retries": (int, False), "home_tcp_pose": (list, False)},
-    "limits": {k: (list if k == "workspace_m" else _NUM, False) for k in (
-        "workspace_m", "table_z_m", "max_speed", "max_accel", "transit_speed", "probe_speed", "descend_speed",
-        "clear_height", "grasp_force", "grasp_speed")},
-    "gripper": {"connection": (str, False), "port": (str, False), "host": (str, False), "slave_id": (int, False),
-                "baudrate": (int, False), "unit": (str, True)},
-    "ft300": {"connection": (str, False), "port": (str, False), "host": (str, False), "unit": (str, True),
-              "stall_s": (_NUM, False)},
-    "fsr": {"port": (str, True), "baudrate": (int, False), "channels": (int, False), "unit": (str, True),
-            "stall_s": (_NUM, False)},
-    "camera": {"serial": (str, False), "width": (int, False), "height": (int, False), "fps": (int, False),
-               "unit": (str, True)},
-    "calibration": {"dir": (str, True)},
-    "virtual_lab": {"control": (str, True)},
-}
-OPTIONAL = {"virtual_lab"}  # present only in a virtual lab's lab.toml (``dagrd lab emulate``)
-DEFAULTS = tomllib.loads(TEMPLATE)
+_D = MotionLimits()
+_STRICT = ConfigDict(extra="forbid")
 
 
-class LabConfigError(ValueError):
+# A number: an int is taken as a float; a bool or a string is refused.
+Num = Annotated[float, Strict()]
+Int = Annotated[int, Strict()]
+Str = Annotated[str, Strict()]
+Pose6 = tuple[Num, Num, Num, Num, Num, Num]
+
+
+@dataclass(frozen=True, config=_STRICT)
+class RobotSection:
+    host: Str
+    frequency_hz: Annotated[float, Strict(), Field(gt=0, le=500)] = 125.0
+    watchdog_hz: Annotated[float, Strict(), Field(gt=0, le=500)] = 5.0
+    connect_retries: Annotated[int, Strict(), Field(ge=0, le=100)] = 5
+    home_tcp_pose: Pose6 = (0.5, 0.0, 0.3, 3.14159, 0.0, 0.0)
+
+
+_SPEED = Field(gt=0, le=UR_TOOL_SPEED_MAX)
+
+
+@dataclass(frozen=True, config=_STRICT)
+class LimitsSection:
+    """The executor's limits in the base frame; speeds are checked against ur_rtde's own bound
+    on moveL and against ``max_speed``."""
+
+    workspace_m: Pose6 = _D.workspace
+    table_z_m: Num = 0.0
+    max_speed: Annotated[float, Strict(), _SPEED] = _D.max_speed
+    max_accel: Annotated[float, Strict(), Field(gt=0, le=UR_TOOL_ACCEL_MAX)] = _D.max_accel
+    transit_speed: Annotated[float, Strict(), _SPEED] = _D.transit_speed
+    probe_speed: Annotated[float, Strict(), _SPEED] = _D.probe_speed
+    descend_speed: Annotated[float, Strict(), _SPEED] = _D.descend_speed
+    clear_height: Annotated[float, Strict(), Field(gt=0, le=1.0)] = _D.clear_height
+    grasp_force: Annotated[float, Strict(), Field(ge=10.0, le=125.0)] = _D.grasp_force  # the 2F-140's range
+    grasp_speed: Annotated[float, Strict(), Field(ge=0.03, le=0.25)] = _D.grasp_speed  # the 2F-140's range
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        x0, x1, y0, y1, z0, z1 = self.workspace_m
+        if not (x0 < x1 and y0 < y1 and z0 < z1):
+            raise ValueError("workspace_m must be [xmin, xmax, ymin, ymax, zmin, zmax] with min < max")
+        for name in ("transit_speed", "probe_speed", "descend_speed"):
+            if getattr(self, name) > self.max_speed:
+                raise ValueError(f"{name} = {getattr(self, name)} exceeds max_speed = {self.max_speed}")
+        return self
+
+    def motion_limits(self) -> MotionLimits:
+        """The executor's limits (its z bounds are above the table)."""
+        x0, x1, y0, y1, z0, z1 = self.workspace_m
+        z = self.table_z_m
+        return MotionLimits(workspace=(x0, x1, y0, y1, z0 - z, z1 - z), max_speed=self.max_speed,
+                            max_accel=self.max_accel, transit_speed=self.transit_speed, probe_speed=self.probe_speed,
+                            descend_speed=self.descend_speed, accel=min(_D.accel, self.max_accel),
+                            clear_height=self.clear_height, grasp_force=self.grasp_force, grasp_speed=self.grasp_speed)
+
+
+_STALL = Annotated[float, Strict(), Field(gt=0, le=1.0)]  # a probe moves blind for that long
+
+
+@dataclass(frozen=True, config=_STRICT)
+class GripperSection:
+    unit: Str
+    connection: Literal["modbus", "urcap"] = "modbus"
+    port: Str = "/dev/ttyUSB0"
+    host: Str | None = None  # urcap: default the robot's host
+    slave_id: Annotated[int, Strict(), Field(ge=1, le=247)] = 9
+    baudrate: Annotated[int, Strict(), Field(gt=0)] = 115200
+
+
+@dataclass(frozen=True, config=_STRICT)
+class FT300Section:
+    unit: Str
+    connection: Literal["serial", "urcap"] = "serial"
+    port: Str = "/dev/ttyUSB1"
+    host: Str | None = None
+    stall_s: _STALL = 0.1
+
+
+@dataclass(frozen=True, config=_STRICT)
+class FSRSection:
+    port: Str
+    unit: Str
+    baudrate: Annotated[int, Strict(), Field(gt=0)] = 115200
+    channels: Annotated[int, Strict(), Field(ge=1, le=16)] = 2
+    stall_s: _STALL = 0.1
+
+
+@dataclass(frozen=True, config=_STRICT)
+class CameraSection:
+    unit: Str
+    serial: Str = ""
+    width: Annotated[int, Strict(), Field(gt=0)] = 640
+    height: Annotated[int, Strict(), Field(gt=0)] = 480
+    fps: Annotated[int, Strict(), Field(gt=0, le=90)] = 30
+
+
+@dataclass(frozen=True, config=_STRICT)
+class CalibrationSection:
+    dir: Str
+
+
+@dataclass(frozen=True, config=_STRICT)
+class VirtualLabSection:
+    control: Str  # address:port of the virtual lab's channel (``dagrd lab emulate``)
+
+
+@dataclass(frozen=True, config=_STRICT)
+class _LabFile:
+    robot: RobotSection
+    gripper: GripperSection
+    ft300: FT300Section
+    fsr: FSRSection
+    camera: CameraSection
+    calibration: CalibrationSection
+    limits: LimitsSection = LimitsSection()
+    virtual_lab: VirtualLabSection | None = None  # only in a virtual lab's lab.toml
+
+
+SECTION_TYPES = {"robot": RobotSection, "limits": LimitsSection, "gripper": GripperSection, "ft300": FT300Section,
+                 "fsr": FSRSection, "camera": CameraSection, "calibration": CalibrationSection,
+                 "virtual_lab": VirtualLabSection}
+SECTIONS = tuple(SECTION_TYPES)
+# Why a range is what it is, added to the error line.
+WHY = {"max_speed": "m/s; ur_rtde's moveL refuses more than UR_TOOL_VELOCITY_MAX",
+       "transit_speed": "m/s; ur_rtde's moveL bound", "probe_speed": "m/s; ur_rtde's moveL bound",
+       "descend_speed": "m/s; ur_rtde's moveL bound",
+       "max_accel": "m/s^2; ur_rtde's moveL refuses more than UR_TOOL_ACCELERATION_MAX",
+       "grasp_force": "N; the Robotiq 2F-140 grips with 10 to 125 N",
+       "grasp_speed": "m/s; the Robotiq 2F-140 closes at 0.03 to 0.25 m/s",
+       "stall_s": "s; a probe moves blind for that long", "slave_id": "a Modbus RTU address"}
+_ADAPTER = TypeAdapter(_LabFile)
+
+
+class LabConfigError(InputError):
     """lab.toml is missing or wrong; the message names the file, section and key."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, config=ConfigDict(arbitrary_types_allowed=True))
 class LabConfig:
     path: Path
-    sections: dict
-
-    def __getitem__(self, section: str) -> dict:
-        return self.sections[section]
+    robot: RobotSection
+    limits: LimitsSection
+    gripper: GripperSection
+    ft300: FT300Section
+    fsr: FSRSection
+    camera: CameraSection
+    calibration: CalibrationSection
+    virtual_lab: VirtualLabSection | None = None
 
     @property
     def calibration_dir(self) -> Path:
-        d = Path(self.sections["calibration"]["dir"])
+        d = Path(self.calibration.dir)
         return d if d.is_absolute() else self.path.parent / d
+
+    def motion_limits(self) -> MotionLimits:
+        return self.limits.motion_limits()
+
+    def host_of(self, section: GripperSection | FT300Section) -> str:
+        """A URCap device's host: its own, else the robot's."""
+        return section.host or self.robot.host
+
+
+def _where(loc: tuple) -> str:
+    section, *rest = (str(p) for p in loc)
+    if not rest:
+        return f"[{section}]"
+    key = rest[0] + "".join(f"[{p}]" for p in rest[1:])
+    return f"[{section}] {key}"
+
+
+def _line(path: Path, err: dict) -> str:
+    """One pydantic error as one line: the file, the section and key, what is wrong."""
+    loc, kind, msg = err["loc"], err["type"], err["msg"]
+    if kind == "missing":
+        return f"{path}: section [{loc[0]}] is missing" if len(loc) == 1 else f"{path}: {_where(loc)} is required"
+    if kind == "unexpected_keyword_argument":
+        if len(loc) == 1:
+            return f"{path}: unknown section [{loc[0]}] (known: {', '.join(SECTIONS)})"
+        known = [f.name for f in dataclasses.fields(SECTION_TYPES[loc[0]])]
+        return f"{path}: {_where(loc)}: unknown key (known: {', '.join(known)})"
+    if kind == "value_error":
+        return f"{path}: {_where(loc)}: {msg.removeprefix('Value error, ')}"
+    why = f" ({WHY[str(loc[-1])]})" if len(loc) == 2 and str(loc[-1]) in WHY else ""
+    return f"{path}: {_where(loc)} = {err.get('input')!r}: {msg[0].lower()}{msg[1:]}{why}"
 
 
 def load_lab_config(path) -> LabConfig:
     path = Path(path)
     doc = read_toml(path, LabConfigError, f"lab config not found (write a template with `dagrd config init {path}`)")
-    for section in doc:
-        if section not in SCHEMA:
-            raise LabConfigError(f"{path}: unknown section [{section}] (known: {', '.join(SCHEMA)})")
-    out = {}
-    for section, keys in SCHEMA.items():
-        given = doc.get(section)
-        if given is None and section in OPTIONAL:
-            continue
-        if not isinstance(given, dict):
-            raise LabConfigError(f"{path}: section [{section}] is missing")
-        for key in given:
-            if key not in keys:
-                raise LabConfigError(f"{path}: [{section}] {key}: unknown key (known: {', '.join(keys)})")
-        merged = {k: v for k, v in DEFAULTS.get(section, {}).items() if k in keys}
-        for key, (typ, required) in keys.items():
-            if key in given:
-                v = given[key]
-                if isinstance(v, bool) or not isinstance(v, typ):
-                    raise LabConfigError(f"{path}: [{section}] {key} = {v!r} has the wrong type")
-                merged[key] = v
-            elif required:
-                raise LabConfigError(f"{path}: [{section}] {key} is required")
-        out[section] = merged
-    _check(path, out)
-    return LabConfig(path, out)
-
-
-def _check(path: Path, c: dict) -> None:
-    ws = c["limits"]["workspace_m"]
-    if len(ws) != 6 or not all(isinstance(v, _NUM) for v in ws) or ws[0] >= ws[1] or ws[2] >= ws[3] or ws[4] >= ws[5]:
-        raise LabConfigError(f"{path}: [limits] workspace_m must be [xmin, xmax, ymin, ymax, zmin, zmax] with min < max")
-    if len(c["robot"]["home_tcp_pose"]) != 6:
-        raise LabConfigError(f"{path}: [robot] home_tcp_pose must be [x, y, z, rx, ry, rz]")
-    for section, choices in (("gripper", ("modbus", "urcap")), ("ft300", ("serial", "urcap"))):
-        conn = c[section]["connection"]
-        if conn not in choices:
-            raise LabConfigError(f"{path}: [{section}] connection {conn!r} is not one of {', '.join(choices)}")
-    for name in ("max_speed", "max_accel", "transit_speed", "probe_speed", "descend_speed", "grasp_speed"):
-        if not c["limits"][name] > 0:
-            raise LabConfigError(f"{path}: [limits] {name} must be > 0")
-    for section in ("fsr", "ft300"):
-        if not 0 < c[section]["stall_s"] <= 1.0:
-            raise LabConfigError(f"{path}: [{section}] stall_s must be in (0, 1] s (a probe moves blind for that long)")
-    for name in ("transit_speed", "probe_speed", "descend_speed"):
-        if c["limits"][name] > c["limits"]["max_speed"]:
-            raise LabConfigError(f"{path}: [limits] {name} exceeds max_speed")
+    for section, value in doc.items():
+        if section not in SECTIONS:
+            raise LabConfigError(f"{path}: unknown section [{section}] (known: {', '.join(SECTIONS)})")
+        if not isinstance(value, dict):
+            raise LabConfigError(f"{path}: [{section}] must be a table, got {value!r}")
+    try:
+        parsed = _ADAPTER.validate_python(doc)
+    except ValidationError as e:
+        # an unknown key first: a misspelt one also reads as the right one missing
+        errors = sorted(e.errors(), key=lambda err: err["type"] != "unexpected_keyword_argument")
+        raise LabConfigError(_line(path, errors[0])) from None
+    return LabConfig(path, **{name: getattr(parsed, name) for name in SECTIONS})
 
 
 def write_template(path) -> Path:
