@@ -23,7 +23,7 @@ from sim_twin.realism import FACTORS, load_profile
 from trials.episodes.bench import KNOWN_METHODS, METHOD_GROUPS, parse_list, run_bench
 from trials.results.log import read_log
 from trials.results.evaluate import paired
-from trials.episodes.protocol import TrialSpec
+from trials.episodes.spec import TrialSpec
 from trials.results.report import PAPER, _ci, summarize
 
 PAPER_METHODS = ("ag", "lgws", "lgws-a", "da-grd-pi", "da-grd-ps")

@@ -100,8 +100,9 @@ def test_a_plan_nobody_can_confirm_reads_as_no_in_one_line(tmp_path, monkeypatch
     import io
 
     from trials.lab.virtual_backend import emulated_backend
-    from trials.episodes.protocol import TrialSpec
-    from trials.lab.real import ConsoleOperator, run_lab_trial
+    from trials.episodes.operators import ConsoleOperator
+    from trials.episodes.spec import TrialSpec
+    from trials.lab.trial import run_lab_trial
 
     spec = TrialSpec("hammer", "da-grd-pi", episodes=1)
     lab, devices, _, grounder = emulated_backend(spec, tmp_path)
@@ -109,7 +110,7 @@ def test_a_plan_nobody_can_confirm_reads_as_no_in_one_line(tmp_path, monkeypatch
     lines = []
     op = ConsoleOperator(echo=lambda *a: None)  # it asks with input(), as on the robot
     assert run_lab_trial(spec, lab, tmp_path / "run", op, backend="emulated", devices=devices, grounder=grounder,
-                         progress=False, echo=lines.append) == []
+                         progress=False, echo=lines.append).declined
     assert lines == ["not started: standard input is closed, so nobody confirmed the plan (--yes starts without asking)"]
     assert not (tmp_path / "run" / "episodes.jsonl").exists()
 
@@ -201,7 +202,7 @@ def test_resume_says_what_it_skipped_and_what_it_runs_again(tmp_path, capsys):
 def test_progress_is_a_bar_with_rate_and_time_left():
     import io
 
-    from trials.episodes.protocol import Progress
+    from trials.episodes.trial import Progress
 
     class Terminal(io.StringIO):
         def isatty(self):

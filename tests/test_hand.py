@@ -58,8 +58,8 @@ def test_descents_stop_where_a_fingertip_or_the_palm_meets_a_top(x, y, yaw, dyaw
     stop = probe.z_start - exact.travel
     big_hit, big_top, _ = m.model.descents(truth[None], [probe], shrink=-0.003, dense=True)
     # The remembered top can reach one 2 mm height-map cell and the scan's noise past the true
-    # edge: 3 mm smaller, a fingertip 1.7 mm beside the post still met its top (x = 70.3 mm, found
-    # by this test; the code before this stop did the same), 4 mm smaller it does not.
+    # edge: 3 mm smaller, a fingertip 1.7 mm beside the post still meets its top (x = 70.3 mm),
+    # 4 mm smaller it does not.
     small_hit, small_top, _ = m.model.descents(truth[None], [probe], shrink=0.004, dense=True)
     if exact.hit:  # a hand a little larger than the true one stops no lower
         assert big_hit[0, 0] and big_top[0, 0] >= stop - 0.004

@@ -11,7 +11,8 @@ from sim_twin.lab_objects import LAB_OBJECT_NAMES, LAB_OBJECTS, write_lab_object
 from sim_twin.objects import mesh_yaw_symmetry, object_from_mesh
 from test_frontend import coverage_at_random_poses
 from trials.cli import main
-from trials.episodes.protocol import TrialSpec, run_episode
+from trials.episodes.spec import TrialSpec
+from trials.episodes.twin_world import run_twin_episode as run_episode
 
 
 @pytest.fixture(scope="module")

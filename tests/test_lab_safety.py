@@ -14,9 +14,11 @@ import time
 import pytest
 
 from drivers.emulated.ur_controller import PLAYING, STOPL
+from drivers.interfaces import ConnectionLost
 from trials.lab.virtual_backend import emulated_backend
-from trials.episodes.protocol import TrialInterrupted, TrialSpec
-from trials.lab.real import run_lab_trial
+from trials.episodes.spec import TrialSpec
+from trials.episodes.trial import TrialInterrupted
+from trials.lab.trial import run_lab_trial
 
 
 def _inject_after_perturbation(operator, delay_s, inject):
@@ -62,7 +64,7 @@ def test_a_device_lost_or_faulted_mid_episode_aborts_it_safely(tmp_path, fault):
     inject, reason = FAULTS[fault]
     spec = TrialSpec("hammer", "da-grd-pi", episodes=3, seed=0)
     lab, devices, operator, grounder = emulated_backend(spec, tmp_path)
-    elab = devices._owned[-1]
+    elab = devices.owned[-1]
     # the second episode needs probes (the first's nominal grasp holds): inject while it probes
     episodes_seen = []
     perturb = operator.perturb
@@ -82,7 +84,7 @@ def test_a_device_lost_or_faulted_mid_episode_aborts_it_safely(tmp_path, fault):
         lines.append(line)
 
     records = run_lab_trial(spec, lab, tmp_path, operator, backend="emulated", devices=devices, grounder=grounder,
-                            progress=False, echo=echo)
+                            progress=False, echo=echo).records
     assert [r["outcome"] for r in records][-1] == "aborted" and len(records) == 2, [r.get("abort_reason") for r in records]
     assert re.search(reason, records[-1]["abort_reason"]), records[-1]["abort_reason"]
     assert at_abort == [True]
@@ -95,7 +97,7 @@ def test_a_device_lost_or_faulted_mid_episode_aborts_it_safely(tmp_path, fault):
 def test_ctrl_c_mid_episode_stops_the_arm_logs_it_and_resumes(tmp_path):
     spec = TrialSpec("hammer", "da-grd-pi", episodes=2, seed=0)
     lab, devices, operator, grounder = emulated_backend(spec, tmp_path)
-    elab = devices._owned[-1]
+    elab = devices.owned[-1]
     stops = []
     close = elab.close
     elab.close = lambda: (stops.extend(e["kind"] for e in elab.controller.events("stop")), close())
@@ -110,7 +112,7 @@ def test_ctrl_c_mid_episode_stops_the_arm_logs_it_and_resumes(tmp_path):
     # --resume runs the interrupted episode again; the interrupted record stays in the file, uncounted
     lab, devices, operator, grounder = emulated_backend(spec, tmp_path)
     records = run_lab_trial(spec, lab, tmp_path, operator, backend="emulated", devices=devices, grounder=grounder,
-                            progress=False, echo=lambda *a: None, resume=True)
+                            progress=False, echo=lambda *a: None, resume=True).records
     assert [r["episode"] for r in records] == [0, 1] and all(r["outcome"] != "aborted" for r in records)
     assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == 3
 
@@ -152,7 +154,7 @@ def test_a_crash_of_the_arm_client_mid_move_is_logged_and_the_trial_resumes(tmp_
     outcome; only an interrupted episode runs again)."""
     spec = TrialSpec("hammer", "da-grd-pi", episodes=2, seed=0)
     lab, devices, operator, grounder = emulated_backend(spec, tmp_path)
-    handles = devices._owned[-1]
+    handles = devices.owned[-1]
     perturb = operator.perturb
 
     def perturb_then_crash(d, pivot):
@@ -164,11 +166,29 @@ def test_a_crash_of_the_arm_client_mid_move_is_logged_and_the_trial_resumes(tmp_
     at_abort = []
     records = run_lab_trial(spec, lab, tmp_path, operator, backend="emulated", devices=devices, grounder=grounder,
                             progress=False, echo=lambda line: at_abort.append(handles.controller.state())
-                            if line.startswith("stopped after episode") else None)
+                            if line.startswith("stopped after episode") else None).records
     assert records[-1]["outcome"] == "aborted" and records[-1]["episode"] == 0
     assert re.search(r"UR5 at .*died during .*SIGSEGV.*stopped through the dashboard", records[-1]["abort_reason"])
     assert not at_abort[0]["moving"] and at_abort[0]["runtime_state"] != PLAYING
     lab, devices, operator, grounder = emulated_backend(spec, tmp_path)
     records = run_lab_trial(spec, lab, tmp_path, operator, backend="emulated", devices=devices, grounder=grounder,
-                            progress=False, echo=lambda *a: None, resume=True)
+                            progress=False, echo=lambda *a: None, resume=True).records
     assert [(r["episode"], r["outcome"] == "aborted") for r in records] == [(0, True), (1, False)], records
+
+
+def test_a_device_lost_as_the_recording_starts_aborts_the_episode_not_the_trial_code(tmp_path):
+    """The arm's client can die between the perturbation and the first probe (as its recording
+    starts): the episode is aborted and logged like any device loss, the recorder's failure noted."""
+    spec = TrialSpec("hammer", "da-grd-pi", episodes=1, seed=0)
+    lab, devices, operator, grounder = emulated_backend(spec, tmp_path)
+
+    def dies(*a, **k):
+        raise ConnectionLost(f"{devices.arm.name}: the ur_rtde client process died during start_recording")
+
+    devices.arm.start_recording = dies
+    records = run_lab_trial(spec, lab, tmp_path, operator, backend="emulated", devices=devices, grounder=grounder,
+                            progress=False, echo=lambda *a: None).records
+    rec = records[0]
+    assert rec["outcome"] == "aborted" and "died during start_recording" in rec["abort_reason"]
+    assert rec["recording"]["dir"] and "failed" in rec["recording"]
+    assert not devices.arm.connected

@@ -11,8 +11,10 @@ from calibration.files import Calibration, CalibrationError, file_name, load
 from trials.cli import main
 from trials.lab.virtual_backend import emulated_backend
 from trials.lab.config import TEMPLATE, LabConfigError, load_lab_config, write_template
-from trials.episodes.protocol import TrialSpec
-from trials.lab.real import ConsoleOperator, build_devices, run_lab_trial
+from trials.episodes.operators import ConsoleOperator
+from trials.episodes.spec import TrialSpec
+from trials.lab.devices import build_devices
+from trials.lab.trial import run_lab_trial
 
 
 def test_the_real_code_path_runs_episodes_against_emulated_devices(tmp_path):
@@ -23,7 +25,7 @@ def test_the_real_code_path_runs_episodes_against_emulated_devices(tmp_path):
 
     view = ViewSinks(save=tmp_path / "view.rrd")  # streamed from the drivers' reader threads
     records = run_lab_trial(spec, lab, tmp_path, operator, backend="emulated", devices=devices, grounder=grounder,
-                            progress=False, echo=lambda *a: None, view=view)
+                            progress=False, echo=lambda *a: None, view=view).records
     assert [r["episode"] for r in records] == [0, 1]
     assert all(r["outcome"] in ("task_success", "lift_only", "failure") for r in records), records[-1].get("abort_reason")
     assert records[0]["lift_success"]  # seed 0's first perturbation is small: the nominal grasp holds
@@ -94,7 +96,7 @@ def check_recording(run, rec):
 def test_a_protective_stop_mid_episode_aborts_it_safely_and_is_logged(tmp_path):
     spec = TrialSpec("hammer", "da-grd-pi", episodes=3, seed=0)
     lab, devices, operator, grounder = emulated_backend(spec, tmp_path)
-    robot = devices._owned[-1].controller
+    robot = devices.owned[-1].controller
     perturb = operator.perturb
 
     def perturb_then_stop(d, pivot):
@@ -110,7 +112,7 @@ def test_a_protective_stop_mid_episode_aborts_it_safely_and_is_logged(tmp_path):
         lines.append(line)
 
     records = run_lab_trial(spec, lab, tmp_path, operator, backend="emulated", devices=devices, grounder=grounder,
-                            progress=False, echo=echo)
+                            progress=False, echo=echo).records
     assert len(records) == 1 and records[0]["outcome"] == "aborted"
     assert "protective stop" in records[0]["abort_reason"] and records[0]["safety"] == "protective_stop"
     assert "--resume" in lines[-1]  # the trial stops and says how to go on
@@ -134,7 +136,7 @@ def test_declining_the_plan_runs_nothing(tmp_path):
     asked = []
     op = ConsoleOperator(ask=lambda q: asked.append(q) or "n", echo=lambda *a: None)
     assert run_lab_trial(spec, lab, tmp_path, op, devices=devices, grounder=grounder, progress=False,
-                         echo=lambda *a: None) == []
+                         echo=lambda *a: None).declined
     assert asked == ["Start the trial with this plan? [y/N] "]
     assert not (tmp_path / "episodes.jsonl").exists() or not (tmp_path / "episodes.jsonl").read_text()
 
@@ -151,7 +153,7 @@ def test_console_operator_reads_a_measured_perturbation_and_the_lift():
 def test_the_template_loads_and_config_init_never_overwrites(tmp_path):
     path = write_template(tmp_path / "lab.toml")
     lab = load_lab_config(path)
-    assert lab["robot"]["host"] == "192.168.1.10" and lab["gripper"]["slave_id"] == 9
+    assert lab.robot.host == "192.168.1.10" and lab.gripper.slave_id == 9
     assert lab.calibration_dir == tmp_path / "calibration"
     with pytest.raises(LabConfigError, match="exists already"):
         write_template(path)
@@ -161,9 +163,9 @@ def test_the_template_loads_and_config_init_never_overwrites(tmp_path):
 @pytest.mark.parametrize("edit, message", [
     (("[fsr]", "[fsrr]"), r"unknown section \[fsrr\]"),
     (('host = "192.168.1.10"', 'hots = "x"'), r"\[robot\] hots: unknown key"),
-    (("max_speed = 0.25", 'max_speed = "fast"'), r"\[limits\] max_speed = 'fast' has the wrong type"),
-    (('connection = "modbus"', 'connection = "usb"'), r"\[gripper\] connection 'usb'"),
-    (("probe_speed = 0.05", "probe_speed = 0.5"), r"probe_speed exceeds max_speed"),
+    (("max_speed = 0.25", 'max_speed = "fast"'), r"\[limits\] max_speed = 'fast': input should be a valid number"),
+    (('connection = "modbus"', 'connection = "usb"'), r"\[gripper\] connection = 'usb': input should be 'modbus' or 'urcap'"),
+    (("probe_speed = 0.05", "probe_speed = 0.5"), r"probe_speed = 0.5 exceeds max_speed = 0.25"),
     (("[calibration]", "[calibration]\n["), "not valid TOML"),
 ])
 def test_a_bad_lab_config_names_file_section_and_key(tmp_path, edit, message):
@@ -208,7 +210,7 @@ def test_the_real_backend_needs_calibration_files_for_the_configured_units(tmp_p
 
 
 def test_the_real_path_takes_any_object_label_and_logs_it_with_its_instruction(tmp_path):
-    from trials.episodes.protocol import validate
+    from trials.episodes.spec import validate
 
     spec = TrialSpec("mallet", "da-grd-pi", episodes=1, seed=0, perturbation="none",
                      part_boxes=("handle:0:0,0,319,239",))
@@ -222,7 +224,7 @@ def test_the_real_path_takes_any_object_label_and_logs_it_with_its_instruction(t
     # happens to be a hammer), grounding comes from the drawn box only.
     lab, devices, operator, _ = emulated_backend(TrialSpec("hammer", "da-grd-pi", 1), tmp_path)
     records = run_lab_trial(spec, lab, tmp_path / "run", operator, backend="real", devices=devices,
-                            progress=False, echo=lambda *a: None)
+                            progress=False, echo=lambda *a: None).records
     rec = records[0]
     assert rec["object"] == "mallet" and rec["instruction"] == "grasp the mallet by the handle"
     assert rec["outcome"] in ("task_success", "lift_only", "failure") and rec["capture"]["region"]["part"] == "handle"

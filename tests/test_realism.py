@@ -14,9 +14,11 @@ from sim_twin.objects import get_object
 from sim_twin.realism import FACTORS, RealismError, draw, load_profile
 from sim_twin.scene import SceneConfig
 from sim_twin.world import TwinConfig, TwinWorld
-from trials.episodes import protocol
-from trials.episodes.executor import MotionLimits, tcp_pose_for
-from trials.episodes.protocol import NOMINAL, TrialSpec, run_episode
+from trials.episodes import runner, spec as trial_spec
+from trials.episodes.executor import tcp_pose_for
+from trials.limits import MotionLimits
+from trials.episodes.spec import NOMINAL, TrialSpec
+from trials.episodes.twin_world import run_twin_episode as run_episode
 
 LAB = load_profile("lab")
 
@@ -201,7 +203,7 @@ def test_the_draw_reaches_the_planner_only_through_the_devices(monkeypatch):
         seen[spec.realism] = (policy, executor, memory)
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(protocol, "run_recovery", stop_before_recovery)
+    monkeypatch.setattr(runner, "run_recovery", stop_before_recovery)
     for name in ("nominal", "lab"):
         spec = TrialSpec("hammer", "da-grd-pi", realism=name)
         with pytest.raises(KeyboardInterrupt):
@@ -209,7 +211,7 @@ def test_the_draw_reaches_the_planner_only_through_the_devices(monkeypatch):
     (p0, _, m0), (p1, e1, m1) = seen["nominal"], seen["lab"]
     # the planner's config is what the nominal path makes of the captured memory: nothing else
     spec = TrialSpec("hammer", "da-grd-pi")
-    assert p1.cfg == type(p1)(protocol.planner_config(spec, MotionLimits(), m1)).cfg
+    assert p1.cfg == type(p1)(trial_spec.planner_config(spec, MotionLimits(), m1)).cfg
     assert dataclasses.replace(p1.cfg, candidates=p0.cfg.candidates) == p0.cfg  # the reach follows the captured height
     assert not np.allclose(m0.capture_points[:100], m1.capture_points[:100])  # the cameras saw differently
 

@@ -11,12 +11,12 @@ import pytest
 
 from dagrd.memory import VisualMemory
 from trials.cli import main
-from trials.episodes.protocol import TrialSpec, run_trial
+from trials.episodes.spec import TrialSpec
+from trials.episodes.trial import run_trial
+from trials.results.record import FIELDS as RECORD_FIELDS
 from trials.results.report import read_log, summarize
 
 REPO = Path(__file__).resolve().parents[1]
-FIELDS = {"method", "object", "episode", "seed", "perturbation", "outcome", "lift_success", "task_success",
-          "probes", "executed_grasp", "steps", "wall_s", "sim_s"}
 
 
 def test_a_trial_logs_every_episode_and_writes_its_report(tmp_path, capsys):
@@ -28,8 +28,8 @@ def test_a_trial_logs_every_episode_and_writes_its_report(tmp_path, capsys):
     recs = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
     assert [r["episode"] for r in recs] == [0, 1]
     for r in recs:
-        assert FIELDS <= set(r)
-        assert set(r["perturbation"]) == {"dx_m", "dy_m", "dyaw_rad"}
+        assert set(r) == set(RECORD_FIELDS)  # every key of the schema, in every record
+        assert set(r["perturbation"]) == {"dx_m", "dy_m", "dyaw_rad", "mode"} and r["perturbation"]["mode"] == "random"
         assert r["outcome"] in ("task_success", "lift_only", "failure", "aborted")
         assert r["steps"][0]["kind"] == "nominal"
     summary = json.loads((out / "summary.json").read_text())
@@ -187,7 +187,8 @@ def test_a_bad_part_box_is_one_line_and_leaves_no_run_directory(tmp_path, capsys
 
 
 def test_a_mesh_trial_is_logged_under_the_mesh_name():
-    from trials.cli import build_parser, trial_spec
+    from trials.cli import build_parser
+    from trials.cli.trial import trial_spec
 
     spec = trial_spec(build_parser().parse_args(["trial", "--object-mesh", "lab/spray-bottle.stl", "--out", "X"]))
     assert spec.object == "spray-bottle" and spec.run_key()["object"] == "spray-bottle"
@@ -195,8 +196,8 @@ def test_a_mesh_trial_is_logged_under_the_mesh_name():
 
 
 def test_a_failed_capture_ends_its_episode_not_the_trial(tmp_path, monkeypatch):
-    """Under lab realism a capture can fail (the first look lost two whole trials to one
-    grounding failure): the episode is logged as aborted with the reason, the others run."""
+    """Under lab realism a capture can fail (one grounding failure must not cost a whole trial):
+    the episode is logged as aborted with the reason, the others run."""
     from trials.episodes import capture as cap
 
     real = cap.segment_object

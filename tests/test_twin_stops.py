@@ -4,7 +4,8 @@ benchmark before this was fixed."""
 
 import pytest
 
-from trials.episodes.protocol import TrialSpec, run_episode
+from trials.episodes.spec import TrialSpec
+from trials.episodes.twin_world import run_twin_episode as run_episode
 
 
 @pytest.mark.parametrize("method, episode, why", [

@@ -9,7 +9,8 @@ from dagrd.perception import frame_points
 from dagrd.types import Grasp, HorizontalProbe, VerticalProbe
 from sim_twin.objects import OBJECT_NAMES, get_object, object_from_mesh
 from sim_twin.world import TwinWorld, sample_perturbation
-from trials.episodes.executor import BACK_OFF, DeviceExecutor, MotionLimits, MotionOutsideLimits
+from trials.episodes.executor import BACK_OFF, DeviceExecutor, MotionOutsideLimits
+from trials.limits import MotionLimits
 
 NOMINAL = (0.5, 0.0, 0.0)
 

@@ -34,7 +34,7 @@ def robot(loopback):
 def arm(robot):
     a = IsolatedUR5(robot.address, retry_delay_s=0.1, watchdog_hz=WATCHDOG_HZ)
     a.connect()
-    a.move_linear(UP, 0.25, 1.2)
+    a.move_linear(UP, 0.25, 1.0)
     yield a
     a.close()
 
@@ -63,7 +63,7 @@ def test_a_client_that_dies_mid_move_is_a_connection_lost_and_the_watchdog_stops
     with pytest.raises(ConnectionLost, match="refused"):
         arm.tcp_pose()  # every later call says why, at once
     arm.connect()  # a new client: the trial's --resume starts here
-    arm.move_linear(UP, 0.25, 1.2)
+    arm.move_linear(UP, 0.25, 1.0)
     time.sleep(3 * CYCLE)  # the receive package of the move's last cycle may come a cycle late
     assert arm.tcp_pose()[2] == pytest.approx(0.3, abs=1e-3)
 
@@ -117,8 +117,8 @@ def test_the_parents_threads_run_on_while_ur_rtde_connects_and_moves(robot):
     try:
         arm = IsolatedUR5(robot.address, retry_delay_s=0.1)
         arm.connect()
-        arm.move_linear(UP, 0.25, 1.2)
-        arm.move_linear(DOWN, 0.25, 1.2, wait=False)
+        arm.move_linear(UP, 0.25, 1.0)
+        arm.move_linear(DOWN, 0.25, 1.0, wait=False)
         time.sleep(0.1)
         arm.stop(2.0)
         arm.close()

@@ -65,9 +65,9 @@ def commands(emu) -> list[int]:
 
 def test_moves_read_back_with_joints_and_pose_agreeing(robot):
     arm = connect(robot)
-    arm.move_linear(UP, 0.25, 1.2)
+    arm.move_linear(UP, 0.25, 1.0)
     assert same_pose(settled_pose(arm), UP)
-    arm.move_linear(DOWN, 0.25, 1.2)
+    arm.move_linear(DOWN, 0.25, 1.0)
     st = robot.state()
     assert same_pose(st["pose"], DOWN) and same_pose(settled_pose(arm), DOWN)
     assert arm.joint_positions() == pytest.approx(st["q"], abs=1e-6)
@@ -107,7 +107,7 @@ def test_the_async_register_reads_not_running_until_the_script_picks_the_move_up
 
 def test_stop_is_an_asynchronous_stopl_polled_to_its_end(robot):
     arm = connect(robot)
-    arm.move_linear(UP, 0.25, 1.2)
+    arm.move_linear(UP, 0.25, 1.0)
     arm.move_linear(DOWN, 0.05, 1.0, wait=False)
     time.sleep(0.3)
     arm.stop(2.0)
@@ -134,7 +134,7 @@ def test_a_protective_stop_mid_move_raises_and_is_cleared_through_the_dashboard(
     assert len(unlocks) >= 2  # refused for unlock_delay_s, then released
     st = robot.state()
     assert st["script_starts"] == starts + 1 and st["watchdog"] == ["input_int_register_0", 5.0]
-    arm.move_linear(UP, 0.25, 1.2)
+    arm.move_linear(UP, 0.25, 1.0)
     assert settled_pose(arm)[2] == pytest.approx(0.3, abs=1e-3)
     arm.close()
 
@@ -155,7 +155,7 @@ def test_a_script_that_dies_without_a_stop_ends_the_move_with_an_error(robot):
 
 def test_a_move_that_makes_no_progress_times_out_and_is_stopped(robot):
     arm = connect(robot)
-    arm.move_linear(UP, 0.25, 1.2)
+    arm.move_linear(UP, 0.25, 1.0)
     robot.call("stall")
     t0 = time.monotonic()
     with pytest.raises(DeviceError, match="did not end within"):
@@ -224,7 +224,7 @@ def test_unlock_waits_out_the_controllers_five_seconds_and_the_script_restart(lo
         arm = UR5(emu.address)  # the driver's defaults
         _OPEN.append(arm)
         arm.connect()
-        arm.move_linear(UP, 0.25, 1.2)
+        arm.move_linear(UP, 0.25, 1.0)
         emu.call("protective_stop")
         t0 = time.monotonic()
         while arm.safety_state() is not SafetyState.PROTECTIVE_STOP:  # as a trial sees it first
@@ -234,7 +234,7 @@ def test_unlock_waits_out_the_controllers_five_seconds_and_the_script_restart(lo
         assert time.monotonic() - t0 >= 5.0 and emu.state()["safety_mode"] == "NORMAL"
         assert not emu.events("unlock of a released robot")
         assert emu.state()["watchdog"] == ["input_int_register_0", arm.watchdog_hz]  # armed in the new script
-        arm.move_linear(DOWN, 0.25, 1.2)
+        arm.move_linear(DOWN, 0.25, 1.0)
         assert same_pose(settled_pose(arm), DOWN)
 
 

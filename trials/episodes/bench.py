@@ -21,8 +21,12 @@ from pathlib import Path
 from dagrd.policies import ABLATION, MAIN_METHODS, POLICIES
 from sim_twin.objects import OBJECT_NAMES
 
-from trials.results.log import ERROR, EpisodeLog, episode_key
-from trials.episodes.protocol import Progress, TrialSpec, run_episode, validate
+from trials.results.log import EpisodeLog, episode_key
+from trials.results.record import ERROR, EpisodeRecord
+from trials.episodes.spec import TrialSpec, validate
+from trials.episodes.trial import Progress
+from trials.episodes.twin_world import run_twin_episode as run_episode
+from drivers.errors import InputError
 
 ENGINES = ("local", "ray")
 
@@ -36,17 +40,14 @@ def parse_list(value: str, known, option: str, groups: dict[str, tuple[str, ...]
     items = [v.strip() for v in value.split(",") if v.strip()]
     bad = [v for v in items if v not in known]
     if bad or not items:
-        raise ValueError(f"{option}: unknown {', '.join(bad) or 'empty list'}; choose from "
+        raise InputError(f"{option}: unknown {', '.join(bad) or 'empty list'}; choose from "
                          f"{', '.join(groups)}, {', '.join(known)}")
     return items
 
 
 def error_record(spec: TrialSpec, episode: int, reason: str, trace: str | None = None) -> dict:
     """An episode that could not be run to its end by the software (not a failed grasp)."""
-    return {"method": spec.method, "object": spec.object,
-            "episode": episode, "seed": spec.seed, "outcome": ERROR, "lift_success": False, "task_success": False,
-            "probes": None, "executed_grasp": None, "steps": [], "perturbation": None, "error": reason,
-            **({"traceback": trace} if trace else {})}
+    return EpisodeRecord.failed(spec.method, spec.object, episode, spec.seed, reason, trace).to_dict()
 
 
 def _episode(spec: TrialSpec, episode: int, mem_dir: Path, captures: dict) -> dict:
@@ -132,7 +133,7 @@ def _run_ray(jobs, workers: int, address: str | None, out: Path, finished, echo)
     try:
         import ray
     except ImportError:
-        raise ValueError("--engine ray: Ray is not installed (pip install 'dagrd[ray]')") from None
+        raise InputError("--engine ray: Ray is not installed (pip install 'dagrd[ray]')") from None
     started = not ray.is_initialized()
     if started:
         if address:
@@ -173,9 +174,9 @@ def run_bench(objects: list[str], methods: list[str], episodes: int, seed: int, 
     ``echo(rec)`` sees each record as it is logged, ``echo_line`` the lines to print;
     ``engine``: local or ray (``address``: a Ray cluster's, or auto; none starts a local one)."""
     if engine not in ENGINES:
-        raise ValueError(f"--engine: {engine!r} is not one of {', '.join(ENGINES)}")
+        raise InputError(f"--engine: {engine!r} is not one of {', '.join(ENGINES)}")
     if address and engine != "ray":
-        raise ValueError("--address: only --engine ray runs on a cluster")
+        raise InputError("--address: only --engine ray runs on a cluster")
     say = echo_line or print
     base = base or TrialSpec(object=objects[0], method=methods[0], episodes=episodes, seed=seed)
     meshes = meshes or {}

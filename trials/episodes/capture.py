@@ -91,3 +91,23 @@ def capture(cameras, instruction: str, grounder: Grounder, *, workspace, finger:
 
 def twin_grounder(obj, pose, table_z: float) -> PartNameGrounder:
     return PartNameGrounder(twin_part_regions(obj, pose, table_z))
+
+
+def capture_memory(spec, episode: int, cameras, grounder, instruction: str, workspace, table_z: float,
+                   captures: dict | None = None) -> tuple[VisualMemory, dict, dict]:
+    """The episode's capture -> (visual memory, its summary for the record, what is saved beside
+    the memory). ``captures``: earlier captures by ``TrialSpec.capture_key``; the methods of a
+    benchmark episode see the same scene, so they share one (the memory holds only read-only caches)."""
+    key = spec.capture_key(episode)
+    shared = captures is not None and key in captures
+    if shared:
+        memory, summary, meta = captures[key]
+    else:
+        cap = capture(cameras, instruction, grounder, workspace=workspace, seed=spec.seed, table_z=table_z)
+        memory, summary = cap.memory, {**cap.summary(), "part_boxes": list(spec.part_boxes)}
+        if getattr(grounder, "last_boxes", None):  # a detector's boxes per camera, with their scores
+            summary["grounder_boxes"] = list(grounder.last_boxes)
+        meta = {"cameras": cap.cameras, "instruction": instruction, "part": cap.region.part}
+        if captures is not None:
+            captures[key] = (memory, summary, meta)
+    return memory, {**summary, "shared": shared}, meta  # shared: this method reused an earlier one's

@@ -8,8 +8,6 @@ as it must on a CB3. Every motion is checked against the workspace and speed lim
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -17,7 +15,10 @@ from dagrd.probe_model import wrist_contact
 from dagrd.types import ContactObservation, FingerGeometry, Grasp, GraspOutcome, HorizontalProbe, ProbeOutcome, VerticalProbe
 from drivers.contact import ContactDetector
 from drivers.interfaces import Arm, DeviceError, Gripper, MotionOutsideLimits
-from drivers.ur5 import UR5_REACH_M, reach_radius, wrist_reach
+from drivers.ur5 import wrist_reach
+
+from trials.limits import MotionLimits
+from drivers.errors import InputError
 
 CONTACT_POSITIONS = ("pad", "exact")
 TRANSIT_MARGIN = 0.05  # transits pass this far above a remembered object taller than the clear height
@@ -25,30 +26,6 @@ FAST_MARGIN = 0.015  # m above the remembered top where a monitored descent begi
 BACK_OFF = 0.01  # m the pad backs away from a lateral contact before rising
 HOLD_SETTLE_S = 0.5  # longest wait for a moving grip to settle when judging a hold
 FULLY_CLOSED_M = 0.003  # fingers closed this far have nothing between them
-
-
-@dataclass(frozen=True)
-class MotionLimits:
-    """TCP box ``(xmin, xmax, ymin, ymax, zmin, zmax)`` (m, world) and motion parameters."""
-
-    workspace: tuple[float, float, float, float, float, float] = (0.2, 0.85, -0.4, 0.4, -0.005, 0.45)
-    max_speed: float = 0.25
-    max_accel: float = 1.0
-    transit_speed: float = 0.25
-    probe_speed: float = 0.05
-    descend_speed: float = 0.03
-    accel: float = 0.5
-    stop_decel: float = 2.0
-    clear_height: float = 0.12  # above the table, for every transit
-    lift_height: float = 0.05
-    hold_s: float = 0.5
-    grasp_force: float = 60.0
-    grasp_speed: float = 0.05
-    reach: float = UR5_REACH_M  # the farthest wrist 1 may be from the shoulder (m)
-
-    def reach_radius(self, z: float, flange_to_tip: float) -> float:
-        """How far from the base axis a straight-down tool tip may go at height ``z``."""
-        return reach_radius(z, flange_to_tip, self.reach)
 
 
 def tcp_pose_for(x: float, y: float, z: float, closing_yaw: float) -> list[float]:
@@ -73,9 +50,9 @@ class DeviceExecutor:
         the object in the plane only, so nothing can be touched above it: descents run at
         transit speed to ``FAST_MARGIN`` above it and only the rest is a monitored probe."""
         if contact_position not in CONTACT_POSITIONS:
-            raise ValueError(f"contact_position: {contact_position!r} is not one of {CONTACT_POSITIONS}")
+            raise InputError(f"contact_position: {contact_position!r} is not one of {CONTACT_POSITIONS}")
         if contact_position == "exact" and not hasattr(fsr, "exact_contact_point"):
-            raise ValueError(f"contact_position: {type(fsr).__name__} cannot report exact contact points "
+            raise InputError(f"contact_position: {type(fsr).__name__} cannot report exact contact points "
                              "(only the twin can); use 'pad'")
         self.arm, self.gripper, self.fsr, self.wrench = arm, gripper, fsr, wrench
         self.detector = detector or ContactDetector()

@@ -15,6 +15,7 @@ import numpy as np
 
 from dagrd.grasp_proposal import GraspProposer, ScoredGrasp
 from dagrd.types import FingerGeometry, Grasp
+from drivers.errors import InputError
 
 # A virtual camera 1 m above the object looking straight down (x right, y down, z forward).
 _R_WORLD_CAM = np.diag([1.0, -1.0, -1.0])
@@ -49,7 +50,7 @@ class AnyGraspProposer(GraspProposer):
         colors = np.full_like(cam, 0.5, dtype=np.float32)
         gg, _ = self.net.get_grasp(cam.astype(np.float32), colors, lims)
         if len(gg) == 0:
-            raise ValueError("grasp proposal (anygrasp): the SDK found no grasp on the object")
+            raise InputError("grasp proposal (anygrasp): the SDK found no grasp on the object")
         gg = gg.nms().sort_by_score()
         reg = points[region, :2]
         out = []
@@ -65,5 +66,5 @@ class AnyGraspProposer(GraspProposer):
             z = max(float(p[2]), table_z + 0.003)
             out.append(ScoredGrasp(Grasp(float(p[0]), float(p[1]), z, yaw, width), float(g.score), float(g.width)))
         if not out:
-            raise ValueError("grasp proposal (anygrasp): no top-down grasp in the grounded region")
+            raise InputError("grasp proposal (anygrasp): no top-down grasp in the grounded region")
         return out

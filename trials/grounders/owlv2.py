@@ -16,6 +16,7 @@ import numpy as np
 
 from dagrd.grounding import GroundedRegion, Grounder
 from dagrd.perception import Segmentation
+from drivers.errors import InputError
 
 DEFAULT_MODEL = "google/owlv2-base-patch16-ensemble"
 
@@ -39,7 +40,7 @@ def load_detector(model: str | None):
 
     missing = [m for m in ("torch", "transformers") if importlib.util.find_spec(m) is None]
     if missing:
-        raise ValueError(f"--grounder owlv2: needs the optional extra: pip install '.[vlm]' "
+        raise InputError(f"--grounder owlv2: needs the optional extra: pip install '.[vlm]' "
                          f"({' and '.join(missing)} not installed)")
     from transformers import AutoModelForZeroShotObjectDetection, AutoProcessor
 
@@ -48,7 +49,7 @@ def load_detector(model: str | None):
         processor = AutoProcessor.from_pretrained(name, local_files_only=True)
         detector = AutoModelForZeroShotObjectDetection.from_pretrained(name, local_files_only=True)
     except (OSError, ValueError) as e:
-        raise ValueError(f"--grounder owlv2: no weights for {name!r} in that directory or the local model cache "
+        raise InputError(f"--grounder owlv2: no weights for {name!r} in that directory or the local model cache "
                          f"(nothing is downloaded at run time); on a machine with network run "
                          f"`huggingface-cli download {DEFAULT_MODEL}`, or pass --grounder-model DIR ({e})") from e
     detector.eval()
@@ -90,7 +91,7 @@ class OwlV2Grounder(Grounder):
 
     def ground(self, instruction: str, seg: Segmentation, frames=None) -> GroundedRegion:
         if frames is None:
-            raise ValueError("grounder owlv2: needs the capture's colour images")
+            raise InputError("grounder owlv2: needs the capture's colour images")
         part, query = part_phrase(instruction)
         best = None
         self.last_boxes = []
@@ -104,11 +105,11 @@ class OwlV2Grounder(Grounder):
                 best = (score, k, box)
         if best is None or best[0] < self.threshold:
             got = "no box" if best is None else f"best score {best[0]:.3f} (camera {best[1]})"
-            raise ValueError(f"grounding: {self.model} found no {query!r} above score {self.threshold}: {got}")
+            raise InputError(f"grounding: {self.model} found no {query!r} above score {self.threshold}: {got}")
         score, k, (u0, v0, u1, v1) = best
         v, u = seg.pixels[:, 0], seg.pixels[:, 1]
         mask = (seg.frame_index == k) & (u >= u0) & (u <= u1) & (v >= v0) & (v <= v1)
         if not mask.any():
-            raise ValueError(f"grounding: {self.model}'s box for {query!r} on camera {k} ({u0},{v0},{u1},{v1}, "
+            raise InputError(f"grounding: {self.model}'s box for {query!r} on camera {k} ({u0},{v0},{u1},{v1}, "
                              f"score {score:.3f}) covers none of the object's segmented points")
         return GroundedRegion(part, mask)

@@ -25,7 +25,6 @@ from trials.episodes.executor import tcp_pose_for
 
 KINDS = ("fsr", "ft", "gripper", "camera")
 SIM_UNITS = {"fsr": "twin-fsr", "ft": "twin-ft300", "gripper": "emulated-2f140", "camera": "twin-front-left"}
-LAB_SECTION = {"fsr": "fsr", "ft": "ft300", "gripper": "gripper", "camera": "camera"}
 # Board placements on the table (x, y, yaw) for the twin; the last two are held out.
 SIM_BOARD_POSES = ((0.55, -0.1, 0.0), (0.5, 0.0, 0.4), (0.6, 0.05, -0.3), (0.45, -0.05, 0.8),
                    (0.55, 0.1, -0.6), (0.5, -0.15, 0.2))
@@ -176,70 +175,60 @@ def pose_error(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
 
 def _virtual_presser(lab, sensor: str, echo):
     """On a virtual lab (``dagrd lab emulate``) its hand presses; on the robot, None."""
-    if "virtual_lab" not in lab.sections:
+    if lab.virtual_lab is None:
         return None
     from trials.lab.virtual_client import VirtualLabClient
 
-    return VirtualLabPresser(VirtualLabClient(lab["virtual_lab"]["control"]), sensor, echo)
+    return VirtualLabPresser(VirtualLabClient(lab.virtual_lab.control), sensor, echo)
 
 
 def calibrate_real(kind: str, lab, out, *, ask=input, echo=print, placements: int = 4):
     """One procedure on the lab's devices (from lab.toml; no calibration files needed)."""
-    from drivers.fsr import ArduinoFSR
-    from drivers.ft300 import FT300, FT300Socket
-    from drivers.realsense import RealSenseCamera
-    from drivers.robotiq import RobotiqGripper, RobotiqSocketGripper
-    from drivers.ur5 import UR5Limits
-    from drivers.ur5_isolated import IsolatedUR5
+    from trials.lab.devices import CALIBRATION_SECTION, make_arm, make_camera, make_fsr, make_gripper, make_wrench
 
-    unit = lab[LAB_SECTION[kind]]["unit"]
+    unit = getattr(lab, CALIBRATION_SECTION[kind]).unit
     if kind == "fsr":
-        s = lab["fsr"]
-        with ArduinoFSR(s["port"], baudrate=s["baudrate"], channels=s["channels"]) as fsr:
+        with make_fsr(lab) as fsr:
             echo("Recording the untouched pads: keep clear of the fingers.")
             presser = (_virtual_presser(lab, "fsr", echo) or
                        OperatorPresser("Press pad {channel} (finger {finger}'s outer face) firmly now, then release.",
                                        echo=echo))
-            cal, report = calibrate_fsr(fsr, presser, unit=unit, channels=s["channels"])
+            cal, report = calibrate_fsr(fsr, presser, unit=unit, channels=lab.fsr.channels)
     elif kind == "ft":
-        f = lab["ft300"]
-        dev = FT300(f["port"]) if f["connection"] == "serial" else FT300Socket(f.get("host", lab["robot"]["host"]))
-        with dev:
+        with make_wrench(lab) as dev:
             dev.start()
             echo("Recording the wrist at rest: keep clear of the gripper.")
             presser = (_virtual_presser(lab, "ft", echo) or
                        OperatorPresser("Push down on the closed fingertips now, then release.", echo=echo))
             cal, report = calibrate_ft(dev, presser, unit=unit)
     elif kind == "gripper":
-        g = lab["gripper"]
-        dev = (RobotiqGripper(g["port"], slave_id=g["slave_id"], baudrate=g["baudrate"]) if g["connection"] == "modbus"
-               else RobotiqSocketGripper(g.get("host", lab["robot"]["host"])))
-        with dev:
+        with make_gripper(lab) as dev:
             ask("The gripper will open and close fully: clear the fingers, press Enter ")
             cal, report = calibrate_gripper(dev, unit=unit)
     else:
-        r, lim, c = lab["robot"], lab["limits"], lab["camera"]
-        spec = BoardSpec()
-        arm = IsolatedUR5(r["host"], limits=UR5Limits(tuple(lim["workspace_m"]), lim["max_speed"], lim["max_accel"]))
-        cam = RealSenseCamera(c["serial"] or None, width=c["width"], height=c["height"], fps=c["fps"],
-                              T_world_camera=np.eye(4))
-        shots = []
-        with arm, cam:
-            for k in range(placements):
-                ask(f"Board placement {k + 1}/{placements}: lay the {spec.squares_x}x{spec.squares_y} ChArUco board "
-                    "flat where the camera sees it, press Enter ")
-                image = cam.capture().color
-                arm.freedrive(True)
-                try:
-                    pts = []
-                    for name in ("its origin corner (top-left of the printed image)", "a point on its top edge",
-                                 "a point on its left edge"):
-                        ask(f"  Guide the TCP onto {name}, press Enter ")
-                        pts.append(arm.tcp_pose()[:3])
-                finally:
-                    arm.freedrive(False)
-                shots.append((board_pose_from_touches(*pts), image))
-            cal, report = register_camera(spec, shots, unit=unit, K=cam.K, size=(c["width"], c["height"]),
-                                          held_out=1 if placements < 4 else 2)
+        cal, report = _calibrate_camera(lab, make_arm(lab), make_camera(lab, np.eye(4)), unit, ask, placements)
     path = cal.save(_out_path(out, kind, unit))
     return path, report
+
+
+def _calibrate_camera(lab, arm, cam, unit: str, ask, placements: int):
+    """The board laid in ``placements`` poses, its corners touched with the TCP in freedrive."""
+    spec = BoardSpec()
+    shots = []
+    with arm, cam:
+        for k in range(placements):
+            ask(f"Board placement {k + 1}/{placements}: lay the {spec.squares_x}x{spec.squares_y} ChArUco board "
+                "flat where the camera sees it, press Enter ")
+            image = cam.capture().color
+            arm.freedrive(True)
+            try:
+                pts = []
+                for name in ("its origin corner (top-left of the printed image)", "a point on its top edge",
+                             "a point on its left edge"):
+                    ask(f"  Guide the TCP onto {name}, press Enter ")
+                    pts.append(arm.tcp_pose()[:3])
+            finally:
+                arm.freedrive(False)
+            shots.append((board_pose_from_touches(*pts), image))
+        return register_camera(spec, shots, unit=unit, K=cam.K, size=(lab.camera.width, lab.camera.height),
+                               held_out=1 if placements < 4 else 2)

@@ -2,7 +2,7 @@
 line with what was measured, pass or fail, and a one-line fix when it fails. Nothing moves more
 than a few millimetres unless ``move`` is asked for.
 
-The devices are the trial's own (``trials.lab.real.build_devices`` from lab.toml and the calibration
+The devices are the trial's own (``trials.lab.devices.build_devices`` from lab.toml and the calibration
 files), so a check that passes here exercises the code a trial will run.
 """
 
@@ -19,7 +19,7 @@ from calibration.files import CalibrationError
 from drivers.interfaces import DeviceError, SafetyState
 
 from trials.lab.config import LabConfig
-from trials.lab.real import LabDevices, build_devices, load_calibrations
+from trials.lab.devices import LabDevices, build_devices, load_calibrations
 
 FSR_MIN_HZ = 200.0
 FT_HZ = (95.0, 105.0)
@@ -238,7 +238,7 @@ def run_lab_check(lab: LabConfig, *, move: bool = False, echo=print, devices: La
     hooks = after_connect or {}
     cal = {}
     # A virtual lab's cameras carry their registration in each recording (no calibration file).
-    own_cameras = devices is not None or "virtual_lab" in lab.sections
+    own_cameras = devices is not None or lab.virtual_lab is not None
     kinds = ("fsr", "ft", "gripper") + (() if own_cameras else ("camera",))
     for kind in kinds:
         try:

@@ -35,7 +35,8 @@ from sim_twin.world import TwinConfig, TwinWorld, sample_perturbation
 from trials.episodes.capture import twin_part_regions
 from trials.lab.virtual_backend import write_emulated_lab
 from trials.results.evaluate import LIFT_RISE_M
-from trials.episodes.protocol import NOMINAL, TrialSpec, resolve_object
+from trials.episodes.spec import NOMINAL, TrialSpec, twin_object
+from drivers.errors import InputError
 
 LAB_PORT, URCAP_GRIPPER_PORT = 30201, 63352
 FAULTS = ("fsr-silent", "ft300-silent", "gripper-fault", "fsr-port-gone")
@@ -49,7 +50,7 @@ class VirtualLab:
                  address: str | None = None):
         self.directory = Path(directory)
         self.object_name = object_name
-        self.obj = resolve_object(TrialSpec(object_name, "da-grd-pi", 1))
+        self.obj = twin_object(TrialSpec(object_name, "da-grd-pi", 1))
         self.world = TwinWorld(self.obj, NOMINAL, TwinConfig(), seed=seed)
         self.lab = EmulatedLab(self.world, speedup=speedup, host=address or unused_loopback())
         self.address = self.lab.host
@@ -95,7 +96,7 @@ class VirtualLab:
         """Render camera ``camera`` and write it as a RealSense recording; returns its path."""
         cams = self.world.cameras
         if not 0 <= camera < len(cams):
-            raise ValueError(f"camera {camera}: the virtual lab has cameras 0..{len(cams) - 1}")
+            raise InputError(f"camera {camera}: the virtual lab has cameras 0..{len(cams) - 1}")
         frame = self.lab.do(cams[camera].capture)
         self._captures += 1
         path = self.directory / "captures" / f"{self._captures:05d}-camera{camera}.db3"
@@ -111,7 +112,7 @@ class VirtualLab:
         frame = self.lab.do(self.world.cameras[camera].capture)
         regions = {r.name: r for r in twin_part_regions(self.obj, NOMINAL, self.world.sim.cfg.table_z)}
         if part not in regions:
-            raise ValueError(f"part {part!r}: the {self.object_name} has {', '.join(regions)}")
+            raise InputError(f"part {part!r}: the {self.object_name} has {', '.join(regions)}")
         h, w = frame.depth_m.shape
         v, u = np.mgrid[0:h, 0:w]
         z = np.asarray(frame.depth_m, float)
@@ -121,7 +122,7 @@ class VirtualLab:
         T = np.asarray(frame.T_world_camera, float)
         inside = regions[part].contains(cam @ T[:3, :3].T + T[:3, 3])
         if not inside.any():
-            raise ValueError(f"part {part!r} is not seen by camera {camera}")
+            raise InputError(f"part {part!r} is not seen by camera {camera}")
         uu, vv = u[ok][inside], v[ok][inside]
         return {"box": [int(uu.min()), int(vv.min()), int(uu.max()), int(vv.max())], "camera": camera}
 
@@ -136,7 +137,7 @@ class VirtualLab:
         elif fault == "fsr-port-gone":
             self.lab.fsr.close()
         else:
-            raise ValueError(f"fault {fault!r}: one of {', '.join(FAULTS)} (the arm's faults go to the controller's "
+            raise InputError(f"fault {fault!r}: one of {', '.join(FAULTS)} (the arm's faults go to the controller's "
                              "channel on port 30200)")
         return {}
 
@@ -156,7 +157,7 @@ class VirtualLab:
                                                float(req.get("amplitude", 400.0 if req["sensor"] == "fsr" else 15.0)),
                                                float(req.get("seconds", 1.5))) or {}}
         if op not in ops:
-            raise ValueError(f"unknown op {op!r} (one of {', '.join(ops)})")
+            raise InputError(f"unknown op {op!r} (one of {', '.join(ops)})")
         return ops[op]()
 
     def close(self) -> None:

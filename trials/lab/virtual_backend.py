@@ -17,11 +17,12 @@ from drivers.emulated.ur_process import ControlChannel
 from sim_twin.lab_peers import EMULATED_GRIPPER_UNIT, EmulatedLab
 
 from trials.episodes.capture import twin_part_regions
-from trials.episodes.executor import MotionLimits
+from trials.limits import MotionLimits
 from trials.lab.config import TEMPLATE, load_lab_config
-from trials.episodes.protocol import NOMINAL, TrialSpec, parse_part_box, resolve_object
-from trials.lab.real import LabDevices, build_devices
+from trials.episodes.spec import NOMINAL, TrialSpec, parse_part_box, twin_object
+from trials.lab.devices import LabDevices, build_devices
 from trials.lab.virtual_client import VirtualLabClient, VirtualLabOperator, VirtualLabProcess
+from drivers.errors import InputError
 
 UNITS = {"gripper": "emulated-2f140", "ft": "emulated-ft300", "fsr": "emulated-fsr"}
 
@@ -97,20 +98,20 @@ def start_virtual_lab(object_name: str, out: Path, *, seed: int = 0, speedup: fl
             edited = vlab.lab_toml.with_name("lab-edited.toml")
             edited.write_text(edit_config(vlab.lab_toml.read_text()))
             lab = load_lab_config(edited)
-        client = VirtualLabClient(lab["virtual_lab"]["control"])
-        handles = VirtualLabHandles(vlab, client, ControlChannel(lab["robot"]["host"]))
+        client = VirtualLabClient(lab.virtual_lab.control)
+        handles = VirtualLabHandles(vlab, client, ControlChannel(lab.robot.host))
         devices: LabDevices = build_devices(lab, dry_run=dry_run, echo=echo)
     except BaseException:
         vlab.close()
         raise
-    devices._owned.append(handles)
+    devices.owned.append(handles)
     return lab, devices, handles
 
 
 def suggested_part_box(spec: TrialSpec, client: VirtualLabClient) -> str:
     """The --part-box a person would draw for the instruction's part, as the twin knows it:
     NAME:CAMERA:u0,v0,u1,v1 on the camera that sees most of it."""
-    obj = resolve_object(spec)
+    obj = twin_object(spec)
     names = [r.name for r in twin_part_regions(obj, NOMINAL, 0.0)]
     part = match_part(spec.instruction or obj.instruction, names)
     best = None
@@ -123,7 +124,7 @@ def suggested_part_box(spec: TrialSpec, client: VirtualLabClient) -> str:
         if best is None or area > best[0]:
             best = (area, cam, b)
     if best is None:
-        raise ValueError(f"--part-box: no camera of the virtual lab sees the {obj.name}'s {part}; draw one")
+        raise InputError(f"--part-box: no camera of the virtual lab sees the {obj.name}'s {part}; draw one")
     return f"{part}:{best[1]}:{','.join(str(v) for v in best[2])}"
 
 
@@ -132,8 +133,8 @@ def emulated_backend(spec: TrialSpec, out, *, speedup: float = 4.0, dry_run: boo
     virtual lab). ``--part-box`` is honoured and checked as on the robot; without one, the box
     the twin knows its part to cover is drawn, and said so."""
     if spec.mesh:
-        raise ValueError("--object-mesh: the virtual lab runs a twin object by name (--object)")
-    obj = resolve_object(spec)
+        raise InputError("--object-mesh: the virtual lab runs a twin object by name (--object)")
+    obj = twin_object(spec)
     lab, devices, handles = start_virtual_lab(obj.name, Path(out), seed=1000 * spec.seed, speedup=speedup,
                                               dry_run=dry_run, echo=echo)
     grounder = None
@@ -154,7 +155,7 @@ def emulated_lab_check(out, inject: str | None = None):
     overcurrent fault, or the UR control script stopped (from the pendant) after the arm
     connected."""
     if inject is not None and inject not in INJECTIONS:
-        raise ValueError(f"--inject: {inject!r} is not one of {', '.join(INJECTIONS)}")
+        raise InputError(f"--inject: {inject!r} is not one of {', '.join(INJECTIONS)}")
     edit = (lambda text: re.sub(r'(\[fsr\]\nport = )"[^"]*"', r'\1"/dev/dagrd-no-such-port"', text)) \
         if inject == "missing-port" else None
     lab, devices, handles = start_virtual_lab("hammer", Path(out), edit_config=edit)

@@ -18,7 +18,7 @@ import math
 from collections import defaultdict
 
 import numpy as np
-from scipy.stats import binomtest, norm
+from scipy.stats import binomtest, bootstrap
 
 from dagrd.se2 import wrap_half_turn
 from dagrd.types import Grasp
@@ -108,30 +108,29 @@ def tilt(up_z: float) -> float:
 
 # ----- intervals ---------------------------------------------------------------------------------
 def wilson(k: int, n: int, conf: float = 0.95) -> list[float] | None:
-    """Wilson score interval of a rate k/n."""
+    """Wilson score interval of a rate k/n (scipy's, beside the McNemar test's binomtest)."""
     if n == 0:
         return None
-    z = float(norm.ppf(0.5 + conf / 2))
+    ci = binomtest(k, n).proportion_ci(confidence_level=conf, method="wilson")
     p = k / n
-    den = 1 + z * z / n
-    mid = (p + z * z / (2 * n)) / den
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return [min(p, max(0.0, mid - half)), max(p, min(1.0, mid + half))]  # rounding never leaves p outside
+    return [min(p, float(ci.low)), max(p, float(ci.high))]  # rounding never leaves p outside
 
 
 def bootstrap_mean(values, seed: int = 0, conf: float = 0.95) -> list[float] | None:
-    """Percentile bootstrap interval of a mean."""
+    """Percentile bootstrap interval of a mean (scipy's)."""
     v = np.asarray([x for x in values if x is not None], float)
     if len(v) == 0:
         return None
-    rng = np.random.default_rng(seed)
-    means = v[rng.integers(0, len(v), (BOOTSTRAP, len(v)))].mean(axis=1)
-    a = (1 - conf) / 2
-    return [float(np.quantile(means, a)), float(np.quantile(means, 1 - a))]
+    if len(v) == 1 or np.all(v == v[0]):  # every resample has the same mean
+        return [float(v[0]), float(v[0])] if len(v) == 1 else [float(v.mean())] * 2
+    res = bootstrap((v,), np.mean, n_resamples=BOOTSTRAP, confidence_level=conf, method="percentile",
+                    rng=np.random.default_rng(seed), vectorized=True)
+    return [float(res.confidence_interval.low), float(res.confidence_interval.high)]
 
 
 def overall_interval(groups: list[np.ndarray], seed: int = 0, conf: float = 0.95, lifted: list | None = None):
-    """Interval of the mean of per-object means, resampling episodes within each object.
+    """Interval of the mean of per-object means, resampling episodes within each object (a
+    stratified bootstrap, which scipy.stats.bootstrap does not do: written here).
     ``lifted``: per object, a mask of the episodes a value counts in (mean probes over lifts)."""
     groups = [np.asarray(g, float) for g in groups]
     if not groups or any(len(g) == 0 for g in groups):

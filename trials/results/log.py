@@ -14,13 +14,14 @@ import os
 import sys
 from pathlib import Path
 
-REQUIRED = ("method", "object", "episode", "outcome", "lift_success", "task_success", "probes")
-INTERRUPTED = "interrupted"
-ERROR = "error"  # the outcome of an episode the software could not run to its end (the bench's)
+from drivers.errors import InputError
+
+from trials.results.record import ERROR, INTERRUPTED, REQUIRED
+
 QUARANTINE = "episodes.quarantine.jsonl"
 
 
-class RunDirError(ValueError):
+class RunDirError(InputError):
     """The output directory cannot take this run (holds another, or is damaged)."""
 
 
@@ -119,10 +120,10 @@ def read_log(out: Path) -> list[dict]:
     """The episodes that count in a run directory (for reports): interrupted ones left out."""
     path = out / "episodes.jsonl"
     if not path.exists():
-        raise ValueError(f"{out}: no episodes.jsonl here (is it a trial or bench --out directory?)")
+        raise InputError(f"{out}: no episodes.jsonl here (is it a trial or bench --out directory?)")
     recs = counted(read_records(path))
     if not recs:
-        raise ValueError(f"{path}: holds no finished episode yet")
+        raise InputError(f"{path}: holds no finished episode yet")
     return recs
 
 

@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from drivers.errors import InputError
 
 FILES = ("fsr", "wrench", "arm", "gripper")
 
@@ -61,11 +62,11 @@ class ArmRecording:
         try:
             t = csv.read_csv(self.path)
         except (OSError, pa.ArrowInvalid) as e:
-            raise ValueError(f"{self.path}: the arm's RTDE recording cannot be read ({e})") from e
+            raise InputError(f"{self.path}: the arm's RTDE recording cannot be read ({e})") from e
         want = ["timestamp", *(f"actual_TCP_pose_{k}" for k in range(6)), *(f"actual_q_{k}" for k in range(6))]
         missing = [c for c in want if c not in t.column_names]
         if missing:
-            raise ValueError(f"{self.path}: the arm's RTDE recording has no column {', '.join(missing)}")
+            raise InputError(f"{self.path}: the arm's RTDE recording has no column {', '.join(missing)}")
         out = pa.table({new: t.column(old).cast(pa.float64()) for new, old in zip(self.COLUMNS, want)})
         ts = np.asarray(out.column("t_controller_s"))
         # The recorder samples the latest package on its own clock: a package can come twice.
@@ -152,5 +153,5 @@ def read_recording(directory: Path) -> dict:
             t = pq.read_table(p)
             out[name] = (t, json.loads((t.schema.metadata or {}).get(b"dagrd", b"{}")))
     if not out:
-        raise ValueError(f"{directory}: no recording (no fsr/wrench/arm/gripper .parquet files)")
+        raise InputError(f"{directory}: no recording (no fsr/wrench/arm/gripper .parquet files)")
     return out

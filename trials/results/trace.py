@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from drivers.errors import InputError
 
 TIMELINES = ("sim_time", "wall_time")  # the twin's simulated seconds; seconds since the epoch on the robot
 
@@ -33,11 +34,11 @@ def logged_episode(run_dir: Path, obj: str, method: str, episode: int):
 
     recs = [r for r in read_log(run_dir) if (r["object"], r["method"], r["episode"]) == (obj, method, episode)]
     if not recs:
-        raise ValueError(f"--episode: {run_dir} has no logged episode {obj}:{method}:{episode}")
+        raise InputError(f"--episode: {run_dir} has no logged episode {obj}:{method}:{episode}")
     rec = recs[-1]
     mem_path = run_dir / "memory" / f"{episode_stem(obj, method, episode)}.npz"
     if not mem_path.exists():
-        raise ValueError(f"--episode: {obj}:{method}:{episode} has no visual memory ({mem_path}): it ended before "
+        raise InputError(f"--episode: {obj}:{method}:{episode} has no visual memory ({mem_path}): it ended before "
                          f"its capture ({rec.get('abort_reason') or rec.get('error') or rec['outcome']})")
     return rec, VisualMemory.load(mem_path)[0]
 
@@ -56,7 +57,7 @@ class BeliefTrace:
 
     def __post_init__(self):
         if self.timeline not in TIMELINES:
-            raise ValueError(f"belief trace: timeline {self.timeline!r} is not one of {TIMELINES}")
+            raise InputError(f"belief trace: timeline {self.timeline!r} is not one of {TIMELINES}")
 
     def on_step(self, step, policy) -> None:
         parts = policy.particles() if policy.memory is not None else None  # None: the nominal grasp held
@@ -91,7 +92,7 @@ class BeliefTrace:
             tr.poses = [z["poses"][a:b] for a, b in zip(off[:-1], off[1:])]
             tr.weights = [z["weights"][a:b] for a, b in zip(off[:-1], off[1:])]
         except (OSError, KeyError, ValueError) as e:
-            raise ValueError(f"{path}: not a belief trace ({e})") from e
+            raise InputError(f"{path}: not a belief trace ({e})") from e
         if not (len(tr.t) == len(tr.steps) == len(tr.kinds) == len(tr.poses)):
-            raise ValueError(f"{path}: not a belief trace (its arrays differ in length)")
+            raise InputError(f"{path}: not a belief trace (its arrays differ in length)")
         return tr

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from trials.results.trace import TIMELINES
+from drivers.errors import InputError
 
 FIELDS_WRENCH = ("fx", "fy", "fz", "mx", "my", "mz")
 GREEN, GREY, RED, BLUE, PURPLE = (40, 170, 60), (150, 150, 150), (220, 40, 40), (40, 110, 220), (150, 60, 190)
@@ -44,7 +45,7 @@ def _rr():
     try:
         import rerun as rr
     except ImportError:  # an install without the extra
-        raise ValueError("--view: rerun is not installed (pip install 'dagrd[view]', or pip install rerun-sdk)") from None
+        raise InputError("--view: rerun is not installed (pip install 'dagrd[view]', or pip install rerun-sdk)") from None
     return rr
 
 
@@ -65,7 +66,7 @@ def _grasp_segment(g: dict, z: float | None = None) -> list[list[float]]:
 
 def _finger_boxes(g: dict) -> list[list[list[float]]]:
     """The two fingertip rectangles of a grasp (the episode figure's), as closed strips at its height."""
-    from trials.results.report import finger_boxes
+    from trials.results.figures import finger_boxes
 
     return [[[float(x), float(y), g["z"]] for x, y in box] for box in finger_boxes(g)]
 
@@ -76,7 +77,7 @@ class EpisodeView:
 
     def __init__(self, stream, memory, timeline: str = "sim_time", *, to_time=None, truth: bool = False):
         if timeline not in TIMELINES:
-            raise ValueError(f"view: timeline {timeline!r} is not one of {TIMELINES}")
+            raise InputError(f"view: timeline {timeline!r} is not one of {TIMELINES}")
         self.rr, self.stream, self.memory = _rr(), stream, memory
         self.timeline, self.truth = timeline, truth
         self.to_time = to_time or (lambda t: t)
@@ -258,11 +259,11 @@ class ViewSinks:
         self._server = None
         if self.save is not None:
             if self.save.is_dir():
-                raise ValueError(f"--view-save: {self.save} is a directory; name the .rrd file to write")
+                raise InputError(f"--view-save: {self.save} is a directory; name the .rrd file to write")
             self.save.parent.mkdir(parents=True, exist_ok=True)
         if spawn:
             if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-                raise ValueError("--view: no display to open the viewer on; use --view-save FILE.rrd "
+                raise InputError("--view: no display to open the viewer on; use --view-save FILE.rrd "
                                  "(open it later with `rerun FILE.rrd`) or --view-serve (a browser)")
             self.rr.spawn(connect=False)
             self._url = "rerun+http://127.0.0.1:9876/proxy"
@@ -313,18 +314,18 @@ class ViewSinks:
 def replay(run_dir: Path, obj: str, method: str, episode: int, sinks: ViewSinks) -> dict:
     """A logged episode into rerun, as its live view showed it: the scene, every step's belief
     (from its belief trace), and on the robot every recorded sensor sample. Returns its record."""
-    from trials.episodes.executor import MotionLimits
+    from trials.limits import MotionLimits
     from trials.results.trace import BeliefTrace, logged_episode, trace_path
 
     rec, memory = logged_episode(run_dir, obj, method, episode)
     tp = trace_path(run_dir, obj, method, episode)
     if not tp.exists():
-        raise ValueError(f"--episode: {tp} is missing (a run logged before belief traces were kept); "
+        raise InputError(f"--episode: {tp} is missing (a run logged before belief traces were kept); "
                          "`dagrd report --episode` still draws its final belief")
     trace = BeliefTrace.load(tp)
-    lab = "backend" in rec  # real or emulated: wall time, recorded sensors
+    lab = rec.get("backend", "sim") != "sim"  # real or emulated: wall time, recorded sensors
     recording = None
-    if lab and rec.get("recording"):
+    if lab and rec.get("recording") and "failed" not in rec["recording"]:
         from trials.results.recording import read_recording
 
         recording = read_recording(run_dir / rec["recording"]["dir"])
