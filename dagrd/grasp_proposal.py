@@ -65,6 +65,7 @@ class AntipodalProposer(GraspProposer):
         self.finger = finger or FingerGeometry()
         self.cfg = cfg or ProposalConfig()
 
+    # long: the antipodal search's stages in order (sample, pair, filter, score); each needs the last's arrays
     def propose(self, points: np.ndarray, region: np.ndarray, table_z: float) -> list[ScoredGrasp]:
         f, cfg = self.finger, self.cfg
         if region.sum() == 0:

@@ -1,3 +1,4 @@
+# long: the 2F-140's register protocol once, and its two wires (Modbus RTU, the URCap socket) beside it
 """Robotiq 2F-140 gripper: Modbus RTU over its USB/RS-485 adapter (pymodbus's client), or the
 URCap's ASCII socket on the UR controller (TCP 63352). Both speak the same register model: an
 action request with position, speed and force, and a status with activation, object detection

@@ -1,3 +1,4 @@
+# long: the arm's ur_rtde-shaped interface on the twin with its motion, contact-stop and fault model in one class
 """The twin's UR5: Cartesian linear moves through IK onto joint position servos at 125 Hz,
 asynchronous moves that ``stop()`` interrupts, and a protective stop when the gripper presses
 on anything harder than the configured force over a controller cycle, which blocks motion until

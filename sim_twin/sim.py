@@ -1,3 +1,4 @@
+# long: the MuJoCo loop with its kinematic free-space stepping and clearance checks, which share one state
 """The twin's simulation core: one MuJoCo model and data, advanced in simulated time.
 
 Nothing here runs on its own thread. Every blocking call of a twin device (a move with

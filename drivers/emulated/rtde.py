@@ -1,3 +1,4 @@
+# long: the Python fake of ur_rtde's classes for the driver's unit tests, one class per ur_rtde interface
 """A fake UR controller behind fakes of ur_rtde's ``RTDEControlInterface``,
 ``RTDEReceiveInterface`` and ``DashboardClient``, with the same constructor and method names and
 parameters (``tests/test_ur5_driver.py`` checks them against the installed ur_rtde). Only the
