@@ -21,12 +21,12 @@ from trials.episodes.trial import TrialInterrupted
 from trials.lab.trial import run_lab_trial
 
 
-def _inject_after_perturbation(operator, delay_s, inject):
+def _inject_after_perturbation(operator, inject):
     perturb = operator.perturb
 
     def perturb_then_fault(d, pivot):
         perturb(d, pivot)
-        threading.Timer(delay_s, inject).start()
+        threading.Thread(target=inject, daemon=True).start()
 
     operator.perturb = perturb_then_fault
 
@@ -38,8 +38,7 @@ FAULTS = {
     "ft300-silent": (lambda lab, dev: lab.client.call("inject", fault="ft300-silent"), r"FT300 on .*stalled"),
     "gripper-fault": (lambda lab, dev: lab.client.call("inject", fault="gripper-fault"), r"Robotiq gripper on .*0x0E"),
     "script-died": (lambda lab, dev: lab.controller.call("kill_script"), r"UR5 at .*control script"),
-    "rtde-link-drop": (lambda lab, dev: _mid_move(lab, lambda: lab.controller.call("drop", link="rtde")),
-                       r"UR5 at "),
+    "rtde-link-drop": (lambda lab, dev: lab.controller.call("drop", link="rtde"), r"UR5 at "),
     "arm-client-crash": (lambda lab, dev: os.kill(dev.arm.child_pid, signal.SIGSEGV),
                          r"UR5 at .*ur_rtde client process died .*SIGSEGV"),
 }
@@ -62,18 +61,15 @@ def arm_stopped(lab) -> bool:
 @pytest.mark.parametrize("fault", list(FAULTS))
 def test_a_device_lost_or_faulted_mid_episode_aborts_it_safely(tmp_path, fault):
     inject, reason = FAULTS[fault]
-    spec = TrialSpec("hammer", "da-grd-pi", episodes=3, seed=0)
+    # seed 1's first episode needs probes: the fault comes once the arm moves after the perturbation
+    spec = TrialSpec("hammer", "da-grd-pi", episodes=2, seed=1)
     lab, devices, operator, grounder = emulated_backend(spec, tmp_path)
     elab = devices.owned[-1]
-    # the second episode needs probes (the first's nominal grasp holds): inject while it probes
-    episodes_seen = []
     perturb = operator.perturb
 
     def perturb_then_fault(d, pivot):
         perturb(d, pivot)
-        episodes_seen.append(d)
-        if len(episodes_seen) == 2:
-            threading.Timer(1.0, inject, [elab, devices]).start()
+        threading.Thread(target=_mid_move, args=(elab, lambda: inject(elab, devices)), daemon=True).start()
 
     operator.perturb = perturb_then_fault
     lines, at_abort = [], []
@@ -85,23 +81,23 @@ def test_a_device_lost_or_faulted_mid_episode_aborts_it_safely(tmp_path, fault):
 
     records = run_lab_trial(spec, lab, tmp_path, operator, backend="emulated", devices=devices, grounder=grounder,
                             progress=False, echo=echo).records
-    assert [r["outcome"] for r in records][-1] == "aborted" and len(records) == 2, [r.get("abort_reason") for r in records]
+    assert [r["outcome"] for r in records] == ["aborted"], [r.get("abort_reason") for r in records]
     assert re.search(reason, records[-1]["abort_reason"]), records[-1]["abort_reason"]
     assert at_abort == [True]
     assert "--resume" in lines[-1]
     logged = [json.loads(x) for x in (tmp_path / "episodes.jsonl").read_text().splitlines()]
-    assert logged[-1]["outcome"] == "aborted" and logged[-1]["episode"] == 1
+    assert logged[-1]["outcome"] == "aborted" and logged[-1]["episode"] == 0
     assert not devices.arm.connected  # the devices were closed
 
 
 def test_ctrl_c_mid_episode_stops_the_arm_logs_it_and_resumes(tmp_path):
-    spec = TrialSpec("hammer", "da-grd-pi", episodes=2, seed=0)
+    spec = TrialSpec("hammer", "da-grd-pi", episodes=1, seed=1)
     lab, devices, operator, grounder = emulated_backend(spec, tmp_path)
     elab = devices.owned[-1]
     stops = []
     close = elab.close
     elab.close = lambda: (stops.extend(e["kind"] for e in elab.controller.events("stop")), close())
-    _inject_after_perturbation(operator, 0.8, lambda: os.kill(os.getpid(), signal.SIGINT))
+    _inject_after_perturbation(operator, lambda: _mid_move(elab, lambda: os.kill(os.getpid(), signal.SIGINT)))
     with pytest.raises(TrialInterrupted, match="interrupted during episode 0.*--resume"):
         run_lab_trial(spec, lab, tmp_path, operator, backend="emulated", devices=devices, grounder=grounder,
                       progress=False, echo=lambda *a: None)
@@ -113,8 +109,8 @@ def test_ctrl_c_mid_episode_stops_the_arm_logs_it_and_resumes(tmp_path):
     lab, devices, operator, grounder = emulated_backend(spec, tmp_path)
     records = run_lab_trial(spec, lab, tmp_path, operator, backend="emulated", devices=devices, grounder=grounder,
                             progress=False, echo=lambda *a: None, resume=True).records
-    assert [r["episode"] for r in records] == [0, 1] and all(r["outcome"] != "aborted" for r in records)
-    assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == 3
+    assert [r["episode"] for r in records] == [0] and records[0]["outcome"] != "aborted"
+    assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == 2
 
 
 def _run_then_signal(args, sig, after_line, tmp_path):

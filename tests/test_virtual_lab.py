@@ -1,12 +1,18 @@
 """`dagrd lab emulate`, the virtual lab in its own process, and the real backend against its
-lab.toml unchanged: a three-episode trial, the lab check, and a fault injected while it runs."""
+lab.toml unchanged: a two-episode trial (the same episodes as the twin's and the emulated
+lab's, through the one runner), the calibrations, the lab check and an injected fault."""
 
 import json
 
 import pytest
 
 from trials.cli import main
+from trials.episodes.spec import TrialSpec
+from trials.episodes.trial import run_trial
+from trials.lab.trial import run_lab_trial
+from trials.lab.virtual_backend import emulated_backend
 from trials.lab.virtual_client import VirtualLabClient, VirtualLabProcess
+from trials.results.record import FIELDS
 
 pytestmark = pytest.mark.timeout(600)
 
@@ -18,18 +24,49 @@ def vlab(tmp_path_factory):
     lab.close()
 
 
-def test_a_real_backend_trial_runs_against_the_virtual_lab(vlab, tmp_path, capsys):
+@pytest.fixture(scope="module")
+def real_run(vlab, tmp_path_factory):
+    """A two-episode trial of the real backend, unchanged, against the virtual lab's lab.toml."""
     client = VirtualLabClient(vlab.state["address"] + ":30201")
     box = client.call("part_box", part="handle", camera=0)["box"]
-    out = tmp_path / "run"
+    out = tmp_path_factory.mktemp("real") / "run"
     rc = main(["trial", "--backend", "real", "--config", str(vlab.lab_toml), "--object", "hammer", "--part-box",
-               f"handle:0:{','.join(map(str, box))}", "--episodes", "3", "--out", str(out), "--yes", "--quiet"])
-    assert rc == 0, capsys.readouterr().err
-    records = [json.loads(x) for x in (out / "episodes.jsonl").read_text().splitlines()]
-    assert [r["episode"] for r in records] == [0, 1, 2] and all(r["backend"] == "real" for r in records)
+               f"handle:0:{','.join(map(str, box))}", "--episodes", "2", "--out", str(out), "--yes", "--quiet"])
+    assert rc == 0
+    return [json.loads(x) for x in (out / "episodes.jsonl").read_text().splitlines()]
+
+
+def test_a_real_backend_trial_runs_against_the_virtual_lab(vlab, real_run):
+    records = real_run
+    assert [r["episode"] for r in records] == [0, 1] and all(r["backend"] == "real" for r in records)
     assert all(r["outcome"] in ("task_success", "lift_only", "failure") for r in records)
     assert all(r["capture"]["region"]["part"] == "handle" for r in records)
-    assert len(list((vlab.directory / "captures").glob("*.db3"))) >= 6  # each capture a RealSense recording
+    assert len(list((vlab.directory / "captures").glob("*.db3"))) >= 4  # each capture a RealSense recording
+
+
+def test_the_twin_the_emulated_lab_and_the_real_backend_share_one_runner(real_run, tmp_path):
+    """The same episodes through the twin, the emulated lab and the real backend (on the virtual
+    lab, through lab.toml): the same record keys in the schema's order, the same outcomes."""
+    spec = TrialSpec("hammer", "da-grd-pi", episodes=2, seed=0)
+    records = {"sim": run_trial(spec, tmp_path / "sim", progress=False, echo=lambda *a: None).records, "real": real_run}
+    lab, devices, operator, grounder = emulated_backend(spec, tmp_path / "emulated")
+    records["emulated"] = run_lab_trial(spec, lab, tmp_path / "emulated" / "run", operator, backend="emulated",
+                                        devices=devices, grounder=grounder, progress=False,
+                                        echo=lambda *a: None).records
+    for backend, recs in records.items():
+        assert [r["episode"] for r in recs] == [0, 1], backend
+        for r in recs:
+            assert list(r) == list(FIELDS), backend
+            assert r["backend"] == backend and r["perturbation"]["mode"] == "random"
+    sim, lab_rec = records["sim"][0], records["emulated"][0]  # what does not apply is null, what does is set
+    assert sim["sim_s"] is not None and lab_rec["sim_s"] is None
+    assert sim["recording"] is None and lab_rec["recording"] is not None
+    assert sim["judged_against"] is None and lab_rec["judged_against"] == "cameras"
+    outcomes = {b: [r["outcome"] for r in recs] for b, recs in records.items()}
+    assert outcomes["sim"] == outcomes["emulated"] == outcomes["real"], outcomes
+    drawn = {b: [tuple(round(r["perturbation"][k], 9) for k in ("dx_m", "dy_m", "dyaw_rad")) for r in recs]
+             for b, recs in records.items()}
+    assert drawn["sim"] == drawn["emulated"] == drawn["real"]
 
 
 def test_the_urcap_gripper_socket_answers_on_the_controllers_address(vlab):
