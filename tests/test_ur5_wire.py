@@ -3,6 +3,7 @@ wire (RTDE, dashboard, script port), which runs in a process of its own: every v
 the driver handles, shown through the real client."""
 
 import math
+import re
 import time
 
 import pytest
@@ -158,9 +159,12 @@ def test_a_move_that_makes_no_progress_times_out_and_is_stopped(robot):
     arm.move_linear(UP, 0.25, 1.0)
     robot.call("stall")
     t0 = time.monotonic()
-    with pytest.raises(DeviceError, match="did not end within"):
+    with pytest.raises(DeviceError, match="did not end within") as e:
         arm.move_linear([0.5, 0.0, 0.25, math.pi, 0.0, 0.0], 0.25, 1.0)
-    assert time.monotonic() - t0 < 4.0
+    took = time.monotonic() - t0
+    assert took < 4.0
+    said = float(re.search(r"within (\d+\.\d) s", str(e.value)).group(1))
+    assert said <= took  # the move's allowance, a duration (not the monotonic deadline it ended at)
     assert robot.events("stop")  # the arm was told to stop
     arm.close()
 
