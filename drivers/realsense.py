@@ -15,6 +15,7 @@ import numpy as np
 from .interfaces import Camera, DeviceError, NothingToOpen, RGBDFrame
 
 PLAYBACK_QUEUE = 8  # frames a recording's player reads ahead; it then waits for the reader
+STOPPED_GRACE_S = 1.0  # how long a stopped player's last frames may take to reach the queue
 _playing: Path | None = None  # the recording open now, if any
 
 LIBUSB_HINT = "libusb-1.0 (Debian/Ubuntu: sudo apt install libusb-1.0-0; Fedora: sudo dnf install libusb1)"
@@ -120,8 +121,13 @@ class RealSenseCamera(Camera):
                 sensor.close()
             raise DeviceError(f"{self.name}: the recording holds no {' or '.join(missing)} stream")
         self._queue = rs.frame_queue(PLAYBACK_QUEUE, keep_frames=True)
+        # The player runs from the first sensor's start: paused until every sensor listens, or a
+        # busy machine loses the frames it dispatches to a sensor not yet started.
+        player = dev.as_playback()
+        player.pause()
         for sensor in sensors:
             sensor.start(self._queue)
+        player.resume()
         self._set_streams(rs, dev, wanted[rs.stream.depth], wanted[rs.stream.color])
         self._player, self._sensors, self._pending = dev.as_playback(), sensors, {}
         self._join = _Joiner(rs)
@@ -180,8 +186,14 @@ class RealSenseCamera(Camera):
         deadline = time.monotonic() + self.timeout_s
         while True:
             ok, f = self._queue.try_wait_for_frame(100)
+            if not ok and self._player.current_status() == rs.playback_status.stopped:
+                # The player stops once it has read the file; its last frames can still be on their
+                # way to the queue (seen on a busy machine: a one-frame recording lost its frame).
+                ok, f = self._queue.try_wait_for_frame(int(STOPPED_GRACE_S * 1000))
+                if not ok:
+                    raise DeviceError(f"{self.name}: the recording holds no more frames")
             if not ok:
-                if self._player.current_status() == rs.playback_status.stopped or time.monotonic() > deadline:
+                if time.monotonic() > deadline:
                     raise DeviceError(f"{self.name}: the recording holds no more frames")
                 continue
             deadline = time.monotonic() + self.timeout_s

@@ -131,3 +131,47 @@ def test_dagrd_capture_replays_a_recorded_capture(tmp_path, capsys):
     a, b = (json.loads((tmp_path / d / "capture.json").read_text()) for d in "ab")
     assert abs(a["points"] - b["points"]) <= 0.01 * a["points"]  # depth quantised to 1 mm on the way
     assert [c["object_box"] for c in a["cameras"]] == [c["object_box"] for c in b["cameras"]]
+
+
+def test_a_stopped_player_still_hands_over_the_frames_on_their_way():
+    """The player reports stopped once it has read the file, while its last frames may still be
+    on their way to the queue (a busy machine): they are waited for, not lost as "no more frames"."""
+    rs = _rs_or_skip()
+
+    class Frame:
+        def __init__(self, kind, t):
+            self.kind, self.t = kind, t
+
+        def get_profile(self):
+            return self
+
+        def stream_type(self):
+            return self.kind
+
+        def fps(self):
+            return 30
+
+        def get_timestamp(self):
+            return self.t
+
+    class LateQueue:  # the first wait comes back empty: the frames are still in flight
+        def __init__(self, frames):
+            self.frames, self.waits = list(frames), 0
+
+        def try_wait_for_frame(self, ms):
+            self.waits += 1
+            if self.waits == 1 or not self.frames:
+                return False, None
+            return True, self.frames.pop(0)
+
+    class StoppedPlayer:
+        def current_status(self):
+            return rs.playback_status.stopped
+
+    cam = RealSenseCamera(recording="late.db3")
+    cam._queue = LateQueue([Frame(rs.stream.depth, 0.0), Frame(rs.stream.color, 1.0)])
+    cam._player, cam._pending = StoppedPlayer(), {}
+    depth, color = cam._next_pair()
+    assert (depth.kind, color.kind) == (rs.stream.depth, rs.stream.color)
+    with pytest.raises(DeviceError, match="holds no more frames"):  # and once they are all taken, it says so
+        cam._next_pair()
