@@ -16,18 +16,24 @@ import re
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 BUSY = "while True:\n    pass\n"
 
 
-def run_once(pytest_args: list[str], mode: str) -> tuple[int, float, str]:
+def run_once(pytest_args: list[str], mode: str, log=None) -> tuple[int, float, str]:
     cmd = [sys.executable, "-m", "pytest", *pytest_args]
     if mode == "background":  # as `nohup ... &` from a shell: a new session, no terminal, no stdin
         cmd = ["setsid", *cmd]
     t0 = time.monotonic()
     p = subprocess.run(cmd, stdin=subprocess.DEVNULL, capture_output=True, text=True)
     last = [line for line in p.stdout.splitlines() if re.search(r"\d+ (passed|failed)", line)]
-    return p.returncode, time.monotonic() - t0, (last[-1] if last else p.stdout[-300:]).strip()
+    bad = [line for line in p.stdout.splitlines() if line.startswith(("FAILED ", "ERROR "))]
+    if p.returncode != 0 and log is not None:  # the whole output of a red run, to read its failures
+        log.write_text(p.stdout + p.stderr)
+        bad.append(f"(output in {log})")
+    summary = (last[-1] if last else p.stdout[-300:]).strip()
+    return p.returncode, time.monotonic() - t0, "\n    ".join([summary, *bad])
 
 
 def main(argv=None) -> int:
@@ -38,12 +44,13 @@ def main(argv=None) -> int:
     ap.add_argument("--mode", choices=("busy", "background", "quiet"), default="busy",
                     help="busy: one core kept busy by a busy loop; background: started from a background "
                          "shell; quiet: neither (default: busy)")
+    ap.add_argument("--logs", type=Path, default=Path("."), help="where a failed run's output goes (default: .)")
     args = ap.parse_args(argv[:argv.index("--")] if "--" in argv else argv)
     hog = subprocess.Popen([sys.executable, "-c", BUSY]) if args.mode == "busy" else None
     failed = 0
     try:
         for k in range(args.runs):
-            rc, seconds, line = run_once(extra, args.mode)
+            rc, seconds, line = run_once(extra, args.mode, args.logs / f"suite-stress-{args.mode}-{k + 1}.log")
             failed += rc != 0
             print(f"run {k + 1}/{args.runs} ({args.mode}): exit {rc} in {seconds:.0f} s: {line}", flush=True)
     finally:

@@ -49,13 +49,15 @@ def loopback() -> str:
 
 
 # What a test module needs, read from what it uses, so that an engineer can run a fast subset
-# by hand (`pytest -m "not subprocess and not pty"`); CI runs everything.
+# by hand (`pytest -m "not slow"`, `-m "not subprocess and not pty"`); CI runs everything.
 _NEEDS = {
     "pty": ("ArduinoEmulator", "FT300Emulator", "ModbusGripperServer", "NullModem", "emulated_backend",
             "emulated_lab_check", "VirtualLabProcess", "--backend\", \"emulated"),
     "subprocess": ("subprocess.", "ControllerProcess", "IsolatedUR5", "VirtualLabProcess", "emulated_backend",
                    "emulated_lab_check", "--backend\", \"emulated", "import ray", '"ray"'),
     "realtime": ("time.sleep", "time.monotonic", "threading.Timer"),
+    "slow": ("emulated_backend", "emulated_lab_check", "VirtualLabProcess", "--backend\", \"emulated", "run_bench",
+             "import ray", "contact_stop.py"),
 }
 _MODULE_NEEDS: dict = {}
 
