@@ -19,6 +19,7 @@ from .interfaces import DeviceError, Gripper, GripperReading, GripperState, Tapp
 COMMAND_REGISTER = 0x03E8  # FC16: action request, position, speed, force
 STATUS_REGISTER = 0x07D0  # FC04: status, fault, position echo, position, current
 MAX_WIDTH_M = 0.140
+FC_READ_INPUT_REGISTERS, FC_WRITE_REGISTERS = 4, 16  # the Modbus function codes the driver uses
 SPEED_RANGE = (0.030, 0.250)  # m/s at counts 0 and 255 (2F-140 manual)
 FORCE_RANGE = (10.0, 125.0)  # N at counts 0 and 255
 
@@ -303,7 +304,11 @@ class RobotiqGripper(_Robotiq):
                 self._client.close()
                 self._client = None
 
-    def _request(self, what: str, call):
+    def _request(self, what: str, call, function_code: int, registers: int = 0):
+        """One request, retried. RTU frames carry no transaction id: a reply that comes after its
+        request timed out is read as the answer to the next one (seen on a busy machine: a
+        write's reply, with no registers, taken for a status read). A reply of another function
+        code or size is therefore a failed try, like an exception or an error reply."""
         from pymodbus.exceptions import ModbusException
 
         last = None
@@ -313,20 +318,25 @@ class RobotiqGripper(_Robotiq):
             except ModbusException as e:
                 last = e
             else:
-                if not r.isError():
+                if r.isError():
+                    last = r
+                elif r.function_code != function_code or len(getattr(r, "registers", ())) != registers:
+                    last = f"a reply to another request: function {r.function_code}, {len(r.registers)} registers"
+                else:
                     return r
-                last = r
             self.failed_requests += 1
         raise DeviceError(f"{self.name}: {what} failed after {self.retries + 1} tries ({last})")
 
     def _write(self, c: Command) -> None:
         with self._lock:
             self._request("writing the command registers",
-                          lambda: self._client.write_registers(COMMAND_REGISTER, encode_command(c), device_id=self.slave_id))
+                          lambda: self._client.write_registers(COMMAND_REGISTER, encode_command(c), device_id=self.slave_id),
+                          FC_WRITE_REGISTERS)
 
     def _read_status(self) -> Status:
         r = self._request("reading the status registers",
-                          lambda: self._client.read_input_registers(STATUS_REGISTER, count=3, device_id=self.slave_id))
+                          lambda: self._client.read_input_registers(STATUS_REGISTER, count=3, device_id=self.slave_id),
+                          FC_READ_INPUT_REGISTERS, registers=3)
         return decode_status(r.registers)
 
 

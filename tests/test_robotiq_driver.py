@@ -259,3 +259,25 @@ def test_the_urcap_serves_its_real_variables_and_the_driver_needs_no_others():
             assert g.move(0.07, speed=0.25).width_m == pytest.approx(0.07, abs=1e-3)
     finally:
         srv.close()
+
+
+def test_a_late_reply_to_another_request_is_a_failed_try_not_a_status():
+    """RTU frames carry no transaction id: a write's reply arriving after its request timed out
+    is read as the answer to the next status read (seen on a busy machine, where it killed the
+    keep-alive thread). Such a reply counts as a failed try and the read is retried."""
+    from pymodbus.pdu.register_message import ReadInputRegistersResponse, WriteMultipleRegistersResponse
+
+    class LateReplies:
+        def __init__(self, replies):
+            self.replies = list(replies)
+
+        def read_input_registers(self, address, count, device_id):
+            return self.replies.pop(0)
+
+    good = ReadInputRegistersResponse(registers=[0x3100, 0x0000, 0x0000])
+    g = RobotiqGripper("/dev/null", retries=2)
+    g._client = LateReplies([WriteMultipleRegistersResponse(address=0x03E8, count=3), good])
+    assert g._read_status().activated and g.failed_requests == 1
+    g._client = LateReplies([WriteMultipleRegistersResponse(address=0x03E8, count=3)] * 3)
+    with pytest.raises(DeviceError, match="status registers failed after 3 tries .*reply to another request"):
+        g._read_status()

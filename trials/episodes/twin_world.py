@@ -4,6 +4,8 @@ pose before the grasp, its rise while lifted and held) read from the simulation.
 
 from __future__ import annotations
 
+from dagrd.se2 import compose, inverse
+from drivers.contact import ContactDetector
 from sim_twin.viewer import attach_viewer
 from sim_twin.world import TwinWorld
 
@@ -11,10 +13,8 @@ from trials.episodes.capture import twin_grounder
 from trials.episodes.measure import measure_perturbation
 from trials.episodes.spec import NOMINAL, TrialSpec, spec_grounder, twin_object
 from trials.episodes.twin_setup import episode_world
-from dagrd.se2 import compose, inverse
-from drivers.contact import ContactDetector
-from trials.results.evaluate import UPRIGHT_TILT, lift_success, lift_window_rise, registration_error, scored_fold, tilt
 from trials.limits import MotionLimits
+from trials.results.evaluate import UPRIGHT_TILT, lift_success, lift_window_rise, registration_error, scored_fold, tilt
 
 
 class ScoringExecutor:
