@@ -169,7 +169,8 @@ def test_a_crash_of_the_arm_client_mid_move_is_logged_and_the_trial_resumes(tmp_
     lab, devices, operator, grounder = emulated_backend(spec, tmp_path)
     records = run_lab_trial(spec, lab, tmp_path, operator, backend="emulated", devices=devices, grounder=grounder,
                             progress=False, echo=lambda *a: None, resume=True).records
-    assert [(r["episode"], r["outcome"] == "aborted") for r in records] == [(0, True), (1, False)], records
+    assert [(r["episode"], r["outcome"] == "aborted") for r in records] == [(0, True), (1, False)], \
+        [(r["episode"], r["outcome"], r["abort_reason"]) for r in records]
 
 
 def test_a_device_lost_as_the_recording_starts_aborts_the_episode_not_the_trial_code(tmp_path):
