@@ -8,6 +8,7 @@ calibration, because a real 2F-140 does not span 0..255 across its 140 mm stroke
 
 from __future__ import annotations
 
+import logging
 import socket
 import threading
 import time
@@ -285,6 +286,11 @@ class RobotiqGripper(_Robotiq):
         from pymodbus.client import ModbusSerialClient
         from pymodbus.framer import FramerType
 
+        # pymodbus logs each timed-out try as an ERROR line on stderr (Python's last-resort
+        # handler); the driver counts them and raises once with the device named instead.
+        log = logging.getLogger("pymodbus")
+        if not log.handlers:
+            log.addHandler(logging.NullHandler())
         client = ModbusSerialClient(self.port, framer=FramerType.RTU, baudrate=self.baudrate,
                                     timeout=self.request_timeout_s, retries=0)
         if not client.connect():

@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from trials.cli import main
@@ -94,6 +94,7 @@ def test_a_record_missing_a_key_is_a_one_line_error_naming_file_and_line(tmp_pat
 
 @settings(max_examples=60, deadline=None)
 @given(st.lists(st.booleans(), min_size=1, max_size=12), st.binary(min_size=1, max_size=40))
+@example(damaged=[True], junk=b"\t")  # a line of only whitespace was once skipped as blank, unaccounted for
 def test_every_line_is_accounted_for(tmp_path_factory, damaged, junk):
     """Whatever lines are damaged, the reader returns the good records in order or names the
     first damaged line; with quarantine every good record stays and every bad one is kept aside."""

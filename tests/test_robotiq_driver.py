@@ -281,3 +281,29 @@ def test_a_late_reply_to_another_request_is_a_failed_try_not_a_status():
     g._client = LateReplies([WriteMultipleRegistersResponse(address=0x03E8, count=3)] * 3)
     with pytest.raises(DeviceError, match="status registers failed after 3 tries .*reply to another request"):
         g._read_status()
+
+
+def test_a_gripper_that_does_not_answer_is_one_error_and_no_stray_log_lines():
+    """pymodbus logs every timed-out try on stderr (Python's last-resort handler, outside
+    pytest's log capture); a trial's stderr must stay one line, so the driver's error is the
+    only word of it. Run in a process of its own, as the CLI runs."""
+    import subprocess
+    import sys
+
+    script = """
+from drivers.emulated.pty import NullModem
+from drivers.interfaces import DeviceError
+from drivers.robotiq import RobotiqGripper
+with NullModem() as modem:  # nobody answers at the other end
+    g = RobotiqGripper(modem.port_a, retries=1, request_timeout_s=0.05)
+    g.connect()
+    try:
+        g._read_status()
+    except DeviceError as e:
+        print(e)
+    finally:
+        g.close()
+"""
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert "status registers failed after 2 tries" in r.stdout, r.stdout + r.stderr
+    assert r.stderr == ""

@@ -73,7 +73,7 @@ def read_records(path: Path, *, quarantine: bool = False, echo=None) -> list[dic
         lines = lines[:-1]
     records, damaged, tail_cut = [], [], False
     for n, raw in enumerate(lines, 1):
-        if not raw.strip():
+        if not raw:  # an empty line; one of only whitespace is damage like any other (dagrd writes neither)
             continue
         rec = _parse(raw)
         if rec is None:
@@ -106,7 +106,7 @@ def read_records(path: Path, *, quarantine: bool = False, echo=None) -> list[dic
                 for n, raw in damaged:
                     f.write(json.dumps({"line": n, "text": raw.decode("utf-8", "backslashreplace")}) + "\n")
         keep = b"".join(raw + b"\n" for n, raw in enumerate(lines, 1)
-                        if raw.strip() and n not in {d for d, _ in damaged} and not (tail_cut and n == len(lines)))
+                        if raw and n not in {d for d, _ in damaged} and not (tail_cut and n == len(lines)))
         tmp = path.with_suffix(".jsonl.tmp")
         tmp.write_bytes(keep)
         os.replace(tmp, path)
