@@ -49,3 +49,30 @@ def test_missing_calibration_files_fail_before_any_device_is_touched(tmp_path, c
     out = capsys.readouterr().out
     assert "files    fsr calibration                FAIL" in out and "dagrd calibrate fsr --backend real" in out
     assert "fsr      port opens" not in out  # no device was opened
+
+
+def test_the_fsr_rate_is_the_boards_not_how_fast_a_busy_host_reads_it():
+    """A busy host reads the lines late and in bursts (150 a second here) while the board sends
+    250 by its clock: the check passes; a board that really sends 150 fails it."""
+    import time
+
+    from trials.lab.check import fsr_rate
+
+    class Stream:
+        lines_bad = seq_gaps = 0
+
+        def __init__(self, board_hz):
+            self.t, self.period = 0.0, 1.0 / board_hz
+
+        def discard_pending(self):
+            pass
+
+        def read(self, timeout):
+            time.sleep(1.0 / 150)  # the host takes its lines at 150 a second
+            self.t += self.period
+            return type("Sample", (), {"t_device_s": self.t})()
+
+    ok, text = fsr_rate(Stream(250.0), [], seconds=0.3)
+    assert ok and text.startswith("250.0 samples/s by the board's clock"), text
+    ok, text = fsr_rate(Stream(150.0), [], seconds=0.3)
+    assert not ok and text.startswith("150.0 samples/s"), text

@@ -75,6 +75,17 @@ def _rate(stream, seconds: float, into: list) -> float:
     return len(into) / (time.monotonic() - t0)
 
 
+def fsr_rate(fsr, samples: list, seconds: float = 1.0) -> tuple[bool, str]:
+    """The board's sample rate by its own clock (each line's microseconds): what the sketch
+    sends, whatever this host's load; lines lost on the way show as sequence gaps. The rate
+    the host received them at is shown beside it (a busy host reads them late, in bursts)."""
+    host_hz = _rate(fsr, seconds, samples)
+    t = [s.t_device_s for s in samples]
+    board_hz = (len(t) - 1) / (t[-1] - t[0]) if len(t) > 1 and t[-1] > t[0] else 0.0
+    return board_hz >= FSR_MIN_HZ, (f"{board_hz:.1f} samples/s by the board's clock (>= {FSR_MIN_HZ:.0f}; "
+                                    f"{host_hz:.1f}/s received); {fsr.lines_bad} bad lines, {fsr.seq_gaps} lost")
+
+
 def _check_fsr(ck: _Checks, fsr, cal) -> None:
     port_fix = ("check the Arduino's USB cable and [fsr] port in lab.toml (ls /dev/ttyACM* /dev/ttyUSB*); "
                 "flash drivers/firmware/fsr_stream; baud rate 115200")
@@ -85,13 +96,8 @@ def _check_fsr(ck: _Checks, fsr, cal) -> None:
         return
     ck.add("fsr", "USB low-latency mode", True, f"{fsr.low_latency}")
     samples = []
-
-    def rate():
-        hz = _rate(fsr, 1.0, samples)
-        return hz >= FSR_MIN_HZ, (f"{hz:.1f} samples/s (>= {FSR_MIN_HZ:.0f}); {fsr.lines_bad} bad lines, "
-                                  f"{fsr.seq_gaps} lost")
-
-    if not ck.run("fsr", "sample rate", rate, "a slow or lossy stream: check the sketch's PERIOD_US and the cable; "
+    if not ck.run("fsr", "sample rate", lambda: fsr_rate(fsr, samples),
+                  "a slow or lossy stream: check the sketch's PERIOD_US and the cable; "
                                              "close other programs reading the port"):
         return
     counts = np.array([s.counts for s in samples], float)
