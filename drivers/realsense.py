@@ -107,7 +107,8 @@ class RealSenseCamera(Camera):
             dev = rs.context().load_device(str(self.recording))
         except RuntimeError as e:
             raise DeviceError(f"{self.name}: cannot play it ({e})") from e
-        dev.as_playback().set_real_time(False)
+        player = dev.as_playback()
+        player.set_real_time(False)
         wanted, sensors = {}, []
         for sensor in dev.query_sensors():
             profiles = [p for p in sensor.get_stream_profiles() if p.stream_type() in (rs.stream.depth, rs.stream.color)]
@@ -123,13 +124,12 @@ class RealSenseCamera(Camera):
         self._queue = rs.frame_queue(PLAYBACK_QUEUE, keep_frames=True)
         # The player runs from the first sensor's start: paused until every sensor listens, or a
         # busy machine loses the frames it dispatches to a sensor not yet started.
-        player = dev.as_playback()
         player.pause()
         for sensor in sensors:
             sensor.start(self._queue)
         player.resume()
         self._set_streams(rs, dev, wanted[rs.stream.depth], wanted[rs.stream.color])
-        self._player, self._sensors, self._pending = dev.as_playback(), sensors, {}
+        self._player, self._sensors, self._pending = player, sensors, {}
         self._join = _Joiner(rs)
         _playing = self.recording
 

@@ -326,8 +326,9 @@ class RobotiqGripper(_Robotiq):
             else:
                 if r.isError():
                     last = r
-                elif r.function_code != function_code or len(getattr(r, "registers", ())) != registers:
-                    last = f"a reply to another request: function {r.function_code}, {len(r.registers)} registers"
+                elif (r.function_code, len(getattr(r, "registers", ()))) != (function_code, registers):
+                    last = (f"a reply to another request: function {r.function_code}, "
+                            f"{len(getattr(r, 'registers', ()))} registers")
                 else:
                     return r
             self.failed_requests += 1

@@ -11,6 +11,7 @@ from sim_twin.world import TwinWorld
 
 from trials.episodes.capture import twin_grounder
 from trials.episodes.measure import measure_perturbation
+from trials.episodes.runner import run_episode
 from trials.episodes.spec import NOMINAL, TrialSpec, spec_grounder, twin_object
 from trials.episodes.twin_setup import episode_world
 from trials.limits import MotionLimits
@@ -151,7 +152,5 @@ class TwinEpisodeWorld:
 def run_twin_episode(spec: TrialSpec, episode: int, memory_dir=None, *, viewer: bool = False,
                      captures: dict | None = None, view=None) -> dict:
     """One episode of ``spec`` in a fresh twin through the one runner; returns its record."""
-    from trials.episodes.runner import run_episode
-
     world = TwinEpisodeWorld(spec, episode, viewer=viewer, captures=captures)
     return run_episode(spec, episode, world, memory_dir=memory_dir, captures=captures, view=view)
