@@ -6,8 +6,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import time
 
+from .clock import SYSTEM_CLOCK, Clock
 from .interfaces import Device, DeviceError, FSRSample
 from .stream import DEFAULT_STALL_S, BufferedStream, SampleBuffer, StreamReader, serial_chunks, set_low_latency
 
@@ -70,13 +70,15 @@ class ArduinoFSR(BufferedStream, Device):
     steady stream; a restart later in the stream is counted in ``resets``, not as a gap."""
 
     def __init__(self, port: str, *, baudrate: int = 115200, channels: int = 2, buffer: int = 4096,
-                 stall_s: float = DEFAULT_STALL_S, boot_timeout_s: float = 3.0, settle_s: float = 0.25):
+                 stall_s: float = DEFAULT_STALL_S, boot_timeout_s: float = 3.0, settle_s: float = 0.25,
+                 clock: Clock = SYSTEM_CLOCK, open_port=None):
         self.port, self.baudrate, self.channels = port, baudrate, channels
         self.stall_s, self.boot_timeout_s, self.settle_s = stall_s, boot_timeout_s, settle_s
         self.name = f"Arduino FSR on {port}"
-        self._buf = SampleBuffer(buffer)
+        self._clock, self._open_port = clock, open_port  # pyserial's Serial unless given another
+        self._buf = SampleBuffer(buffer, clock)
         self._serial = None
-        self._reader = StreamReader(self.name)
+        self._reader = StreamReader(self.name, clock)
         self._pending = b""
         self.lines_ok = self.lines_bad = self.seq_gaps = self.resets = 0
         self.low_latency = "not tried"
@@ -86,8 +88,8 @@ class ArduinoFSR(BufferedStream, Device):
         import serial
 
         try:
-            self._serial = serial.Serial(self.port, self.baudrate, timeout=0.02)
-        except serial.SerialException as e:
+            self._serial = (self._open_port or serial.Serial)(self.port, self.baudrate, timeout=0.02)
+        except (serial.SerialException, OSError) as e:
             raise DeviceError(f"{self.name}: cannot open the port ({e})") from e
         self.low_latency = set_low_latency(self._serial)
         self._serial.reset_input_buffer()
@@ -102,10 +104,11 @@ class ArduinoFSR(BufferedStream, Device):
         first valid line alone proves nothing: lines the sketch wrote just before the open reset
         it can still be in the USB and tty buffers after the flush, and then the board is silent
         while it boots. The samples seen until then are discarded."""
-        deadline = time.monotonic() + self.boot_timeout_s
+        clock = self._clock
+        deadline = clock.monotonic() + self.boot_timeout_s
         run_start = None
         while True:
-            now = time.monotonic()
+            now = clock.monotonic()
             if self.lines_ok and now - self._last_valid <= self.stall_s:
                 run_start = run_start or self._last_valid
                 if now - run_start >= self.settle_s:
@@ -115,7 +118,7 @@ class ArduinoFSR(BufferedStream, Device):
                 run_start = None
             if now > deadline:
                 break
-            time.sleep(0.01)
+            clock.sleep(0.01)
         bad, ok = self.lines_bad, self.lines_ok
         self.close()
         if ok:

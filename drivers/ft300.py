@@ -9,10 +9,10 @@ import math
 import re
 import socket
 import struct
-import time
 
 import numpy as np
 
+from .clock import SYSTEM_CLOCK, Clock
 from .interfaces import Device, DeviceError, Wrench
 from .stream import (DEFAULT_STALL_S, BufferedStream, SampleBuffer, StreamReader, serial_chunks, set_low_latency,
                      socket_chunks, stamp_frames)
@@ -96,12 +96,13 @@ class FrameParser:
 class _WrenchStream(BufferedStream, Device):
     """The buffer, reader thread, software zero and ``read`` shared by the serial and socket variants."""
 
-    def __init__(self, name: str, parser, buffer: int, stall_s: float):
+    def __init__(self, name: str, parser, buffer: int, stall_s: float, clock: Clock = SYSTEM_CLOCK):
         self.name = name
         self.parser = parser
         self.stall_s = stall_s
-        self._buf = SampleBuffer(buffer)
-        self._reader = StreamReader(name)
+        self._clock = clock
+        self._buf = SampleBuffer(buffer, clock)
+        self._reader = StreamReader(name, clock)
         self._zero = np.zeros(6)
 
     @property
@@ -137,8 +138,8 @@ class _WrenchStream(BufferedStream, Device):
         """Take the mean of the next samples as the software zero."""
         got = []
         self._zero = np.zeros(6)
-        deadline = time.monotonic() + timeout_s
-        while len(got) < samples and time.monotonic() < deadline:
+        deadline = self._clock.monotonic() + timeout_s
+        while len(got) < samples and self._clock.monotonic() < deadline:
             w = self.read(0.05)
             if w is not None:
                 got.append(np.r_[w.force, w.torque])
@@ -155,8 +156,10 @@ class FT300(_WrenchStream):
     checks the sensor's answer to it."""
 
     def __init__(self, port: str, *, baudrate: int = 19200, slave: int = 9, buffer: int = 4096,
-                 stall_s: float = DEFAULT_STALL_S, silence_s: float = 0.15, reply_timeout_s: float = 0.5):
-        super().__init__(f"FT300 on {port}", FrameParser(), buffer, stall_s)
+                 stall_s: float = DEFAULT_STALL_S, silence_s: float = 0.15, reply_timeout_s: float = 0.5,
+                 clock: Clock = SYSTEM_CLOCK, open_port=None):
+        super().__init__(f"FT300 on {port}", FrameParser(), buffer, stall_s, clock)
+        self._open_port = open_port  # pyserial's Serial unless given another
         self.port, self.baudrate, self.slave = port, baudrate, slave
         self.silence_s, self.reply_timeout_s = silence_s, reply_timeout_s
         self.low_latency = "not tried"
@@ -166,8 +169,8 @@ class FT300(_WrenchStream):
         import serial
 
         try:
-            self._serial = serial.Serial(self.port, self.baudrate, timeout=0.02)
-        except serial.SerialException as e:
+            self._serial = (self._open_port or serial.Serial)(self.port, self.baudrate, timeout=0.02)
+        except (serial.SerialException, OSError) as e:
             raise DeviceError(f"{self.name}: cannot open the port ({e})") from e
         self.low_latency = set_low_latency(self._serial)
 
@@ -187,13 +190,13 @@ class FT300(_WrenchStream):
         if self._reader.running:
             return
         self._stop_burst()
-        time.sleep(self.silence_s)
+        self._clock.sleep(self.silence_s)
         self._serial.reset_input_buffer()
         self._serial.write(start_command(self.slave))
         self._serial.flush()
         want, got = start_reply(self.slave), b""
-        deadline = time.monotonic() + self.reply_timeout_s
-        while want not in got and time.monotonic() < deadline:
+        deadline = self._clock.monotonic() + self.reply_timeout_s
+        while want not in got and self._clock.monotonic() < deadline:
             got += self._serial.read(max(1, self._serial.in_waiting))
         if want not in got:
             raise DeviceError(f"{self.name}: no answer to the start command within {self.reply_timeout_s} s "

@@ -11,10 +11,10 @@ from __future__ import annotations
 import logging
 import socket
 import threading
-import time
 from abc import abstractmethod
 from dataclasses import dataclass
 
+from .clock import SYSTEM_CLOCK, Clock
 from .interfaces import DeviceError, Gripper, GripperReading, GripperState, Tapped
 
 COMMAND_REGISTER = 0x03E8  # FC16: action request, position, speed, force
@@ -151,13 +151,14 @@ class _Robotiq(Tapped, Gripper):
     communication."""
 
     def __init__(self, calibration: GripperCalibration | None, timeout_s: float, poll_s: float = 0.01,
-                 keepalive_s: float = 0.25):
+                 keepalive_s: float = 0.25, clock: Clock = SYSTEM_CLOCK):
         self.calibration = calibration or GripperCalibration()
         self.timeout_s = timeout_s
         self.poll_s, self.keepalive_s = poll_s, keepalive_s
+        self.clock = clock
         self.comm_timeouts = 0  # 0x09 reports seen (the keep-alive should keep this at 0)
         self._lock = threading.RLock()
-        self._keepalive: threading.Thread | None = None
+        self._keepalive = None  # the keep-alive loop (a thread on the system clock)
         self._quit = threading.Event()
 
     @abstractmethod
@@ -173,13 +174,13 @@ class _Robotiq(Tapped, Gripper):
             self.comm_timeouts += 1
         if self._taps:
             st = self._state(s)
-            self._tap(GripperReading(time.monotonic(), st.width_m, st.object_detected, st.fault, s.position, s.object))
+            self._tap(GripperReading(self.clock.monotonic(), st.width_m, st.object_detected, st.fault, s.position, s.object))
         return s
 
     def _start_keepalive(self) -> None:
         self._quit.clear()
-        self._keepalive = threading.Thread(target=self._keep_alive, name=f"{self.name} keep-alive", daemon=True)
-        self._keepalive.start()
+        self._keepalive = self.clock.loop(f"{self.name} keep-alive", self._keep_alive, self._quit,
+                                          period_s=self.keepalive_s)
 
     def _stop_keepalive(self) -> None:
         self._quit.set()
@@ -187,12 +188,13 @@ class _Robotiq(Tapped, Gripper):
             self._keepalive.join(2.0)
             self._keepalive = None
 
-    def _keep_alive(self) -> None:
-        while not self._quit.wait(self.keepalive_s):
-            try:
-                self._status()
-            except DeviceError:
-                pass  # the next command reports it
+    def _keep_alive(self) -> bool:
+        """One status read (the loop runs it every ``keepalive_s``); it goes on after an error."""
+        try:
+            self._status()
+        except DeviceError:
+            pass  # the next command reports it
+        return True
 
     def _check(self, s: Status) -> Status:
         """Raise for faults that stop the gripper; 0x09 (a past gap in communication) is only counted."""
@@ -222,16 +224,16 @@ class _Robotiq(Tapped, Gripper):
     def _wait(self, what: str, done, timeout_s: float) -> Status:
         """Poll until ``done(status)``; faults are not raised meanwhile (a cleared fault is still
         reported for a moment), only if the wait runs out."""
-        deadline = time.monotonic() + timeout_s
+        deadline = self.clock.monotonic() + timeout_s
         while True:
             s = self._status()
             if done(s):
                 return s
-            if time.monotonic() > deadline:
+            if self.clock.monotonic() > deadline:
                 fault = f", fault 0x{s.fault:02X} {FAULTS.get(s.fault, '')}" if s.fault else ""
                 raise DeviceError(f"{self.name}: {what} did not come within {timeout_s} s "
                                   f"(gACT={int(s.activated)}, gSTA={s.activation}{fault})")
-            time.sleep(self.poll_s)
+            self.clock.sleep(self.poll_s)
 
     def move(self, width_m: float, speed: float = 0.1, force: float = 50.0) -> GripperState:
         """Go to ``width_m`` and return when the fingers stop (at the position or on an object)."""
@@ -250,14 +252,14 @@ class _Robotiq(Tapped, Gripper):
         if not (s.activated and s.activation == 3):
             raise DeviceError(f"{self.name}: not activated (call activate() first)")
         self._write(Command(True, True, position, _scale("speed", speed, *SPEED_RANGE), _scale("force", force, *FORCE_RANGE)))
-        deadline = time.monotonic() + self.timeout_s
+        deadline = self.clock.monotonic() + self.timeout_s
         while True:
             s = self._check(self._status())
             if s.going and s.position_request == position and s.object != 0:
                 return s
-            if time.monotonic() > deadline:
+            if self.clock.monotonic() > deadline:
                 raise DeviceError(f"{self.name}: move to position {position} did not finish within {self.timeout_s} s")
-            time.sleep(self.poll_s)
+            self.clock.sleep(self.poll_s)
 
     def state(self) -> GripperState:
         self._require_connected()
@@ -271,11 +273,15 @@ class _Robotiq(Tapped, Gripper):
 
 class RobotiqGripper(_Robotiq):
     """The 2F-140 on Modbus RTU (115200 8N1, slave 9). A reply that fails its CRC is discarded by
-    pymodbus and the request is retried up to ``retries`` times before the error is raised."""
+    pymodbus and the request is retried up to ``retries`` times before the error is raised.
+    ``client(port, baudrate, timeout)`` builds the Modbus client (pymodbus's serial one unless
+    given another: a fake-time test's link to a plant)."""
 
     def __init__(self, port: str, *, slave_id: int = 9, baudrate: int = 115200, calibration: GripperCalibration | None = None,
-                 timeout_s: float = 5.0, request_timeout_s: float = 0.3, retries: int = 3):
-        super().__init__(calibration, timeout_s)
+                 timeout_s: float = 5.0, request_timeout_s: float = 0.3, retries: int = 3, clock: Clock = SYSTEM_CLOCK,
+                 client=None):
+        super().__init__(calibration, timeout_s, clock=clock)
+        self._make_client = client
         self.port, self.slave_id, self.baudrate = port, slave_id, baudrate
         self.name = f"Robotiq gripper on {port}"
         self.request_timeout_s, self.retries = request_timeout_s, retries
@@ -283,16 +289,7 @@ class RobotiqGripper(_Robotiq):
         self._client = None
 
     def connect(self) -> None:
-        from pymodbus.client import ModbusSerialClient
-        from pymodbus.framer import FramerType
-
-        # pymodbus logs each timed-out try as an ERROR line on stderr (Python's last-resort
-        # handler); the driver counts them and raises once with the device named instead.
-        log = logging.getLogger("pymodbus")
-        if not log.handlers:
-            log.addHandler(logging.NullHandler())
-        client = ModbusSerialClient(self.port, framer=FramerType.RTU, baudrate=self.baudrate,
-                                    timeout=self.request_timeout_s, retries=0)
+        client = (self._make_client or _serial_client)(self.port, self.baudrate, self.request_timeout_s)
         if not client.connect():
             raise DeviceError(f"{self.name}: cannot open the port")
         client.socket.reset_input_buffer()  # a reply left from an earlier session would answer our first request
@@ -313,8 +310,9 @@ class RobotiqGripper(_Robotiq):
     def _request(self, what: str, call, function_code: int, registers: int = 0):
         """One request, retried. RTU frames carry no transaction id: a reply that comes after its
         request timed out is read as the answer to the next one (seen on a busy machine: a
-        write's reply, with no registers, taken for a status read). A reply of another function
-        code or size is therefore a failed try, like an exception or an error reply."""
+        write's reply, with no registers, taken for a status read, and every reply after it one
+        request late). A reply of another function code or size is therefore a failed try, like
+        an exception or an error reply, and the input is flushed before the retry."""
         from pymodbus.exceptions import ModbusException
 
         last = None
@@ -332,6 +330,7 @@ class RobotiqGripper(_Robotiq):
                 else:
                     return r
             self.failed_requests += 1
+            self._client.socket.reset_input_buffer()  # a late reply would answer the retry, and so on
         raise DeviceError(f"{self.name}: {what} failed after {self.retries + 1} tries ({last})")
 
     def _write(self, c: Command) -> None:
@@ -347,6 +346,18 @@ class RobotiqGripper(_Robotiq):
         return decode_status(r.registers)
 
 
+def _serial_client(port: str, baudrate: int, timeout_s: float):
+    from pymodbus.client import ModbusSerialClient
+    from pymodbus.framer import FramerType
+
+    # pymodbus logs each timed-out try as an ERROR line on stderr (Python's last-resort handler);
+    # the driver counts them and raises once with the device named instead.
+    log = logging.getLogger("pymodbus")
+    if not log.handlers:
+        log.addHandler(logging.NullHandler())
+    return ModbusSerialClient(port, framer=FramerType.RTU, baudrate=baudrate, timeout=timeout_s, retries=0)
+
+
 # The URCap's variables are ACT GTO ATR ARD FOR SPE OBJ STA FLT POS PRE (ur_rtde's
 # robotiq_gripper.cpp and Robotiq's own socket example); it has no current (gCU), so ``Status``
 # reads 0 there. These are the ones a status needs.
@@ -360,8 +371,8 @@ class RobotiqSocketGripper(_Robotiq):
     starts), as ur_rtde's RobotiqGripper::move sends it."""
 
     def __init__(self, host: str, port: int = 63352, *, calibration: GripperCalibration | None = None,
-                 timeout_s: float = 5.0, request_timeout_s: float = 1.0):
-        super().__init__(calibration, timeout_s)
+                 timeout_s: float = 5.0, request_timeout_s: float = 1.0, clock: Clock = SYSTEM_CLOCK):
+        super().__init__(calibration, timeout_s, clock=clock)
         self.host, self.port = host, port
         self.name = f"Robotiq gripper (URCap) at {host}:{port}"
         self.request_timeout_s = request_timeout_s

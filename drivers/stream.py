@@ -7,18 +7,19 @@ from __future__ import annotations
 
 import collections
 import threading
-import time
 
+from .clock import SYSTEM_CLOCK, Clock
 from .interfaces import SampleStream, StreamStalled, Tapped
 
 DEFAULT_STALL_S = 0.1
 
 
 class SampleBuffer:
-    def __init__(self, capacity: int = 4096):
+    def __init__(self, capacity: int = 4096, clock: Clock = SYSTEM_CLOCK):
         self._buf: collections.deque = collections.deque()
         self._cap = capacity
         self._cond = threading.Condition()
+        self._clock = clock
         self.overruns = 0
 
     def push(self, sample) -> None:
@@ -40,7 +41,7 @@ class SampleBuffer:
         """The oldest sample, waiting up to ``timeout_s``; None if none came."""
         with self._cond:
             if not self._buf:
-                self._cond.wait(timeout_s)
+                self._clock.wait_for(self._cond, lambda: bool(self._buf), timeout_s)
             return self._buf.popleft() if self._buf else None
 
 
@@ -89,28 +90,30 @@ class BufferedStream(SampleStream, Tapped):
     stall limit (``stall_s``) after which a silent stream raises."""
 
     _buf: SampleBuffer
+    _clock: Clock = SYSTEM_CLOCK
     name: str
     discarded: int = 0
     stall_s: float = DEFAULT_STALL_S
     _last_valid: float = 0.0
 
     def _push(self, sample) -> None:
-        self._last_valid = time.monotonic()
+        self._last_valid = self._clock.monotonic()
         self._buf.push(sample)
         if self._taps:
             self._tap(sample)
 
     def _mark_alive(self) -> None:
         """The stall clock starts now (a stream that was just started has had no chance yet)."""
-        self._last_valid = time.monotonic()
+        self._last_valid = self._clock.monotonic()
 
     def _pop(self, timeout_s: float):
         """The oldest sample, waiting up to ``timeout_s``; None if none came, StreamStalled as
         soon as the reader has watched the port for longer than the stall limit since the last
         valid sample and seen none."""
-        deadline = time.monotonic() + timeout_s
+        clock = self._clock
+        deadline = clock.monotonic() + timeout_s
         while True:
-            now = time.monotonic()
+            now = clock.monotonic()
             sample = self._buf.pop(max(0.0, min(deadline - now, self.stall_s)))
             if sample is not None:
                 return sample
@@ -119,7 +122,7 @@ class BufferedStream(SampleStream, Tapped):
             if silent > self.stall_s:
                 raise StreamStalled(f"{self.name}: no valid sample for {silent:.2f} s (stall limit {self.stall_s} s): "
                                     "the stream stalled")
-            if time.monotonic() >= deadline:
+            if clock.monotonic() >= deadline:
                 return None
 
     @property
@@ -135,9 +138,10 @@ class BufferedStream(SampleStream, Tapped):
 
 
 class StreamReader:
-    """The background thread of a byte stream: reads whatever bytes have arrived, stamps them
-    with the host's monotonic clock and hands them to ``on_bytes``; a lost port or socket ends the
-    thread and is kept in ``error`` for the consumer to report.
+    """The background loop of a byte stream: reads whatever bytes have arrived, stamps them with
+    the clock and hands them to ``on_bytes``; a lost port or socket ends the loop and is kept in
+    ``error`` for the consumer to report. On the system clock the loop is a thread; on a fake one
+    it is a step the clock runs every read timeout (``clock.loop``).
 
     It also keeps when it last polled (``last_poll``) and since when it has polled without a
     break (``watched_since``): a gap between polls longer than ``FREEZE_S`` means this process was
@@ -146,12 +150,13 @@ class StreamReader:
 
     FREEZE_S = 0.1  # several read timeouts
 
-    def __init__(self, name: str):
+    def __init__(self, name: str, clock: Clock = SYSTEM_CLOCK):
         self.name = name
-        self._thread: threading.Thread | None = None
+        self._clock = clock
+        self._loop = None
         self._stop = threading.Event()
         self.error: Exception | None = None
-        self.last_poll = self.watched_since = time.monotonic()
+        self.last_poll = self.watched_since = clock.monotonic()
         self.longest_gap = 0.0  # the longest time between two polls since ``take_longest_gap``
 
     def take_longest_gap(self) -> float:
@@ -162,31 +167,32 @@ class StreamReader:
 
     @property
     def running(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
+        return self._loop is not None and self._loop.is_alive()
 
     def start(self, read_chunk, on_bytes) -> None:
         self._stop.clear()
         self.error = None
-        self.last_poll = self.watched_since = time.monotonic()
-        self._thread = threading.Thread(target=self._run, args=(read_chunk, on_bytes), name=self.name, daemon=True)
-        self._thread.start()
+        self.last_poll = self.watched_since = self._clock.monotonic()
+        self._loop = self._clock.loop(self.name, lambda: self._poll(read_chunk, on_bytes), self._stop)
 
     def stop(self) -> None:
         self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=1.0)
-            self._thread = None
+        if self._loop is not None:
+            self._loop.join(1.0)
+            self._loop = None
 
-    def _run(self, read_chunk, on_bytes) -> None:
+    def _poll(self, read_chunk, on_bytes) -> bool:
+        """One read; False once the port is lost (the loop ends)."""
         try:
-            while not self._stop.is_set():
-                chunk = read_chunk()
-                now = time.monotonic()
-                self.longest_gap = max(self.longest_gap, now - self.last_poll)
-                if now - self.last_poll > self.FREEZE_S:
-                    self.watched_since = now
-                self.last_poll = now
-                if chunk:
-                    on_bytes(chunk, now)
+            chunk = read_chunk()
+            now = self._clock.monotonic()
+            self.longest_gap = max(self.longest_gap, now - self.last_poll)
+            if now - self.last_poll > self.FREEZE_S:
+                self.watched_since = now
+            self.last_poll = now
+            if chunk:
+                on_bytes(chunk, now)
         except Exception as e:  # a lost port: the consumer raises it from read()
             self.error = e
+            return False
+        return True

@@ -136,26 +136,24 @@ def part_pixel_coverage(world, obj, seg, min_height=0.007):
     parts assign each pixel to the part box that holds its true hit point."""
     m = world.sim.model
     names = [m.geom(g).name for g in range(m.ngeom)]
-    kept = {(int(f), int(v), int(u)) for f, (v, u) in zip(seg.frame_index, seg.pixels)}
-    seen: dict[str, list[bool]] = {}
+    kept = set(zip(seg.frame_index.tolist(), seg.pixels[:, 0].tolist(), seg.pixels[:, 1].tolist()))
     pose = world.evaluator.object_pose()
     boxes = twin_part_regions(obj, pose, 0.0) if obj.part_boxes else []
+    on_object = np.array([n.startswith(obj.name + "/") for n in names] + [False])  # index -1: no hit
+    seen: dict[str, list[bool]] = {}
     for k, cam in enumerate(world.cameras):
         geom, dist = cam.cast()
         pts = cam.T[:3, 3] + cam._dirs * dist[:, None]
-        for i in np.flatnonzero(geom >= 0):
-            name = names[geom[i]]
-            if not name.startswith(obj.name + "/") or pts[i, 2] < min_height:
-                continue
-            if boxes:
-                inside = [b.name for b in boxes if b.contains(pts[i:i + 1], margin=0.002)[0]]
-                if not inside:
-                    continue
-                part = inside[0]
-            else:
-                part = name.split("/")[1]
-            v, u = divmod(int(i), cam.spec.width)
-            seen.setdefault(part, []).append((k, v, u) in kept)
+        idx = np.flatnonzero(on_object[geom] & (pts[:, 2] >= min_height))
+        if boxes:  # the first box holding the hit point names the pixel's part
+            inside = np.stack([b.contains(pts[idx], margin=0.002) for b in boxes])
+            held = inside.any(0)
+            idx, parts = idx[held], [boxes[j].name for j in inside[:, held].argmax(0)]
+        else:
+            parts = [names[g].split("/")[1] for g in geom[idx]]
+        v, u = np.divmod(idx, cam.spec.width)
+        for part, vi, ui in zip(parts, v.tolist(), u.tolist()):
+            seen.setdefault(part, []).append((k, vi, ui) in kept)
     return {part: float(np.mean(flags)) for part, flags in seen.items()}
 
 

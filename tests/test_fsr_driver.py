@@ -1,14 +1,13 @@
-"""The Arduino FSR line protocol and reader, against an emulated Arduino on a pseudo-terminal."""
-
-import time
+"""The Arduino FSR line protocol and reader: against the emulated Arduino on a serial line on fake
+time (boot, stalls, a frozen reader, restarts: deadlines in microseconds that no busy machine
+moves), and once over a pseudo-terminal at its real rate."""
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import threading
-
-from drivers.emulated.pty import PtyDevice
+from drivers.clock import FakeClock
+from drivers.emulated.fake_line import FakeSerialLine
 from drivers.emulated.sensors import ArduinoEmulator
 from drivers.fsr import ArduinoFSR, format_line, parse_line
 from drivers.interfaces import DeviceError, StreamStalled
@@ -45,43 +44,44 @@ def test_truncated_lines_are_rejected(line, data):
         parse_line(line[:cut])
 
 
-@pytest.fixture
-def emu():
-    e = PtyDevice()  # scripted bytes on the device side of a pty
-    yield e
-    e.close()
+class Line:
+    """The reader on a serial line on fake time: connect() sees a steady stream (the board's
+    boot), which is then drained, so the test's bytes come next; ``write`` puts bytes on the line
+    and ``later(dt, data)`` at a time to come."""
 
+    def __init__(self, **kw):
+        self.clock = FakeClock()
+        self.line = FakeSerialLine(self.clock, "/dev/fake-fsr")
+        self.fsr = ArduinoFSR(self.line.port, clock=self.clock, open_port=self.line.open, **{"stall_s": 10.0, **kw})
 
-class Scripted(ArduinoFSR):
-    """The reader on a scripted pty: the 'board' streams a few lines after the port opens (its
-    boot), which connect() waits for and which are then drained, so the test's bytes come next."""
-
-    def __init__(self, emu, **kw):
-        super().__init__(emu.port, stall_s=10.0, **kw)
-        self.emu = emu
-
-    def connect(self):
-        def boot():  # a steady stream for connect() to see
-            for k in range(20):
-                self.emu.write(format_line(2 ** 32 - 20 + k, 0, (0, 0)))
-                time.sleep(0.02)
-
-        threading.Timer(0.05, boot).start()
-        super().connect()
-        time.sleep(0.2)
-        while self.read(0.05) is not None:
+    def __enter__(self):
+        for k in range(20):  # a steady stream for connect() to see
+            self.clock.call_later(0.05 + 0.004 * k, lambda k=k: self.line.write(format_line(2 ** 32 - 20 + k, 0, (0, 0))))
+        self.fsr.connect()
+        self.clock.advance(0.2)
+        while self.fsr.read(0.05) is not None:
             pass
-        self.lines_ok = self._buf.overruns = 0
+        self.fsr.lines_ok = self.fsr._buf.overruns = 0
+        return self
+
+    def __exit__(self, *exc):
+        self.fsr.close()
+
+    def write(self, data: bytes) -> None:
+        self.line.write(data)
+
+    def later(self, dt: float, data: bytes) -> None:
+        self.clock.call_later(dt, lambda: self.line.write(data))
 
 
-def test_reader_keeps_order_counts_garbage_and_gaps(emu):
-    with Scripted(emu) as fsr:
-        time.sleep(0.05)
+def test_reader_keeps_order_counts_garbage_and_gaps():
+    with Line() as t:
+        fsr = t.fsr
         stream = b"".join(format_line(k, 2 * k, (100 + k, 200)) for k in range(5))
         stream += b"\x00\xffnoise\r\n$FSR,5,10,1,2*00\r\n"  # garbage, then a bad checksum
         stream += b"".join(format_line(k, 2 * k, (100 + k, 200)) for k in range(7, 10))  # 5 and 6 lost
         stream += b"junk" + format_line(10, 20, (110, 200))  # garbage glued before a good line
-        emu.write(stream)
+        t.write(stream)
         got = [fsr.read(1.0) for _ in range(9)]
         assert [s.seq for s in got] == [0, 1, 2, 3, 4, 7, 8, 9, 10]
         assert got[3].counts == (103, 200) and got[3].t_device_s == pytest.approx(0.006)
@@ -90,26 +90,22 @@ def test_reader_keeps_order_counts_garbage_and_gaps(emu):
         assert all(a.t_host_s <= b.t_host_s for a, b in zip(got, got[1:]))
 
 
-def test_a_line_split_across_writes_is_one_sample(emu):
-    with Scripted(emu) as fsr:
-        time.sleep(0.05)
+def test_a_line_split_across_writes_is_one_sample():
+    with Line() as t:
         line = format_line(42, 84, (512, 7))
-        emu.write(line[:9])
-        time.sleep(0.05)
-        emu.write(line[9:])
-        s = fsr.read(1.0)
+        t.write(line[:9])
+        t.later(0.05, line[9:])
+        s = t.fsr.read(1.0)
         assert s is not None and s.seq == 42 and s.counts == (512, 7)
+        assert s.t_host_s >= t.clock.now - 0.003  # stamped when its end came, not its start
 
 
-def test_overruns_are_counted_not_silent(emu):
-    with Scripted(emu, buffer=10) as fsr:
-        time.sleep(0.05)
-        emu.write(b"".join(format_line(k, k, (1, 2)) for k in range(25)))
-        deadline = time.time() + 2
-        while fsr.lines_ok < 25 and time.time() < deadline:
-            time.sleep(0.01)
-        assert fsr.overruns == 15
-        assert fsr.read(0.1).seq == 15  # the oldest kept
+def test_overruns_are_counted_not_silent():
+    with Line(buffer=10) as t:
+        t.write(b"".join(format_line(k, k, (1, 2)) for k in range(25)))
+        t.clock.advance(0.01)
+        assert t.fsr.lines_ok == 25 and t.fsr.overruns == 15
+        assert t.fsr.read(0.1).seq == 15  # the oldest kept
 
 
 def test_missing_port_names_the_device():
@@ -132,61 +128,81 @@ def test_the_emulated_firmware_streams_at_its_rate_without_gaps():
         emu.close()
 
 
+class Board:
+    """The emulated Arduino on a serial line on fake time, and the driver on it."""
+
+    def __init__(self, reset_s: float = 1.5, **kw):
+        self.clock = FakeClock()
+        self.line = FakeSerialLine(self.clock, "/dev/fake-fsr")
+        self.emu = ArduinoEmulator(clock=self.clock, line=self.line, reset_s=reset_s)
+        self.fsr = ArduinoFSR(self.line.port, clock=self.clock, open_port=self.line.open, **kw)
+
+
 def test_connect_waits_out_the_reset_that_opening_the_port_causes():
-    emu = ArduinoEmulator(reset_s=1.0)  # an Uno: DTR resets it when the port opens
-    try:
-        time.sleep(0.1)
-        t0 = time.monotonic()
-        with ArduinoFSR(emu.port) as fsr:
-            assert time.monotonic() - t0 >= 0.9 and emu.resets == 1
-            first = fsr.read(0.05)  # the stream is there as soon as connect() returns
-            assert first is not None and first.t_device_s < 0.5  # the sketch's fresh start, not a line from before
-    finally:
-        emu.close()
+    """An Uno resets when its port opens: silent for its boot, then seq and clock from 0. A line
+    the sketch wrote just before the reset can still arrive after the flush; it proves nothing."""
+    b = Board(reset_s=1.5)
+    b.clock.call_later(0.005, lambda: b.line.write(format_line(9000, 36000, (40, 40))))  # from before the reset
+    t0 = b.clock.now
+    b.fsr.connect()
+    assert b.clock.now - t0 >= 1.5 + b.fsr.settle_s and b.emu.resets == 1
+    first = b.fsr.read(0.05)  # the stream is there as soon as connect() returns
+    assert first is not None and first.t_device_s < 0.5 and first.seq < 200  # the sketch's fresh start
+    b.fsr.close()
 
 
-def test_a_board_that_never_talks_is_a_clear_error(emu):
-    t0 = time.monotonic()
+def test_a_board_that_never_talks_is_a_clear_error():
+    clock = FakeClock()
+    line = FakeSerialLine(clock, "/dev/fake-fsr")
+    fsr = ArduinoFSR(line.port, boot_timeout_s=0.3, clock=clock, open_port=line.open)
+    t0 = clock.now
     with pytest.raises(DeviceError, match=r"Arduino FSR on .*: no steady stream of valid lines within 0.3 s .* sketch flashed"):
-        ArduinoFSR(emu.port, boot_timeout_s=0.3).connect()
-    assert time.monotonic() - t0 < 1.0
+        fsr.connect()
+    assert 0.3 <= clock.now - t0 < 0.35 and not fsr.connected
 
 
-def test_a_wrong_baud_rate_says_so(emu):
-    def noise():
-        for _ in range(20):
-            emu.write(b"\x8f\x13garbled\xfe\r\n")
-            time.sleep(0.01)
-
-    threading.Timer(0.05, noise).start()
+def test_a_wrong_baud_rate_says_so():
+    clock = FakeClock()
+    line = FakeSerialLine(clock, "/dev/fake-fsr")
+    clock.every(0.01, lambda: line.write(b"\x8f\x13garbled\xfe\r\n"), until=clock.now + 0.2)
     with pytest.raises(DeviceError, match="lines failed to parse .*baud rate 115200"):
-        ArduinoFSR(emu.port, boot_timeout_s=0.5).connect()
+        ArduinoFSR(line.port, boot_timeout_s=0.5, clock=clock, open_port=line.open).connect()
 
 
 def test_a_restart_mid_stream_is_counted_as_a_reset_not_a_gap():
-    emu = ArduinoEmulator(reset_s=0.1)
-    try:
-        with ArduinoFSR(emu.port) as fsr:
-            for _ in range(20):
-                fsr.read(0.5)
-            emu.seq, emu._t0 = 0, time.monotonic()  # a brown-out: the sketch starts over
-            for _ in range(60):  # what was buffered before, then the restarted stream
-                fsr.read(0.5)
-            assert fsr.resets == 1 and fsr.seq_gaps == 0
-    finally:
-        emu.close()
-
-
-def test_a_stream_that_goes_silent_raises_stream_stalled():
-    emu = ArduinoEmulator(reset_s=0.1)
-    try:
-        with ArduinoFSR(emu.port, stall_s=0.1) as fsr:
+    b = Board(reset_s=0.1)
+    with b.fsr as fsr:
+        for _ in range(20):
+            fsr.read(0.5)
+        b.emu.seq, b.emu._t0 = 0, b.clock.now  # a brown-out: the sketch starts over
+        for _ in range(60):  # what was buffered before, then the restarted stream
             assert fsr.read(0.5) is not None
-            emu.silent = True
-            t0 = time.monotonic()
-            with pytest.raises(StreamStalled, match=r"Arduino FSR on .*: no valid sample for .* \(stall limit 0.1 s\)"):
-                while True:
-                    fsr.read(0.05)
-            assert time.monotonic() - t0 < 0.5
-    finally:
-        emu.close()
+        assert fsr.resets == 1 and fsr.seq_gaps == 0
+
+
+def test_a_stream_that_goes_silent_raises_stream_stalled_at_its_limit():
+    b = Board(reset_s=0.1)
+    with b.fsr as fsr:
+        fsr.stall_s = 0.1
+        assert fsr.read(0.5) is not None
+        b.emu.silent = True
+        last = b.clock.now  # the last line came by now
+        with pytest.raises(StreamStalled, match=r"Arduino FSR on .*: no valid sample for .* \(stall limit 0.1 s\)"):
+            while True:
+                fsr.read(0.05)
+        assert 0.1 < b.clock.now - last <= 0.2 + 2 * b.clock.loop_period_s  # after the limit, within a second one
+
+
+def test_silence_while_this_process_was_frozen_is_no_stall():
+    """A garbage collection or a loaded machine keeps the reader from running for longer than the
+    stall limit while the board goes on sending: the lines come late, together, and that is no
+    stall (nobody watched the silence). Counting it as one aborted episodes on a busy machine."""
+    b = Board(reset_s=0.1)
+    with b.fsr as fsr:
+        fsr.stall_s = 0.1
+        for _ in range(10):
+            assert fsr.read(0.5) is not None
+        b.clock.loops[fsr.name].freeze(0.5)
+        got = [fsr.read(1.0) for _ in range(200)]  # 0.5 s of the board's lines, and more
+        assert all(s is not None for s in got) and fsr.seq_gaps == 0
+        assert [s.seq for s in got] == list(range(got[0].seq, got[0].seq + 200))

@@ -7,6 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from drivers.clock import FakeClock
+from drivers.emulated.fake_modbus import FakeModbusClient
 from drivers.emulated.robotiq import KinematicGripper, ModbusGripperServer, URCapGripperServer
 from drivers.interfaces import DeviceError, NotConnectedError
 from drivers.robotiq import (Command, GripperCalibration, GripperFault, RobotiqGripper, RobotiqSocketGripper, Status,
@@ -185,6 +187,15 @@ def test_a_corrupted_reply_never_yields_a_wrong_status(noisy, flips):
 
 # ----- the gripper as the manual and peer drivers written against real units have it -------------
 
+def poll(read, done, timeout_s: float = 10.0):
+    """``read()`` until ``done`` of it (the plant moves in wall time), or fail at the timeout."""
+    deadline = time.monotonic() + timeout_s
+    while not done(s := read()):
+        assert time.monotonic() < deadline, s
+        time.sleep(0.01)
+    return s
+
+
 def test_the_register_map_serves_partial_writes_fc03_and_fc23(modbus):
     from pymodbus.client import ModbusSerialClient
     from pymodbus.framer import FramerType
@@ -193,15 +204,15 @@ def test_the_register_map_serves_partial_writes_fc03_and_fc23(modbus):
     assert c.connect()
     try:
         assert not c.write_registers(0x03E8, [0x0100], device_id=9).isError()  # rACT alone, one register
-        time.sleep(0.3)
-        s = decode_status(c.read_holding_registers(0x07D0, count=3, device_id=9).registers)  # FC03
+        s = poll(lambda: decode_status(c.read_holding_registers(0x07D0, count=3, device_id=9).registers),  # FC03
+                 lambda s: s.activation == 3)
         assert s.activated and s.activation == 3
         assert not c.write_registers(0x03E9, [100, 0xFF40], device_id=9).isError()  # position, speed/force
         r = c.readwrite_registers(read_address=0x07D0, read_count=3, write_address=0x03E8, values=[0x0900],
                                   device_id=9)  # FC23: rACT|rGTO and a status in one transaction
         assert not r.isError()
-        time.sleep(0.5)
-        s = decode_status(c.read_input_registers(0x07D0, count=3, device_id=9).registers)
+        s = poll(lambda: decode_status(c.read_input_registers(0x07D0, count=3, device_id=9).registers),
+                 lambda s: s.object == 3)
         assert s.going and s.position_request == 100 and s.position == 100 and s.object == 3
         assert c.write_registers(0x07D0, [0], device_id=9).isError()  # the status is read-only
     finally:
@@ -238,15 +249,75 @@ def test_activation_clears_a_major_fault_that_lingers_in_the_status(modbus):
         assert g.status().fault == 0 and g.move(0.1, speed=0.25).fault is None
 
 
-def test_a_minor_over_temperature_fault_is_raised_but_silence_is_kept_alive(modbus):
+def test_a_minor_over_temperature_fault_is_raised_and_the_gripper_goes_on(modbus):
     with RobotiqGripper(modbus.port, calibration=UNIT) as g:
         g.activate()
-        time.sleep(1.3)  # longer than the gripper's 1 s communication timeout
-        assert g.move(0.1, speed=0.25).fault is None and g.comm_timeouts == 0
         modbus.plant.fault = 0x08
         with pytest.raises(GripperFault, match="minor fault 0x08, over temperature") as e:
             g.move(0.05)
         assert e.value.kind == "minor"
+        modbus.plant.fault = 0
+        assert g.move(0.1, speed=0.25).fault is None
+
+
+# ----- deadlines on fake time: the plant and the link answer on the test's clock --------------
+
+def fake_gripper(**plant_kw):
+    clock = FakeClock()
+    plant = KinematicGripper(UNIT, clock=clock.monotonic, **plant_kw)
+    link = FakeModbusClient(plant, clock)
+    return clock, plant, link, RobotiqGripper("/dev/fake-gripper", calibration=UNIT, clock=clock, client=link)
+
+
+def test_silence_longer_than_the_grippers_comm_timeout_is_kept_alive():
+    """The gripper reports fault 0x09 after 1 s without a request: while a trial plans, the
+    keep-alive reads the status every 0.25 s, so the next move finds no fault."""
+    clock, plant, link, g = fake_gripper()
+    with g:
+        g.activate()
+        t0 = clock.now
+        clock.advance(1.3)  # the trial plans; nothing is asked of the gripper
+        gaps = [b - a for (a, _), (b, _) in zip(link.requests, link.requests[1:]) if a >= t0]
+        assert g.move(0.1, speed=0.25).fault is None and g.comm_timeouts == 0
+        assert max(gaps) <= g.keepalive_s + 1e-9
+        clock.advance(3.0)
+        assert g.status().fault == 0 and g.comm_timeouts == 0
+
+
+def test_a_late_reply_is_flushed_and_never_answers_another_request():
+    """A status read whose reply comes after the read timed out: without a flush, that reply
+    answers the retry, the retry's the next request (a write's reply taken for a status read, as
+    seen on a busy machine, where it ended the keep-alive), and so on, each answer a request late.
+    The retry flushes first; the gripper is never 1 s without an answered request."""
+    clock, plant, link, g = fake_gripper()
+    with g:
+        g.activate()
+        link.late[4] = 1
+        assert g.move(0.1, speed=0.25).fault is None and g.failed_requests == 1
+        assert not link._wire  # nothing left to answer a later request
+        link.late[4] = 1
+        clock.advance(2.0)  # the keep-alive's read times out and is retried
+        assert g._keepalive.is_alive() and g.comm_timeouts == 0 and g.failed_requests == 2
+        assert g.move(0.05, speed=0.25).width_m == pytest.approx(0.05, abs=1e-3)
+
+
+def test_a_move_that_never_arrives_fails_at_its_timeout():
+    clock, plant, link, g = fake_gripper(speed_scale=0.0)  # fingers that do not move
+    with g:
+        g.activate()
+        t0 = clock.now
+        with pytest.raises(DeviceError, match=r"move to position \d+ did not finish within 5.0 s"):
+            g.move(0.05)
+        assert 5.0 <= clock.now - t0 <= 5.0 + 2 * g.poll_s
+
+
+def test_an_activation_that_never_completes_fails_at_its_timeout():
+    clock, plant, link, g = fake_gripper(activation_s=60.0)
+    with g:
+        t0 = clock.now
+        with pytest.raises(DeviceError, match=r"the activation \(gSTA=3\) did not come within 10.0 s \(gACT=0, gSTA=1\)"):
+            g.activate()
+        assert 10.0 <= clock.now - t0 <= 10.0 + 2 * g.poll_s
 
 
 def test_the_urcap_serves_its_real_variables_and_the_driver_needs_no_others():
@@ -270,6 +341,10 @@ def test_a_late_reply_to_another_request_is_a_failed_try_not_a_status():
     class LateReplies:
         def __init__(self, replies):
             self.replies = list(replies)
+            self.socket = self
+
+        def reset_input_buffer(self):
+            pass
 
         def read_input_registers(self, address, count, device_id):
             return self.replies.pop(0)

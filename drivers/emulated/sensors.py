@@ -18,6 +18,7 @@ import time
 from abc import ABC, abstractmethod
 from typing import Callable
 
+from ..clock import SYSTEM_CLOCK, Clock, FakeClock
 from ..fsr import format_line
 from ..ft300 import encode_frame, start_command, start_reply
 from .pty import PtyDevice
@@ -31,10 +32,18 @@ class _Paced(ABC):
 
     MAX_CATCH_UP_S = 1.0
 
-    def __init__(self, rate_hz: float, name: str):
+    def __init__(self, rate_hz: float, name: str, clock: Clock = SYSTEM_CLOCK):
         self.rate_hz = rate_hz
+        self.clock = clock
         self._quit = threading.Event()
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+
+    def _start(self) -> None:
+        """Tick from now on: a thread on the wall clock, the fake clock's schedule on a fake one."""
+        if isinstance(self.clock, FakeClock):
+            self.clock.every(1.0 / self.rate_hz, lambda: None if self._quit.is_set() else self.tick(self.clock.now))
+        else:
+            self._thread.start()
 
     def _run(self) -> None:
         period = 1.0 / self.rate_hz
@@ -53,27 +62,29 @@ class _Paced(ABC):
 
     def close(self) -> None:
         self._quit.set()
-        self._thread.join(1.0)
+        if self._thread.is_alive():
+            self._thread.join(1.0)
 
 
 class ArduinoEmulator(_Paced):
     """The FSR sketch's line stream on a pty. ``source()`` gives the counts of the next sample;
     ``on_write(seq, counts, t)`` (optional) is told when each line has been written. Opening the
     port resets the board: ``reset_s`` of silence (an Uno's bootloader waits 1-2 s), then the
-    sketch starts again at sequence 0 with ``millis()`` at 0."""
+    sketch starts again at sequence 0 with ``millis()`` at 0. On a ``FakeClock`` it writes to a
+    ``FakeSerialLine`` (``line``) instead of a pty, on the fake timeline."""
 
     def __init__(self, source: Callable[[], tuple[int, ...]] = lambda: (40, 40), rate_hz: float = 250.0,
-                 on_write=None, reset_s: float = 1.5):
-        super().__init__(rate_hz, "emulated Arduino FSR")
-        self.pty = PtyDevice()
+                 on_write=None, reset_s: float = 1.5, clock: Clock = SYSTEM_CLOCK, line=None):
+        super().__init__(rate_hz, "emulated Arduino FSR", clock)
+        self.pty = line if line is not None else PtyDevice()
         self.port = self.pty.port
         self.source, self.on_write = source, on_write
         self.reset_s = reset_s
         self.seq = 0
         self.resets = 0
         self.silent = False
-        self._t0 = time.monotonic()
-        self._thread.start()
+        self._t0 = clock.monotonic()
+        self._start()
 
     def tick(self, t: float) -> None:
         if self.pty.was_opened():
@@ -85,7 +96,7 @@ class ArduinoEmulator(_Paced):
         millis = int((t - self._t0) * 1000) % 2 ** 32
         self.pty.write(format_line(self.seq, millis, counts))
         if self.on_write is not None:
-            self.on_write(self.seq, counts, time.monotonic())
+            self.on_write(self.seq, counts, self.clock.monotonic())
         self.seq = (self.seq + 1) % 2 ** 32
 
     def close(self) -> None:
