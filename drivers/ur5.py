@@ -30,11 +30,11 @@ from __future__ import annotations
 
 import math
 import threading
-import time
 from dataclasses import dataclass
 
 from scipy.spatial.transform import Rotation
 
+from .clock import SYSTEM_CLOCK, Clock
 from .interfaces import (Arm, ConnectionLost, DeviceError, EmergencyStop, MotionOutsideLimits, ProtectiveStop,
                          SafetyState, SafetyStop)
 
@@ -163,8 +163,9 @@ class UR5(Arm):
     def __init__(self, host: str, *, limits: UR5Limits | None = None, frequency: float = 125.0,
                  connect_retries: int = 5, retry_delay_s: float = 1.0, watchdog_hz: float = 5.0, factories=None,
                  start_timeout_s: float = 0.5, unlock_window_s: float = 8.0, script_start_timeout_s: float = 5.0,
-                 rearm_s: float = 2.0):
+                 rearm_s: float = 2.0, clock: Clock = SYSTEM_CLOCK):
         self.host = host
+        self.clock = clock
         self.name = f"UR5 at {host}"
         self.limits = limits or UR5Limits()
         self.frequency = frequency
@@ -177,12 +178,13 @@ class UR5(Arm):
         # One lock per interface (ur_rtde's are not documented as thread-safe); none is held
         # across a sleep, so the kicker waits at most for one call on the control interface.
         self._c_lock, self._r_lock, self._d_lock = threading.RLock(), threading.RLock(), threading.RLock()
-        self._kicker: threading.Thread | None = None
+        self._kicker = None  # the watchdog kicker's loop (a thread on the system clock)
         self._quit = threading.Event()
         self._move: _Move | None = None
         self.watchdog_arms = 0  # how often the watchdog was set (each script start needs one)
         self._armed_at = 0.0  # when it was last set (the kicker re-arms it every rearm_s)
         self.kick_error: Exception | None = None  # the kicker's last failure, if any
+        self._was_running = True  # the script as the kicker last saw it
 
     # ----- calls on ur_rtde, with its RuntimeError mapped ----------------------------------------
     def _ctl(self, method: str, *args):
@@ -209,7 +211,7 @@ class UR5(Arm):
             except RuntimeError as e:  # what ur_rtde raises when the controller refuses
                 last = e
             if attempt + 1 < self.connect_retries:
-                time.sleep(self.retry_delay_s)
+                self.clock.sleep(self.retry_delay_s)
         raise ConnectionLost(f"{self.name}: {what} failed after {self.connect_retries} tries ({last})")
 
     def connect(self) -> None:
@@ -220,33 +222,33 @@ class UR5(Arm):
         self._retrying("connecting the dashboard", self._dash.connect)
         self._arm_watchdog()
         self._quit.clear()
-        self._kicker = threading.Thread(target=self._kick, name=f"{self.name} watchdog", daemon=True)
-        self._kicker.start()
+        self._was_running = True
+        self._kicker = self.clock.loop(f"{self.name} watchdog", self._kick, self._quit, period_s=0.25 / self.watchdog_hz)
 
     def _arm_watchdog(self) -> None:
         if not self._ctl("setWatchdog", self.watchdog_hz):
             raise DeviceError(f"{self.name}: the controller refused the RTDE watchdog (is the control script running?)")
         self.watchdog_arms += 1
-        self._armed_at = time.monotonic()
+        self._armed_at = self.clock.monotonic()
 
-    def _kick(self) -> None:
-        """Kick at four times the watchdog's rate; arm it again whenever the script is seen
-        running after it was not (a restart nobody here asked for), and every ``rearm_s``."""
-        was_running = True
-        while not self._quit.wait(0.25 / self.watchdog_hz):
-            try:
-                if not self._ctl("isConnected"):
-                    was_running = False
-                    continue
-                running = self._ctl("isProgramRunning")
-                if running and (not was_running or time.monotonic() - self._armed_at > self.rearm_s):
-                    self._arm_watchdog()
-                if running:
-                    self._ctl("kickWatchdog")
-                was_running = running
-            except DeviceError as e:
-                self.kick_error = e
-                was_running = False
+    def _kick(self) -> bool:
+        """One kick (the loop runs it at four times the watchdog's rate); arm the watchdog again
+        whenever the script is seen running after it was not (a restart nobody here asked for),
+        and every ``rearm_s``."""
+        try:
+            if not self._ctl("isConnected"):
+                self._was_running = False
+                return True
+            running = self._ctl("isProgramRunning")
+            if running and (not self._was_running or self.clock.monotonic() - self._armed_at > self.rearm_s):
+                self._arm_watchdog()
+            if running:
+                self._ctl("kickWatchdog")
+            self._was_running = running
+        except DeviceError as e:
+            self.kick_error = e
+            self._was_running = False
+        return True
 
     @property
     def connected(self) -> bool:
@@ -291,12 +293,12 @@ class UR5(Arm):
         self._raise_if_stopped()
 
     def _wait_for_script(self, when: str) -> None:
-        deadline = time.monotonic() + self.script_start_timeout_s
+        deadline = self.clock.monotonic() + self.script_start_timeout_s
         while not self._ctl("isProgramRunning"):
-            if time.monotonic() > deadline:
+            if self.clock.monotonic() > deadline:
                 raise ConnectionLost(f"{self.name}: the RTDE control script did not start {when} "
                                      f"(within {self.script_start_timeout_s} s)")
-            time.sleep(0.01)
+            self.clock.sleep(0.01)
 
     def _raise_if_stopped(self) -> None:
         state = self.safety_state()
@@ -350,11 +352,11 @@ class UR5(Arm):
             raise DeviceError(f"{self.name}: the controller refused moveL to {list(pose)}{why}")
         dist = math.dist(start[:3], pose[:3])
         expect = dist / speed + 2 * speed / accel + tool_turn(start, pose) / 0.5
-        now = time.monotonic()
+        now = self.clock.monotonic()
         self._move = _Move([float(v) for v in pose], prev, now, now + self.start_timeout_s + 1.5 * expect + 1.0)
         try:
             while wait and self.is_moving():
-                time.sleep(1.0 / self.frequency)
+                self.clock.sleep(1.0 / self.frequency)
         except BaseException:  # Ctrl-C, a dead script, a lost link: the arm must not go on alone
             self._halt()
             raise
@@ -380,7 +382,7 @@ class UR5(Arm):
                 raise DeviceError(f"{self.name}: the RTDE control script stopped during the move "
                                   "(the pendant, the watchdog or a controller fault ended it)")
             st = self._ctl("getAsyncOperationProgressEx")
-            now = time.monotonic()
+            now = self.clock.monotonic()
             if not m.started:
                 if st.operationId() == m.prev_op and not st.isAsyncOperationRunning():
                     if now - m.sent > self.start_timeout_s:
@@ -415,14 +417,14 @@ class UR5(Arm):
         prev = self._op_id()
         self._ctl("stopL", min(decel, 10.0), True)
         allowed = self.limits.max_speed / max(decel, 0.1) + 1.0
-        deadline = time.monotonic() + allowed
+        deadline = self.clock.monotonic() + allowed
         while self._ctl("isProgramRunning"):
             st = self._ctl("getAsyncOperationProgressEx")
             if st.operationId() != prev and not st.isAsyncOperationRunning():
                 return
-            if time.monotonic() > deadline:
+            if self.clock.monotonic() > deadline:
                 raise DeviceError(f"{self.name}: stopL did not finish within {allowed:.1f} s")
-            time.sleep(1.0 / self.frequency)
+            self.clock.sleep(1.0 / self.frequency)
 
     def safety_state(self) -> SafetyState:
         self._require_connected()
@@ -445,10 +447,10 @@ class UR5(Arm):
         ``unlock_window_s``, never once the robot is released. Then the control script, which
         the stop ended, is uploaded again and waited for, and the watchdog armed in it."""
         self._require_connected()
-        deadline = time.monotonic() + self.unlock_window_s
+        deadline = self.clock.monotonic() + self.unlock_window_s
         last = None
         while self._rcv("isProtectiveStopped"):
-            if time.monotonic() > deadline:
+            if self.clock.monotonic() > deadline:
                 raise ProtectiveStop(f"{self.name}: the protective stop was not released within "
                                      f"{self.unlock_window_s} s ({last})")
             with self._d_lock:
@@ -456,7 +458,7 @@ class UR5(Arm):
                     self._dash.unlockProtectiveStop()
                 except RuntimeError as e:  # "Cannot unlock protective stop until 5s after occurrence..."
                     last = e
-            time.sleep(0.25)
+            self.clock.sleep(0.25)
         if not self._ctl("isProgramRunning"):
             if not self._ctl("reuploadScript"):
                 raise ConnectionLost(f"{self.name}: the RTDE control script could not be uploaded again")

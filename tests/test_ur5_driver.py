@@ -7,7 +7,6 @@ behaviour is shown through the installed ur_rtde on the wire in ``tests/test_ur5
 import inspect
 import math
 import re
-import threading
 import time
 
 import dashboard_client
@@ -17,9 +16,10 @@ import rtde_receive
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from drivers.clock import FakeClock
 from drivers.emulated.rtde import (FACTORIES, FakeAsyncOperationStatus, FakeController, FakeDashboardClient,
                                    FakeRTDEControlInterface, FakeRTDEReceiveInterface)
-from drivers.interfaces import ConnectionLost, DeviceError
+from drivers.interfaces import ConnectionLost, DeviceError, ProtectiveStop
 from drivers.ur5 import UR5
 
 REAL = {FakeRTDEControlInterface: rtde_control.RTDEControlInterface,
@@ -75,13 +75,96 @@ def test_a_lost_connection_is_reconnected_or_reported(robot):
     arm.close()
 
 
-def test_connect_retries_until_the_controller_answers(robot):
+# ----- deadlines on fake time: the fake controller and the driver on the test's clock ------------
+
+@pytest.fixture
+def fake_time():
+    clock = FakeClock()
+    ctl = FakeController("ur5-fake-time", clock=clock)  # a CB3's 5 s unlock refusal
+    yield clock, ctl
+    ctl.close()
+
+
+def fake_arm(clock, **kw) -> UR5:
+    return UR5("ur5-fake-time", factories=FACTORIES, clock=clock, **kw)
+
+
+def test_connect_retries_until_the_controller_answers(fake_time):
+    clock, robot = fake_time
     robot.reachable = False
-    with pytest.raises(ConnectionLost, match=r"UR5 at ur5-test: connecting .* failed after 3 tries"):
-        UR5("ur5-test", factories=FACTORIES, connect_retries=3, retry_delay_s=0.01).connect()
-    threading.Timer(0.1, lambda: setattr(robot, "reachable", True)).start()
-    arm = connect(connect_retries=20)
-    assert arm.connected
+    t0 = clock.now
+    with pytest.raises(ConnectionLost, match=r"UR5 at ur5-fake-time: connecting .* failed after 3 tries"):
+        fake_arm(clock, connect_retries=3).connect()
+    assert clock.now - t0 == pytest.approx(2.0)  # two waits of retry_delay_s between three tries
+    clock.call_later(2.5, lambda: setattr(robot, "reachable", True))
+    t0 = clock.now
+    arm = fake_arm(clock)
+    arm.connect()  # the fourth try, 3 s on
+    assert arm.connected and clock.now - t0 == pytest.approx(3.0)
+    arm.close()
+
+
+def test_unlock_waits_out_the_controllers_five_seconds_and_restarts_the_script(fake_time):
+    """The dashboard refuses an unlock for 5 s after a protective stop: the driver tries every
+    0.25 s until it is released (never once it is), then waits for the script it uploads again and
+    arms the watchdog in it."""
+    clock, robot = fake_time
+    arm = fake_arm(clock)
+    arm.connect()
+    arm.move_linear(DOWN, 0.25, 1.0)
+    starts = robot.script_starts
+    robot.trigger_protective_stop()
+    t0 = clock.now
+    arm.clear_protective_stop()
+    assert 5.0 <= clock.now - t0 <= 5.0 + 0.25 + robot.script_start_s + 0.02
+    assert not robot.protective and robot.unlocks_when_released == 0
+    assert robot.script_starts == starts + 1 and robot.watchdog_hz == arm.watchdog_hz
+    refused = [c for c in robot.calls if c == ("DashboardClient", "unlockProtectiveStop")]
+    assert len(refused) == 21  # at 0, 0.25, ... 5.0 s: twenty refused, the last one released it
+    arm.move_linear(UP, 0.25, 1.0)
+    assert arm.tcp_pose()[2] == pytest.approx(0.3)
+    arm.close()
+
+
+def test_a_stop_that_outlasts_the_unlock_window_is_reported(fake_time):
+    clock, robot = fake_time
+    robot.unlock_delay_s = 60.0  # a stop nobody can clear from here
+    arm = fake_arm(clock)
+    arm.connect()
+    robot.trigger_protective_stop()
+    t0 = clock.now
+    with pytest.raises(ProtectiveStop, match=r"not released within 8.0 s \(.*Cannot unlock protective stop"):
+        arm.clear_protective_stop()
+    assert 8.0 <= clock.now - t0 <= 8.3
+    arm.close()
+
+
+def test_a_move_that_makes_no_progress_times_out_and_is_stopped(fake_time):
+    clock, robot = fake_time
+    arm = fake_arm(clock)
+    arm.connect()
+    robot.plant.held = True  # the arm does not get anywhere
+    t0 = clock.now
+    with pytest.raises(DeviceError, match=r"the move to .* did not end within \d+\.\d s \(no progress\)"):
+        arm.move_linear(DOWN, 0.25, 1.0)
+    expect = 0.2 / 0.25 + 2 * 0.25 / 1.0  # the move's own time: its deadline is 1.5 x that + 1.5 s
+    assert 1.5 * expect + 1.5 <= clock.now - t0 <= 1.5 * expect + 1.5 + 0.02
+    assert robot.stop_calls and robot.stop_calls[-1] >= t0 + 1.5 * expect + 1.5
+    arm.close()
+
+
+def test_a_move_counts_as_moving_from_the_moment_it_is_sent(fake_time):
+    clock, robot = fake_time
+    robot.pickup_s = 0.1
+    arm = fake_arm(clock)
+    arm.connect()
+    arm.move_linear(DOWN, 0.25, 1.0, wait=False)
+    assert arm.is_moving()  # the script has not picked it up yet, but it will move
+    while arm.is_moving():
+        clock.sleep(0.005)
+    assert arm.tcp_pose()[2] == pytest.approx(0.1)
+    arm.move_linear(UP, 0.25, 1.0)  # a waited move returns at its end, not before it starts
+    assert arm.tcp_pose()[2] == pytest.approx(0.3)
     arm.close()
 
 
@@ -94,19 +177,6 @@ def test_the_fake_async_status_decodes_the_register_as_ur_rtde_does(v):
     assert (fake.value(), fake.isAsyncOperationRunning(), fake.operationId(), fake.progress(), fake.changeCount()) == \
         (real.value(), real.isAsyncOperationRunning(), real.operationId(), real.progress(), real.changeCount())
     assert fake.equals(FakeAsyncOperationStatus(v)) and not fake.equals(FakeAsyncOperationStatus(v ^ 1))
-
-
-def test_a_move_counts_as_moving_from_the_moment_it_is_sent(robot):
-    robot.pickup_s = 0.1
-    arm = connect()
-    arm.move_linear(DOWN, 0.25, 1.0, wait=False)
-    assert arm.is_moving()  # the script has not picked it up yet, but it will move
-    while arm.is_moving():
-        time.sleep(0.005)
-    assert arm.tcp_pose()[2] == pytest.approx(0.1)
-    arm.move_linear(UP, 0.25, 1.0)  # a waited move returns at its end, not before it starts
-    assert arm.tcp_pose()[2] == pytest.approx(0.3)
-    arm.close()
 
 
 def test_ur_rtde_runtime_errors_become_device_errors(robot):

@@ -162,9 +162,8 @@ def test_a_move_that_makes_no_progress_times_out_and_is_stopped(robot):
     with pytest.raises(DeviceError, match="did not end within") as e:
         arm.move_linear([0.5, 0.0, 0.25, math.pi, 0.0, 0.0], 0.25, 1.0)
     took = time.monotonic() - t0
-    assert took < 4.0
     said = float(re.search(r"within (\d+\.\d) s", str(e.value)).group(1))
-    assert said <= took  # the move's allowance, a duration (not the monotonic deadline it ended at)
+    assert said <= took < 2 * said  # the move's allowance, a duration (not the monotonic deadline it ended at)
     assert robot.events("stop")  # the arm was told to stop
     arm.close()
 
@@ -223,8 +222,11 @@ def test_connect_fails_with_the_hosts_name_when_no_controller_answers(loopback):
         UR5(loopback, connect_retries=2, retry_delay_s=0.05).connect()
 
 
-def test_unlock_waits_out_the_controllers_five_seconds_and_the_script_restart(loopback):
-    with ControllerProcess(loopback, tcp_offset_m=TCP_OFFSET) as emu:  # the 5 s refusal, as on a CB3
+def test_unlock_waits_out_the_controllers_refusal_and_the_script_restart(loopback):
+    """Through ur_rtde's dashboard client: refused unlocks, then the script uploaded again and the
+    watchdog armed in it. The CB3's full 5 s refusal is waited out on fake time
+    (``test_ur5_driver.py``); here the controller refuses for 1 s."""
+    with ControllerProcess(loopback, unlock_delay_s=1.0, tcp_offset_m=TCP_OFFSET) as emu:
         arm = UR5(emu.address)  # the driver's defaults
         _OPEN.append(arm)
         arm.connect()
@@ -235,7 +237,9 @@ def test_unlock_waits_out_the_controllers_five_seconds_and_the_script_restart(lo
             assert time.monotonic() - t0 < 1.0
             time.sleep(0.005)
         arm.clear_protective_stop()
-        assert time.monotonic() - t0 >= 5.0 and emu.state()["safety_mode"] == "NORMAL"
+        assert time.monotonic() - t0 >= 1.0 and emu.state()["safety_mode"] == "NORMAL"
+        refused = [e for e in emu.events("dashboard") if e["command"] == "unlock protective stop"]
+        assert len(refused) >= 2  # tried while refused, then released
         assert not emu.events("unlock of a released robot")
         assert emu.state()["watchdog"] == ["input_int_register_0", arm.watchdog_hz]  # armed in the new script
         arm.move_linear(DOWN, 0.25, 1.0)

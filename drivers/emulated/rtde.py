@@ -36,6 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..clock import SYSTEM_CLOCK, Clock
 from .ur_controller import (NORMAL, PROTECTIVE_STOP, RECOVERY, REDUCED, ROBOT_EMERGENCY_STOP, SAFEGUARD_STOP,
                             STOPPING_MODES, SYSTEM_EMERGENCY_STOP, UNLOCK_REFUSED, safety_status_bits)
 
@@ -52,10 +53,12 @@ _STOPPED_BY_SAFETY = STOPPING_MODES
 class LinearPlant:
     """The TCP moving along a line at the commanded speed (wall time); orientation follows the
     same fraction of the way. ``q()`` is a plausible joint vector whose wrist 3 follows the tool's
-    yaw, which is all callers use it for."""
+    yaw, which is all callers use it for. ``held = True`` holds it where it is (a joint that does
+    not get anywhere): a move then runs for ever."""
 
     def __init__(self, pose=(0.5, 0.0, 0.3, math.pi, 0.0, 0.0), clock=time.monotonic):
         self.clock = clock
+        self.held = False
         self._from = self._to = np.asarray(pose, float)
         self._t0, self._dur = clock(), 0.0
         self._frozen: np.ndarray | None = self._from
@@ -71,7 +74,7 @@ class LinearPlant:
     def move(self, pose, speed: float, accel: float) -> None:
         start = np.asarray(self.pose())
         self._from, self._to = start, np.asarray(pose, float)
-        self._dur = float(np.linalg.norm(self._to[:3] - start[:3])) / speed
+        self._dur = math.inf if self.held else float(np.linalg.norm(self._to[:3] - start[:3])) / speed
         self._t0, self._frozen = self.clock(), None
 
     def stop(self, decel: float) -> None:
@@ -112,11 +115,12 @@ class FakeController:
     dashboard refuses to unlock a protective stop (5 s on a real controller)."""
 
     def __init__(self, host: str = "ur5-emulated", plant=None, *, unlock_delay_s: float = 5.0,
-                 pickup_s: float = 0.016, script_start_s: float = 0.1):
+                 pickup_s: float = 0.016, script_start_s: float = 0.1, clock: Clock = SYSTEM_CLOCK):
         if host in CONTROLLERS:
             raise RuntimeError(f"fake controller: {host} is already taken")
         self.host = host
-        self.plant = plant or LinearPlant()
+        self.clock = clock
+        self.plant = plant or LinearPlant(clock=clock.monotonic)
         self.unlock_delay_s, self.pickup_s, self.script_start_s = unlock_delay_s, pickup_s, script_start_s
         self.safety_mode = SAFETY_NORMAL
         self.program_running = False
@@ -138,14 +142,14 @@ class FakeController:
         self._moving = False
         self._script_due: float | None = None
         self._stopped_at = 0.0
-        self._last_kick = time.monotonic()
+        self._last_kick = self.clock.monotonic()
         self._connected: set[int] = set()
         self._ifaces: dict[int, str] = {}
         self.lock = threading.RLock()
-        self.started = time.monotonic()  # getTimestamp counts from here
+        self.started = self.clock.monotonic()  # getTimestamp counts from here
         self._quit = threading.Event()
-        self._monitor = threading.Thread(target=self._watch, name=f"fake controller {host}", daemon=True)
-        self._monitor.start()
+        # the controller's own cycle, finer than the CB3's 8 ms RTDE cycle
+        self._monitor = clock.loop(f"fake controller {host}", self._watch, self._quit, period_s=0.005)
         CONTROLLERS[host] = self
 
     # ----- the async register, as the script writes it --------------------------------------------
@@ -178,7 +182,7 @@ class FakeController:
             self.safety_mode = mode
             if mode in _STOPPED_BY_SAFETY:
                 self._halt_script()
-                self._stopped_at = time.monotonic()
+                self._stopped_at = self.clock.monotonic()
 
     def kill_script(self) -> None:
         """The script ends without a safety stop (the pendant's stop button, an unreachable pose):
@@ -216,29 +220,29 @@ class FakeController:
         if delay_s <= 0:
             self.program_running, self.script_starts, self.watchdog_hz = True, self.script_starts + 1, None
             self._stop_type, self._op_id, self._wr_count, self._running = 0, 0, 0, False
-            self._last_kick = time.monotonic()
+            self._last_kick = self.clock.monotonic()
         else:
-            self._script_due = time.monotonic() + delay_s
+            self._script_due = self.clock.monotonic() + delay_s
 
-    def _watch(self) -> None:
-        while not self._quit.wait(0.005):  # finer than the CB3's 8 ms RTDE cycle
-            with self.lock:
-                now = time.monotonic()
-                if self._script_due is not None and now >= self._script_due and self.safety_mode in (
-                        SAFETY_NORMAL, SAFETY_REDUCED):
-                    self._script_due = None
-                    self._start_script()
-                if self.plant.protective_stop_reason() and not self.protective:
-                    self.trigger_protective_stop()
-                if self.program_running and self._pending is not None and now >= self._pending.pick_up_at:
-                    self._pick_up()
-                if self.program_running and self._moving and not self.plant.moving():
-                    self._moving = False
-                    self._write_async(-1)
-                hz = self.watchdog_hz
-                if self.program_running and hz and now - self._last_kick > 1.0 / hz:
-                    self._halt_script()
-                    self.watchdog_tripped = True
+    def _watch(self) -> bool:
+        with self.lock:
+            now = self.clock.monotonic()
+            if self._script_due is not None and now >= self._script_due and self.safety_mode in (
+                    SAFETY_NORMAL, SAFETY_REDUCED):
+                self._script_due = None
+                self._start_script()
+            if self.plant.protective_stop_reason() and not self.protective:
+                self.trigger_protective_stop()
+            if self.program_running and self._pending is not None and now >= self._pending.pick_up_at:
+                self._pick_up()
+            if self.program_running and self._moving and not self.plant.moving():
+                self._moving = False
+                self._write_async(-1)
+            hz = self.watchdog_hz
+            if self.program_running and hz and now - self._last_kick > 1.0 / hz:
+                self._halt_script()
+                self.watchdog_tripped = True
+        return True
 
     def _pick_up(self) -> None:
         p, self._pending = self._pending, None
@@ -276,16 +280,16 @@ class FakeController:
         self.calls.append((iface, method))
         delay = self.call_delay_s.get(method)
         if delay:
-            time.sleep(delay)
+            self.clock.sleep(delay)
 
     def kick(self) -> None:
-        self._last_kick = time.monotonic()
+        self._last_kick = self.clock.monotonic()
 
     def can_move(self) -> bool:
         return self.program_running and self.safety_mode in (SAFETY_NORMAL, SAFETY_REDUCED) and not self.teach
 
     def move(self, pose, speed: float, accel: float) -> None:
-        self._pending = _PendingMove(list(pose), speed, accel, time.monotonic() + self.pickup_s)
+        self._pending = _PendingMove(list(pose), speed, accel, self.clock.monotonic() + self.pickup_s)
 
     def stop(self, a: float, asynchronous: bool) -> None:
         """``exec_stopl_stopj`` for stopL: the move thread is killed (signalled finished), then
@@ -406,10 +410,10 @@ class FakeRTDEControlInterface(_Interface):
                     return False
                 if ctl._pending is None and not ctl._moving:
                     return True
-            time.sleep(0.002)
+            ctl.clock.sleep(0.002)
 
     def stopL(self, a: float = 10.0, asynchronous: bool = False) -> None:
-        self._ctl.stop_calls.append(time.monotonic())
+        self._ctl.stop_calls.append(self._ctl.clock.monotonic())
         ctl = self._command("stopL")
         if ctl is not None:
             with ctl.lock:
@@ -494,7 +498,7 @@ class _FileRecording:
     def _run(self) -> None:
         ctl, period = self.ctl, self.period
         while not self._quit.is_set():
-            t_start = time.monotonic()
+            t_start = time.monotonic()  # the recording thread runs on the wall clock only
             k = math.floor((t_start - ctl.started) / period)  # the package the receive thread has now
             with ctl.lock:
                 values = {n: f(ctl.plant) for n, f in self.VECTORS.items() if n in self.names}
@@ -584,7 +588,7 @@ class FakeDashboardClient:
             if not ctl.protective:
                 ctl.unlocks_when_released += 1
                 return
-            if time.monotonic() - ctl._stopped_at < ctl.unlock_delay_s:
+            if ctl.clock.monotonic() - ctl._stopped_at < ctl.unlock_delay_s:
                 raise RuntimeError(f"Unlock protective stop failure: {UNLOCK_REFUSED}")
             ctl.plant.clear_protective_stop()
             ctl.safety_mode = SAFETY_NORMAL
