@@ -70,7 +70,8 @@ class _LinkWatch:
 
 
 def _serve(fd: int) -> None:
-    """The child: one UR5, one call at a time, answers ("ok", value) or ("err", exception)."""
+    """The child: one UR5, one call at a time; a call (seq, name, args, kwargs) is answered
+    (seq, "ok", value) or (seq, "err", exception)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
     conn = Connection(fd)
     host, kwargs = conn.recv()
@@ -78,7 +79,7 @@ def _serve(fd: int) -> None:
     arm = UR5(host, **kwargs)
     while True:
         try:
-            name, args, kw = conn.recv()
+            seq, name, args, kw = conn.recv()
         except EOFError:  # the parent is gone: stop the arm and the script
             arm.close(disconnect=False)
             os._exit(0)
@@ -93,12 +94,12 @@ def _serve(fd: int) -> None:
                                      f"{dropped!r}); ur_rtde reconnected by itself, so the move it ran was ended")
             if name == "close":  # the script and the arm stopped; the exit closes the sockets at once
                 arm.close(disconnect=False)
-                conn.send(("ok", None))
+                conn.send((seq, "ok", None))
                 os._exit(0)
             value = getattr(arm, name)(*args, **kw) if name != "attr" else getattr(arm, args[0])
-            conn.send(("ok", value))
+            conn.send((seq, "ok", value))
         except BaseException as e:
-            conn.send(("err", e))
+            conn.send((seq, "err", e))
 
 
 def _package_root() -> str:
@@ -125,6 +126,7 @@ class IsolatedUR5(Arm):
                           "clear_protective_stop": kwargs.get("unlock_window_s", 8.0) + 15.0,
                           "close": 5.0}
         self._proc = self._conn = None
+        self._seq = 0  # each call's number, which its answer carries
         self._dead: str | None = None
 
     # ----- the child --------------------------------------------------------------------------
@@ -133,22 +135,28 @@ class IsolatedUR5(Arm):
             raise ConnectionLost(f"{self.name}: {name} refused: {self._dead}")
         if self._conn is None:
             raise NotConnectedError(f"{self.name} is not connected")
+        self._seq += 1
         try:
-            self._conn.send((name, args, kw))
+            self._conn.send((self._seq, name, args, kw))
         except OSError:
             self._lost(name, self._exit_cause())
         limit = self._timeouts.get(name, self.call_timeout_s)
         deadline = time.monotonic() + limit
-        while not self._conn.poll(0.05):
-            if self._proc.poll() is not None:
+        while True:
+            while not self._conn.poll(0.05):
+                if self._proc.poll() is not None:
+                    self._lost(name, self._exit_cause())
+                if time.monotonic() > deadline:
+                    self._proc.kill()
+                    self._lost(name, f"no answer within {limit:.1f} s (hung; killed)")
+            try:
+                seq, status, value = self._conn.recv()
+            except (EOFError, OSError):
                 self._lost(name, self._exit_cause())
-            if time.monotonic() > deadline:
-                self._proc.kill()
-                self._lost(name, f"no answer within {limit:.1f} s (hung; killed)")
-        try:
-            status, value = self._conn.recv()
-        except (EOFError, OSError):
-            self._lost(name, self._exit_cause())
+            if seq == self._seq:
+                break
+            # The answer to a call that was given up on (Ctrl-C while it waited): read as this
+            # call's, it would answer every call after it one late (a stop's None for a safety state).
         if status == "err":
             if isinstance(value, ConnectionLost):  # the link is bad: ur_rtde's own stop may not reach the arm
                 raise ConnectionLost(f"{value}; {self._dashboard_stop()}") from None

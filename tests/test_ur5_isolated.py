@@ -126,3 +126,23 @@ def test_the_parents_threads_run_on_while_ur_rtde_connects_and_moves(robot):
         quit_.set()
         t.join()
     assert max(gaps) < DEFAULT_STALL_S / 2, f"the longest gap was {max(gaps) * 1000:.0f} ms"
+
+
+def test_a_call_given_up_on_never_answers_the_next_one(arm):
+    """Ctrl-C while a call waits for the child's answer: that answer still comes, and read as
+    the next call's it would answer every call after it one late (the stop after a Ctrl-C got
+    the move's answer, the safety state the stop's None, and the trial's abort crashed)."""
+    from drivers.interfaces import SafetyState
+
+    poll, interrupts = arm._conn.poll, [KeyboardInterrupt()]
+
+    def ctrl_c_once(timeout):
+        if interrupts:
+            raise interrupts.pop()
+        return poll(timeout)
+
+    arm._conn.poll = ctrl_c_once
+    with pytest.raises(KeyboardInterrupt):
+        arm.tcp_pose()
+    assert arm.safety_state() is SafetyState.NORMAL
+    assert arm.tcp_pose()[2] == pytest.approx(UP[2], abs=1e-3)

@@ -14,7 +14,7 @@ from trials.lab.virtual_backend import emulated_backend
 from trials.lab.virtual_client import VirtualLabClient, VirtualLabProcess
 from trials.results.record import FIELDS
 
-pytestmark = pytest.mark.timeout(600)
+pytestmark = [pytest.mark.timeout(600), pytest.mark.xdist_group("virtual-lab")]  # one lab, one worker
 
 
 @pytest.fixture(scope="module")

@@ -237,21 +237,24 @@ class URCapGripperServer:
         self._server = socketserver.ThreadingTCPServer((host, port), Handler)
         self._server.daemon_threads = True
         self.host, self.port = self._server.server_address
-        self._thread = threading.Thread(target=self._server.serve_forever, name="emulated URCap gripper", daemon=True)
+        self._thread = threading.Thread(target=self._server.serve_forever, kwargs={"poll_interval": 0.05},
+                                        name="emulated URCap gripper", daemon=True)  # a quick close
         self._thread.start()
         self._cmd = dict.fromkeys(URCAP_SET_VARS, 0)
-        self._lock = threading.Lock()
+        self._lock = threading.Condition()  # the relay waits on it for the next request
         self._relay: list[tuple[float, Command]] = []
         self._quit = threading.Event()
         self._relayer = threading.Thread(target=self._relay_loop, name="emulated URCap relay", daemon=True)
         self._relayer.start()
 
     def _relay_loop(self) -> None:
-        while not self._quit.wait(0.002):
-            with self._lock:
+        """Hand each SET pair to the gripper when it is due; asleep while none is pending."""
+        with self._lock:
+            while not self._quit.is_set():
                 now = time.monotonic()
                 while self._relay and self._relay[0][0] <= now:
                     self.plant.command(self._relay.pop(0)[1])
+                self._lock.wait(self._relay[0][0] - now if self._relay else 0.1)
 
     def reply(self, line: str) -> str:
         words = line.split()
@@ -266,6 +269,7 @@ class URCapGripperServer:
                     c = self._cmd
                     self._relay.append((due, Command(bool(c["ACT"]), bool(c["GTO"]), c["POS"], c["SPE"], c["FOR"],
                                                      bool(c["ATR"]))))
+                self._lock.notify()
             return "ack"
         if len(words) == 2 and words[0] == "GET" and words[1] in URCAP_VARS:
             s = self.plant.status()
@@ -276,7 +280,9 @@ class URCapGripperServer:
         return "?"
 
     def close(self) -> None:
-        self._quit.set()
+        with self._lock:
+            self._quit.set()
+            self._lock.notify()
         self._relayer.join(1.0)
         self._server.shutdown()
         self._server.server_close()

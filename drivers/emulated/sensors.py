@@ -131,8 +131,9 @@ class FT300Emulator(_Paced):
 
     def _listen(self) -> None:
         frame, last = bytearray(), 0.0
-        while not self._quit.is_set():
-            ready, _, _ = select.select([self.pty.master], [], [], 0.002)
+        while not self._quit.is_set():  # asleep until bytes come or a pending request's silence ends
+            wait = max(0.0, last + self.silence_s - time.monotonic()) if frame else 0.1
+            ready, _, _ = select.select([self.pty.master], [], [], wait)
             now = time.monotonic()
             if frame and now - last >= self.silence_s:
                 self._request(bytes(frame))
@@ -195,7 +196,8 @@ class FT300SocketEmulator:
         self._server = socketserver.ThreadingTCPServer(("127.0.0.1", port), Handler)
         self._server.daemon_threads = True
         self.host, self.port = self._server.server_address
-        threading.Thread(target=self._server.serve_forever, name="emulated FT300 URCap", daemon=True).start()
+        threading.Thread(target=self._server.serve_forever, kwargs={"poll_interval": 0.05}, name="emulated FT300 URCap",
+                         daemon=True).start()  # a quick close
 
     def close(self) -> None:
         self._quit.set()
