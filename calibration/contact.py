@@ -137,7 +137,7 @@ def calibrate_fsr(fsr, presser, *, unit: str, channels: int = 2, rate_hz: float 
         f"FSR baseline {', '.join(f'{b:.1f}' for b in base)} counts, noise (std) {', '.join(f'{n:.2f}' for n in noise)}",
         "press peaks above baseline: " + "; ".join(f"ch{k} {min(p):.0f}..{max(p):.0f}" for k, p in enumerate(peaks)),
         f"trigger {trigger:.1f} counts, release {release:.1f} counts (noise band {band:.1f})",
-        f"validation: {false} false triggers in {validate_rest_s:.0f} s at rest; {detected} of {len(vpress)} presses detected",
+        f"validation: {false} false triggers in {validate_rest_s:g} s at rest; {detected} of {len(vpress)} presses detected",
     ]
     values = {"trigger_counts": report.trigger, "release_counts": report.release, "baseline_counts": report.baseline,
               "noise_counts": report.noise}
@@ -187,7 +187,7 @@ def calibrate_ft(wrench, presser, *, unit: str, rate_hz: float = 100.0, rest_s: 
         + " ".join(f"{b:+.4f}" for b in bias[3:]) + " N m",
         "noise (std) " + " ".join(f"{n:.3f}" for n in noise[:3]) + " N, " + " ".join(f"{n:.4f}" for n in noise[3:]) + " N m",
         f"Fz trigger {trigger:.2f} N, release {release:.2f} N (the detector tares before every probe)",
-        f"validation: {false} false triggers in {validate_rest_s:.0f} s at rest; {detected} of {len(vpress)} presses detected",
+        f"validation: {false} false triggers in {validate_rest_s:g} s at rest; {detected} of {len(vpress)} presses detected",
     ]
     values = {"fz_trigger_n": report.trigger, "fz_release_n": report.release, "bias": report.bias, "noise": report.noise}
     figures = {"rest_s": rest_s, "rest_samples": len(rest), "false_triggers": false, "validation_rest_s": validate_rest_s,

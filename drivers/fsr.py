@@ -67,7 +67,8 @@ class ArduinoFSR(BufferedStream, Device):
 
     Opening the port resets an Uno or Nano (DTR): the board is silent for 1-2 s, then starts
     again at sequence 0 with its clock at 0. ``connect()`` waits up to ``boot_timeout_s`` for a
-    steady stream; a restart later in the stream is counted in ``resets``, not as a gap."""
+    steady stream (``settle_s`` of the board's own clock without a gap); a restart later in the
+    stream is counted in ``resets``, not as a gap."""
 
     def __init__(self, port: str, *, baudrate: int = 115200, channels: int = 2, buffer: int = 4096,
                  stall_s: float = DEFAULT_STALL_S, boot_timeout_s: float = 3.0, settle_s: float = 0.25,
@@ -80,7 +81,7 @@ class ArduinoFSR(BufferedStream, Device):
         self._serial = None
         self._reader = StreamReader(self.name, clock)
         self._pending = b""
-        self.lines_ok = self.lines_bad = self.seq_gaps = self.resets = 0
+        self.lines_ok = self.lines_bad = self.seq_gaps = self.resets = self._steady_ms = 0
         self.low_latency = "not tried"
         self._last: FSRLine | None = None
 
@@ -95,30 +96,28 @@ class ArduinoFSR(BufferedStream, Device):
         self._serial.reset_input_buffer()
         self._pending, self._last = b"", None
         self.lines_ok = self.lines_bad = 0
+        self._steady_ms = 0  # how long, on the board's clock, the lines have come without a break
         self._reader.start(serial_chunks(self._serial), self._on_bytes)
         self._mark_alive()
         self._wait_until_live()
 
     def _wait_until_live(self) -> None:
-        """Return once valid lines have come without a stall-length gap for ``settle_s``. The
-        first valid line alone proves nothing: lines the sketch wrote just before the open reset
-        it can still be in the USB and tty buffers after the flush, and then the board is silent
-        while it boots. The samples seen until then are discarded."""
+        """Return once consecutive lines have spanned ``settle_s`` of the board's clock without
+        a stall-length gap in it. The first valid line alone proves nothing: lines the sketch
+        wrote just before the open reset it can still be in the USB and tty buffers after the
+        flush, and then the board is silent while it boots (its clock starts again at 0). The
+        board's clock, not this host's, says whether the stream is steady: a busy host that reads
+        the lines late and in bursts has not seen the board pause. The samples seen until then
+        are discarded."""
         clock = self._clock
         deadline = clock.monotonic() + self.boot_timeout_s
-        run_start = None
-        while True:
-            now = clock.monotonic()
-            if self.lines_ok and now - self._last_valid <= self.stall_s:
-                run_start = run_start or self._last_valid
-                if now - run_start >= self.settle_s:
-                    self.discard_pending()
-                    return
-            else:
-                run_start = None
-            if now > deadline:
+        while self._steady_ms < 1000 * self.settle_s:
+            if clock.monotonic() > deadline:
                 break
             clock.sleep(0.01)
+        else:
+            self.discard_pending()
+            return
         bad, ok = self.lines_bad, self.lines_ok
         self.close()
         if ok:
@@ -161,12 +160,15 @@ class ArduinoFSR(BufferedStream, Device):
                 self.lines_bad += 1
             return
         last = self._last
+        steady = False
         if last is not None:
             if line.seq <= last.seq and line.millis < last.millis:
                 self.resets += 1  # the board restarted (sequence and clock from 0), not a gap
             else:
                 gap = (line.seq - last.seq - 1) % _SEQ_MOD
                 self.seq_gaps += gap if gap < _SEQ_MOD // 2 else 0
+                steady = gap == 0 and 0 <= line.millis - last.millis <= 1000 * self.stall_s
+        self._steady_ms = self._steady_ms + line.millis - last.millis if steady else 0
         self._last = line
         self.lines_ok += 1
         self._push(FSRSample(line.seq, line.millis / 1000.0, t_host, line.counts))

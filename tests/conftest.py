@@ -48,27 +48,55 @@ def loopback() -> str:
     return fresh_loopback()
 
 
-# What a test module needs, read from what it uses, so that an engineer can run a fast subset
-# by hand (`pytest -m "not slow"`, `-m "not subprocess and not pty"`); CI runs everything.
+# What a test needs, read from what it runs: its own source, its fixtures' and the module's
+# functions and classes it names (and those they name), so that an engineer can run a fast subset
+# by hand (`pytest -m "not realtime"`: the fake-time tests and the pure ones; `-m "not slow"`,
+# `-m "not subprocess and not pty"`); CI runs everything.
 _NEEDS = {
-    "pty": ("ArduinoEmulator", "FT300Emulator", "ModbusGripperServer", "NullModem", "emulated_backend",
-            "emulated_lab_check", "VirtualLabProcess", "--backend\", \"emulated"),
+    "pty": ("ArduinoEmulator(", "FT300Emulator(", "ModbusGripperServer(", "NullModem(", "PtyDevice(", "EmulatedLab(",
+            "emulated_backend", "emulated_lab_check", "VirtualLabProcess", "--backend\", \"emulated", "vlab"),
     "subprocess": ("subprocess.", "ControllerProcess", "IsolatedUR5", "VirtualLabProcess", "emulated_backend",
-                   "emulated_lab_check", "--backend\", \"emulated", "import ray", '"ray"'),
-    "realtime": ("time.sleep", "time.monotonic", "threading.Timer"),
+                   "emulated_lab_check", "--backend\", \"emulated", "import ray", '"ray"', "vlab"),
+    "realtime": ("time.sleep", "time.monotonic", "threading.Timer", "ArduinoEmulator(", "FT300Emulator(",
+                 "ModbusGripperServer(", "EmulatedLab(", "ControllerProcess", "IsolatedUR5", "emulated_backend",
+                 "emulated_lab_check", "VirtualLabProcess", "--backend\", \"emulated", "contact_stop.py", "vlab"),
     "slow": ("emulated_backend", "emulated_lab_check", "VirtualLabProcess", "--backend\", \"emulated", "run_bench",
-             "import ray", "contact_stop.py"),
+             "import ray", "contact_stop.py", "vlab"),
 }
-_MODULE_NEEDS: dict = {}
+_TEXT: dict = {}
+
+
+def _source(obj) -> str:
+    import inspect
+
+    try:
+        return inspect.getsource(obj)
+    except (OSError, TypeError):
+        return ""
+
+
+def _what_it_runs(item) -> str:
+    import inspect
+    import re
+
+    key = (item.module.__name__, item.originalname)
+    if key not in _TEXT:
+        texts = [_source(item.function)]
+        for name in item.fixturenames:
+            texts += [_source(fd.func) for fd in item._fixtureinfo.name2fixturedefs.get(name, ())]
+        helpers = {n: o for n, o in vars(item.module).items()
+                   if (inspect.isfunction(o) or inspect.isclass(o)) and o.__module__ == item.module.__name__}
+        named, text = set(), "\n".join(texts)
+        while new := {n for n in helpers if n not in named and re.search(rf"\b{n}\b", text)}:
+            named |= new
+            text += "\n".join(_source(helpers[n]) for n in new)
+        _TEXT[key] = text
+    return _TEXT[key]
 
 
 def pytest_collection_modifyitems(config, items):
-    import pathlib
-
     for item in items:
-        path = pathlib.Path(str(item.fspath))
-        if path not in _MODULE_NEEDS:
-            text = path.read_text()
-            _MODULE_NEEDS[path] = [m for m, words in _NEEDS.items() if any(w in text for w in words)]
-        for mark in _MODULE_NEEDS[path]:
-            item.add_marker(getattr(pytest.mark, mark))
+        text = _what_it_runs(item)
+        for mark, words in _NEEDS.items():
+            if any(w in text for w in words):
+                item.add_marker(getattr(pytest.mark, mark))

@@ -95,6 +95,18 @@ def test_calibrate_out_under_or_at_an_existing_file_is_a_one_line_error(tmp_path
         assert says in err and err.count("\n") == 1
 
 
+def test_the_calibration_procedure_lengths_are_checked_and_reach_the_procedure(tmp_path, capsys):
+    for argv, says in ((["gripper", "--rest-s", "1"], "--rest-s: only the contact calibrations"),
+                       (["ft", "--presses", "2"], "--presses: the wrist's trigger comes from its rest noise")):
+        assert main(["calibrate", *argv, "--out", str(tmp_path)]) == 2
+        assert says in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["calibrate", "fsr", "--validate-presses", "0"])
+    assert "--validate-presses: 0 must be at least 1" in capsys.readouterr().err
+    assert main(["calibrate", "ft", "--out", str(tmp_path), "--validate-rest-s", "1.5", "--validate-presses", "3"]) == 0
+    assert "validation: 0 false triggers in 1.5 s at rest; 3 of 3 presses detected" in capsys.readouterr().out
+
+
 def test_a_plan_nobody_can_confirm_reads_as_no_in_one_line(tmp_path, monkeypatch):
     """The real backend's operator at a prompt whose standard input is not a terminal and empty."""
     import io

@@ -56,7 +56,7 @@ class Line:
 
     def __enter__(self):
         for k in range(20):  # a steady stream for connect() to see
-            self.clock.call_later(0.05 + 0.004 * k, lambda k=k: self.line.write(format_line(2 ** 32 - 20 + k, 0, (0, 0))))
+            self.clock.call_later(0.05 + 0.02 * k, lambda k=k: self.line.write(format_line(2 ** 32 - 20 + k, 20 * k, (0, 0))))
         self.fsr.connect()
         self.clock.advance(0.2)
         while self.fsr.read(0.05) is not None:
@@ -148,6 +148,22 @@ def test_connect_waits_out_the_reset_that_opening_the_port_causes():
     assert b.clock.now - t0 >= 1.5 + b.fsr.settle_s and b.emu.resets == 1
     first = b.fsr.read(0.05)  # the stream is there as soon as connect() returns
     assert first is not None and first.t_device_s < 0.5 and first.seq < 200  # the sketch's fresh start
+    b.fsr.close()
+
+
+def test_a_busy_host_that_reads_the_boot_in_bursts_still_connects():
+    """The reader kept from running for 150 ms in every 200 ms (a planner beside it on a loaded
+    PC): the lines come late and together, but by the board's clock the stream is steady."""
+    b = Board(reset_s=1.5)
+    t0 = b.clock.now
+
+    def busy():
+        if b.fsr.name in b.clock.loops:
+            b.clock.loops[b.fsr.name].freeze(0.15)
+
+    b.clock.every(0.2, busy, until=t0 + 3.0)
+    b.fsr.connect()
+    assert b.clock.now - t0 < 2.5 and b.fsr.connected
     b.fsr.close()
 
 

@@ -91,7 +91,7 @@ def test_a_device_lost_or_faulted_mid_episode_aborts_it_safely(tmp_path, fault):
 
 
 def test_ctrl_c_mid_episode_stops_the_arm_logs_it_and_resumes(tmp_path):
-    spec = TrialSpec("hammer", "da-grd-pi", episodes=1, seed=1)
+    spec = TrialSpec("hammer", "da-grd-pi", episodes=1, seed=0)  # Ctrl-C in the move after the perturbation
     lab, devices, operator, grounder = emulated_backend(spec, tmp_path)
     elab = devices.owned[-1]
     stops = []

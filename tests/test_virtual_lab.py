@@ -84,11 +84,18 @@ def test_the_calibrations_rehearse_on_it_with_its_hand_pressing(vlab, tmp_path, 
     import io
 
     monkeypatch.setattr("sys.stdin", io.StringIO("\n" * 10))  # the gripper's "press Enter"
-    assert main(["calibrate", kind, "--backend", "real", "--config", str(vlab.lab_toml), "--out", str(tmp_path)]) == 0
+    # The contact procedures shortened (a lab's quick re-check): 1 s at rest, one press per pad,
+    # a validation of 2 s at rest and one press per pad.
+    short = {"fsr": ["--rest-s", "1", "--presses", "1", "--validate-rest-s", "2", "--validate-presses", "1"],
+             "ft": ["--rest-s", "1", "--validate-rest-s", "2", "--validate-presses", "1"], "gripper": []}[kind]
+    assert main(["calibrate", kind, "--backend", "real", "--config", str(vlab.lab_toml), "--out", str(tmp_path),
+                 *short]) == 0
     out = capsys.readouterr().out
     assert f"wrote {tmp_path}" in out
     if kind != "gripper":
-        assert "presses detected" in out and "virtual lab: pressing" in out
+        presses = 2 if kind == "fsr" else 1  # one per pad, or one on the wrist
+        assert f"0 false triggers in 2 s at rest; {presses} of {presses} presses detected" in out, out
+        assert "virtual lab: pressing" in out
 
 
 def test_the_lab_check_passes_against_it_and_an_injected_fault_fails_its_line(vlab, capsys):

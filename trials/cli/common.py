@@ -42,6 +42,16 @@ def positive(text: str) -> float:
     return v
 
 
+def positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{text} must be at least 1")
+    return v
+
+
 def check_out(path, *, file_ok: bool = False) -> None:
     """Refuse an ``--out`` that cannot be written: an existing file where a directory is wanted
     (``file_ok``: a file path is wanted where the name has a suffix), or a file among its parents."""

@@ -128,8 +128,10 @@ def _out_path(out, kind: str, unit: str) -> Path:
     return out / file_name(kind, unit) if out.is_dir() or not out.suffix else out
 
 
-def calibrate_sim(kind: str, out, *, unit: str | None = None, seed: int = 0, echo=print):
-    """One procedure in the twin; returns (the written path, the report)."""
+def calibrate_sim(kind: str, out, *, unit: str | None = None, seed: int = 0, echo=print, procedure=None):
+    """One procedure in the twin; returns (the written path, the report). ``procedure``: the
+    contact calibrations' lengths (rest_s, presses, validate_rest_s, validate_presses)."""
+    procedure = procedure or {}
     unit = unit or SIM_UNITS[kind]
     if kind == "gripper":
         from drivers.emulated.robotiq import KinematicGripper, ModbusGripperServer
@@ -148,10 +150,10 @@ def calibrate_sim(kind: str, out, *, unit: str | None = None, seed: int = 0, ech
         if kind == "fsr":
             presser = PadPresser(rig.arm, rig.gripper, BLOCK_XY[0], BLOCK.half[0], BLOCK_XY[1], f.table_z + 0.02,
                                  f.finger_thickness)
-            cal, report = calibrate_fsr(rig.fsr, presser, unit=unit, rate_hz=rig.fsr.period ** -1)
+            cal, report = calibrate_fsr(rig.fsr, presser, unit=unit, rate_hz=rig.fsr.period ** -1, **procedure)
         elif kind == "ft":
             cal, report = calibrate_ft(rig.wrench, DownPresser(rig.arm, rig.gripper, *BLOCK_XY, rig.block_top), unit=unit,
-                                       rate_hz=rig.wrench.period ** -1)
+                                       rate_hz=rig.wrench.period ** -1, **procedure)
         else:
             placements = []
             for pose in SIM_BOARD_POSES:
@@ -182,8 +184,9 @@ def _virtual_presser(lab, sensor: str, echo):
     return VirtualLabPresser(VirtualLabClient(lab.virtual_lab.control), sensor, echo)
 
 
-def calibrate_real(kind: str, lab, out, *, ask=input, echo=print, placements: int = 4):
+def calibrate_real(kind: str, lab, out, *, ask=input, echo=print, placements: int = 4, procedure=None):
     """One procedure on the lab's devices (from lab.toml; no calibration files needed)."""
+    procedure = procedure or {}
     from trials.lab.devices import CALIBRATION_SECTION, make_arm, make_camera, make_fsr, make_gripper, make_wrench
 
     unit = getattr(lab, CALIBRATION_SECTION[kind]).unit
@@ -193,14 +196,14 @@ def calibrate_real(kind: str, lab, out, *, ask=input, echo=print, placements: in
             presser = (_virtual_presser(lab, "fsr", echo) or
                        OperatorPresser("Press pad {channel} (finger {finger}'s outer face) firmly now, then release.",
                                        echo=echo))
-            cal, report = calibrate_fsr(fsr, presser, unit=unit, channels=lab.fsr.channels)
+            cal, report = calibrate_fsr(fsr, presser, unit=unit, channels=lab.fsr.channels, **procedure)
     elif kind == "ft":
         with make_wrench(lab) as dev:
             dev.start()
             echo("Recording the wrist at rest: keep clear of the gripper.")
             presser = (_virtual_presser(lab, "ft", echo) or
                        OperatorPresser("Push down on the closed fingertips now, then release.", echo=echo))
-            cal, report = calibrate_ft(dev, presser, unit=unit)
+            cal, report = calibrate_ft(dev, presser, unit=unit, **procedure)
     elif kind == "gripper":
         with make_gripper(lab) as dev:
             ask("The gripper will open and close fully: clear the fingers, press Enter ")
