@@ -58,7 +58,7 @@ _NEEDS = {
     "subprocess": ("subprocess.", "ControllerProcess", "IsolatedUR5", "VirtualLabProcess", "emulated_backend",
                    "emulated_lab_check", "--backend\", \"emulated", "import ray", '"ray"', "vlab"),
     "realtime": ("time.sleep", "time.monotonic", "threading.Timer", "ArduinoEmulator(", "FT300Emulator(",
-                 "ModbusGripperServer(", "EmulatedLab(", "ControllerProcess", "IsolatedUR5", "emulated_backend",
+                 "FakeController(", "ModbusGripperServer(", "EmulatedLab(", "ControllerProcess", "IsolatedUR5", "emulated_backend",
                  "emulated_lab_check", "VirtualLabProcess", "--backend\", \"emulated", "contact_stop.py", "vlab"),
     "slow": ("emulated_backend", "emulated_lab_check", "VirtualLabProcess", "--backend\", \"emulated", "run_bench",
              "import ray", "contact_stop.py", "vlab"),
@@ -94,9 +94,16 @@ def _what_it_runs(item) -> str:
     return _TEXT[key]
 
 
+# An emulator built on a FakeClock writes to a fake line on fake time: no pty, no wall clock.
+_ON_FAKE_TIME = ("ArduinoEmulator(", "FakeController(")
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
         text = _what_it_runs(item)
+        fake = "FakeClock" in text
         for mark, words in _NEEDS.items():
-            if any(w in text for w in words):
+            if any(w in text for w in words if not (fake and w in _ON_FAKE_TIME)):
                 item.add_marker(getattr(pytest.mark, mark))
+    # The slow tests first: started last, one of them keeps one worker busy while the others idle.
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)

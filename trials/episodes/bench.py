@@ -22,7 +22,7 @@ from dagrd.policies import ABLATION, MAIN_METHODS, POLICIES
 from sim_twin.objects import OBJECT_NAMES
 
 from trials.results.log import EpisodeLog, episode_key
-from trials.results.record import ERROR, EpisodeRecord
+from trials.results.record import EpisodeRecord
 from trials.episodes.spec import TrialSpec, validate
 from trials.episodes.trial import Progress
 from trials.episodes.twin_world import run_twin_episode as run_episode

@@ -15,7 +15,6 @@ from dagrd.policies import ABLATION
 from trials.results.figures import bar_plot
 from trials.results.log import ERROR, read_log
 from trials.results.evaluate import bootstrap_mean, overall_interval, paired, wilson
-from drivers.errors import InputError
 
 PAPER = {  # simulation figures of the paper, overall: lift %, TCS %, probes
     "ag": (9.1, 4.9, None), "lgws": (21.2, 6.3, None), "lgws-a": (63.7, 49.2, None),
