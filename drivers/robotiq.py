@@ -310,9 +310,9 @@ class RobotiqGripper(_Robotiq):
     def _request(self, what: str, call, function_code: int, registers: int = 0):
         """One request, retried. RTU frames carry no transaction id: a reply that comes after its
         request timed out is read as the answer to the next one (seen on a busy machine: a
-        write's reply, with no registers, taken for a status read, and every reply after it one
-        request late). A reply of another function code or size is therefore a failed try, like
-        an exception or an error reply, and the input is flushed before the retry."""
+        write's reply, with no registers, taken for a status read: pymodbus discards only what is
+        already waiting when it sends). A reply of another function code or size is therefore a
+        failed try, like an exception or an error reply, and retried."""
         from pymodbus.exceptions import ModbusException
 
         last = None
@@ -330,7 +330,6 @@ class RobotiqGripper(_Robotiq):
                 else:
                     return r
             self.failed_requests += 1
-            self._client.socket.reset_input_buffer()  # a late reply would answer the retry, and so on
         raise DeviceError(f"{self.name}: {what} failed after {self.retries + 1} tries ({last})")
 
     def _write(self, c: Command) -> None:

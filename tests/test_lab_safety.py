@@ -91,7 +91,7 @@ def test_a_device_lost_or_faulted_mid_episode_aborts_it_safely(tmp_path, fault):
 
 
 def test_ctrl_c_mid_episode_stops_the_arm_logs_it_and_resumes(tmp_path):
-    spec = TrialSpec("hammer", "da-grd-pi", episodes=1, seed=0)  # Ctrl-C in the move after the perturbation
+    spec = TrialSpec("hammer", "da-grd-pi", episodes=1, seed=1)  # probes: the arm moves long after the perturbation
     lab, devices, operator, grounder = emulated_backend(spec, tmp_path)
     elab = devices.owned[-1]
     stops = []
@@ -134,13 +134,15 @@ def _run_then_signal(args, sig, after_line, tmp_path):
 def test_the_cli_ends_an_interrupted_trial_with_130_and_one_line(tmp_path, backend, sig):
     out = tmp_path / "run"
     rc, stdout, stderr = _run_then_signal(
-        ["trial", "--backend", backend, "--object", "hammer", "--episodes", "3", "--out", str(out), "--quiet"],
-        sig, "ep   0:", tmp_path)
+        ["trial", "--backend", backend, "--object", "hammer", "--episodes", "20", "--out", str(out), "--quiet"],
+        sig, "ep   0:", tmp_path)  # more episodes than can end before the signal, however late this process sees ep 0
     assert rc == 130, stderr
     assert "Traceback" not in stderr and stderr.strip().count("\n") == 0, stderr
     assert "--resume" in stderr
-    last = json.loads((out / "episodes.jsonl").read_text().splitlines()[-1])
-    assert last["outcome"] == "aborted" and last["abort_reason"] == "interrupted" and last["episode"] == 1
+    logged = [json.loads(x) for x in (out / "episodes.jsonl").read_text().splitlines()]
+    last = logged[-1]
+    assert last["outcome"] == "aborted" and last["abort_reason"] == "interrupted" and last["episode"] >= 1
+    assert [r["episode"] for r in logged] == list(range(last["episode"] + 1))  # none after the interrupted one
 
 
 def test_a_crash_of_the_arm_client_mid_move_is_logged_and_the_trial_resumes(tmp_path):

@@ -284,21 +284,27 @@ def test_silence_longer_than_the_grippers_comm_timeout_is_kept_alive():
         assert g.status().fault == 0 and g.comm_timeouts == 0
 
 
-def test_a_late_reply_is_flushed_and_never_answers_another_request():
-    """A status read whose reply comes after the read timed out: without a flush, that reply
-    answers the retry, the retry's the next request (a write's reply taken for a status read, as
-    seen on a busy machine, where it ended the keep-alive), and so on, each answer a request late.
-    The retry flushes first; the gripper is never 1 s without an answered request."""
+def test_a_write_s_late_reply_taken_for_a_status_read_is_retried():
+    """On a busy machine a write and its retry both answered late: the retry got the first
+    try's reply, and the status read after it the retry's (a write's reply, no registers; seen,
+    where decoding it ended the keep-alive thread). That read is a failed try and retried."""
+    clock, plant, link, g = fake_gripper()
+    with g:
+        g.activate()
+        link.late[16] = 2
+        assert g.move(0.1, speed=0.25).fault is None
+        assert g.failed_requests == 2 and link.discarded == 1  # the write's timeout, the read's wrong reply
+        clock.advance(2.0)  # the keep-alive reads on
+        assert g._keepalive.is_alive() and g.comm_timeouts == 0
+
+
+def test_a_late_status_reply_answers_only_the_retry():
     clock, plant, link, g = fake_gripper()
     with g:
         g.activate()
         link.late[4] = 1
         assert g.move(0.1, speed=0.25).fault is None and g.failed_requests == 1
-        assert not link._wire  # nothing left to answer a later request
-        link.late[4] = 1
-        clock.advance(2.0)  # the keep-alive's read times out and is retried
-        assert g._keepalive.is_alive() and g.comm_timeouts == 0 and g.failed_requests == 2
-        assert g.move(0.05, speed=0.25).width_m == pytest.approx(0.05, abs=1e-3)
+        assert link.discarded == 1  # the retry's own reply, dropped before the next send
 
 
 def test_a_move_that_never_arrives_fails_at_its_timeout():

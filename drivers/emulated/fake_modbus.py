@@ -1,8 +1,9 @@
 """The gripper's Modbus RTU link on fake time (``drivers.clock.FakeClock``), for the driver's
 tests that own time: what ``ModbusGripperServer`` serves over a null modem, answered at once
 from the same plant, as the replies of pymodbus's own response classes. It also models what an
-RTU link does to a driver when a reply comes late: RTU frames carry no transaction id, so a
-reply that comes after its request timed out is read as the answer to the next request."""
+RTU link does when a reply comes late: RTU frames carry no transaction id, and pymodbus's serial
+client discards only what is already waiting when it sends (``ModbusSerialClient.send``), so a
+reply still in flight then is read as the answer to the next request."""
 
 from __future__ import annotations
 
@@ -12,17 +13,19 @@ from .robotiq import KinematicGripper
 
 class FakeModbusClient:
     """``client(port, baudrate, timeout)`` for ``RobotiqGripper(..., client=...)``: the plant's
-    register map. ``late[function_code] = n`` makes the next n requests of that function (4: a
-    status read, 16: a command write) time out, each one's reply arriving just after: it waits on
-    the wire and is read as the answer to the next request, whose own reply then waits in its
-    turn (pymodbus reads whatever frame is there; nothing is flushed before a send), until the
-    driver flushes its input. ``requests`` keeps (time, function code) of each."""
+    register map. ``late[function_code] = n``: the next n requests of that function (4: a status
+    read, 16: a command write) get their reply late, still in flight when the next request is
+    sent, which it then answers (a request with nothing else arriving times out); a reply that
+    comes after its request was answered so waits and is discarded at the next send, as pymodbus
+    discards what is waiting. ``requests`` keeps (time, function code) of each."""
 
     def __init__(self, plant: KinematicGripper, clock, slave_id: int = 9):
         self.plant, self.clock, self.slave_id = plant, clock, slave_id
         self.late: dict[int, int] = {}
         self.requests: list[tuple[float, int]] = []
-        self._wire: list = []  # replies that came after their request gave up on them
+        self._in_flight = None  # a late reply, arriving after the next request is sent
+        self._waiting = None  # a reply that came after its request was answered by another
+        self.discarded = 0  # replies discarded before a send (pymodbus logs each as a warning)
         self.socket = self  # the driver flushes ``client.socket``'s input on connect
         self.connected = False
 
@@ -34,7 +37,7 @@ class FakeModbusClient:
         return True
 
     def reset_input_buffer(self) -> None:
-        self._wire.clear()
+        self._waiting = None
 
     def close(self) -> None:
         self.connected = False
@@ -43,11 +46,20 @@ class FakeModbusClient:
         from pymodbus.exceptions import ModbusIOException
 
         self.requests.append((self.clock.monotonic(), function_code))
-        self._wire.append(reply)
-        if self.late.get(function_code):
+        if self._waiting is not None:  # pymodbus reads and drops what waits before it sends
+            self._waiting, self.discarded = None, self.discarded + 1
+        answer, self._in_flight = self._in_flight, None  # an earlier late reply arrives now
+        late = bool(self.late.get(function_code))
+        if late:
             self.late[function_code] -= 1
-            raise ModbusIOException("No response received after 0 retries")
-        return self._wire.pop(0)
+            self._in_flight = reply
+        elif answer is not None:
+            self._waiting = reply  # this request's own reply comes after the stale one was read
+        if answer is None:
+            if late:
+                raise ModbusIOException("No response received after 0 retries")
+            return reply
+        return answer
 
     def read_input_registers(self, address: int, *, count: int, device_id: int):
         from pymodbus.pdu.register_message import ReadInputRegistersResponse
