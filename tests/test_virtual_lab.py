@@ -63,7 +63,8 @@ def test_the_twin_the_emulated_lab_and_the_real_backend_share_one_runner(real_ru
     assert sim["recording"] is None and lab_rec["recording"] is not None
     assert sim["judged_against"] is None and lab_rec["judged_against"] == "cameras"
     outcomes = {b: [r["outcome"] for r in recs] for b, recs in records.items()}
-    assert outcomes["sim"] == outcomes["emulated"] == outcomes["real"], outcomes
+    assert outcomes["sim"] == outcomes["emulated"] == outcomes["real"], \
+        {b: [(r["outcome"], r.get("abort_reason"), r["probes"]) for r in recs] for b, recs in records.items()}
     drawn = {b: [tuple(round(r["perturbation"][k], 9) for k in ("dx_m", "dy_m", "dyaw_rad")) for r in recs]
              for b, recs in records.items()}
     assert drawn["sim"] == drawn["emulated"] == drawn["real"]
