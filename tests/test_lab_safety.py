@@ -98,9 +98,15 @@ def test_ctrl_c_mid_episode_stops_the_arm_logs_it_and_resumes(tmp_path):
     close = elab.close
     elab.close = lambda: (stops.extend(e["kind"] for e in elab.controller.events("stop")), close())
     _inject_after_perturbation(operator, lambda: _mid_move(elab, lambda: os.kill(os.getpid(), signal.SIGINT)))
-    with pytest.raises(TrialInterrupted, match="interrupted during episode 0.*--resume"):
-        run_lab_trial(spec, lab, tmp_path, operator, backend="emulated", devices=devices, grounder=grounder,
-                      progress=False, echo=lambda *a: None)
+    # Ctrl-C as on the operator's terminal (a test process started from a background shell, or
+    # an xdist worker, may have SIGINT ignored; the CLI installs this handler itself).
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(TrialInterrupted, match="interrupted during episode 0.*--resume"):
+            run_lab_trial(spec, lab, tmp_path, operator, backend="emulated", devices=devices, grounder=grounder,
+                          progress=False, echo=lambda *a: None)
+    finally:
+        signal.signal(signal.SIGINT, before)
     assert stops.count("stopl") >= 2  # the interrupted episode's stop, then the close's
     assert not devices.arm.connected
     rec = json.loads((tmp_path / "episodes.jsonl").read_text().splitlines()[-1])
@@ -114,9 +120,12 @@ def test_ctrl_c_mid_episode_stops_the_arm_logs_it_and_resumes(tmp_path):
 
 
 def _run_then_signal(args, sig, after_line, tmp_path):
+    """The CLI started as a background job is (SIGINT ignored, as bash leaves it for one), then
+    signalled once ``after_line`` is printed."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     p = subprocess.Popen([sys.executable, "-m", "trials.cli", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True, env=env, cwd=os.path.dirname(os.path.dirname(__file__)))
+                         text=True, env=env, cwd=os.path.dirname(os.path.dirname(__file__)),
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     out = []
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:

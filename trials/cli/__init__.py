@@ -39,7 +39,10 @@ def _sigterm_as_interrupt(signum, frame):
 
 def main(argv=None) -> int:
     """Ctrl-C and SIGTERM end a command the same way: whatever moves is stopped by the code it
-    interrupts, one line says what happened and how to go on, exit status 130, no traceback."""
+    interrupts, one line says what happened and how to go on, exit status 130, no traceback.
+    SIGINT is taken even where the shell that started this ignored it (a background job: bash
+    ignores SIGINT for those, and Python then installs no handler): a deliberate ``kill -INT``
+    must stop the arm as Ctrl-C does."""
     import signal
     import threading
 
@@ -52,6 +55,7 @@ def main(argv=None) -> int:
         ap.error("--episodes: must be at least 1")
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         return args.func(args)
     except DagrdError as e:
