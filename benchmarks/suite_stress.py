@@ -28,7 +28,7 @@ def run_once(pytest_args: list[str], mode: str, log=None) -> tuple[int, float, s
     t0 = time.monotonic()
     p = subprocess.run(cmd, stdin=subprocess.DEVNULL, capture_output=True, text=True)
     last = [line for line in p.stdout.splitlines() if re.search(r"\d+ (passed|failed)", line)]
-    bad = [line for line in p.stdout.splitlines() if line.startswith(("FAILED ", "ERROR "))]
+    bad = [line for line in p.stdout.splitlines() if line.startswith(("FAILED tests/", "ERROR tests/"))]
     if p.returncode != 0 and log is not None:  # the whole output of a red run, to read its failures
         log.write_text(p.stdout + p.stderr)
         bad.append(f"(output in {log})")
