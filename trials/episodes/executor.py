@@ -126,12 +126,20 @@ class DeviceExecutor:
         except DeviceError:
             pass  # the failure that brought us here is the one to report
 
-    @staticmethod
-    def _read(stream):
-        sample = stream.read(0.5)
-        if sample is None:
-            raise DeviceError(f"executor: no sample from {getattr(stream, 'name', stream)} within 0.5 s")
-        return sample
+    READ_TRIES = 10  # of 0.5 s each
+
+    @classmethod
+    def _read(cls, stream):
+        """The next sample, waiting up to ``READ_TRIES`` x 0.5 s. A device that went silent is
+        the stream's to say (``StreamStalled`` after its stall limit of silence its reader
+        watched); a read that times out only because this host did not run the reader (a busy
+        machine) is no fault, and one 0.5 s deadline aborted episodes on a busy machine."""
+        for _ in range(cls.READ_TRIES):
+            sample = stream.read(0.5)
+            if sample is not None:
+                return sample
+        raise DeviceError(f"executor: no sample from {getattr(stream, 'name', stream)} within "
+                          f"{0.5 * cls.READ_TRIES:g} s")
 
     def _closing_yaw(self, yaw: float) -> float:
         """Of ``yaw`` and ``yaw + pi`` (the same for a symmetric gripper, and for a sweep either
