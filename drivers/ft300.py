@@ -196,8 +196,13 @@ class FT300(_WrenchStream):
         self._serial.flush()
         want, got = start_reply(self.slave), b""
         deadline = self._clock.monotonic() + self.reply_timeout_s
-        while want not in got and self._clock.monotonic() < deadline:
-            got += self._serial.read(max(1, self._serial.in_waiting))
+        while want not in got:
+            past = self._clock.monotonic() >= deadline
+            waiting = self._serial.in_waiting
+            if waiting or not past:  # past the deadline, what waits is still read: a host that
+                got += self._serial.read(max(1, waiting))  # woke late finds the answer there
+            if past:
+                break
         if want not in got:
             raise DeviceError(f"{self.name}: no answer to the start command within {self.reply_timeout_s} s "
                               f"(got {got[:24].hex(' ') or 'nothing'}): check the wiring, the baud rate "

@@ -180,3 +180,39 @@ def test_a_stream_that_stops_raises_stream_stalled():
                     ft.read(0.05)
     finally:
         emu.close()
+
+
+def test_an_answer_that_waited_while_this_host_was_descheduled_is_taken():
+    """The sensor answers the start at once, but this process does not run again until after
+    the reply timeout (a busy machine): the answer is in the buffer, and it counts."""
+    from drivers.clock import FakeClock
+    from drivers.emulated.fake_line import FakeSerialLine
+
+    clock = FakeClock()
+    line = FakeSerialLine(clock, "/dev/fake-ft300")
+
+    def open_port(port, baudrate, timeout=None):
+        host = line.open(port, baudrate, timeout)
+        write, read, frozen = host.write, host.read, []
+
+        def write_then_answer(data):
+            n = write(data)
+            if start_command(9) in line.read_available():
+                line.write(start_reply(9))  # the sensor answers at once
+            return n
+
+        def read_after_a_freeze(n=1):
+            if line.opens and not frozen and start_reply(9) in bytes(line._to_host):
+                frozen.append(clock.now)
+                clock.now += 1.0  # this process was not scheduled for a second, inside its read
+                return b""
+            return read(n)
+
+        host.write, host.read = write_then_answer, read_after_a_freeze
+        return host
+
+    ft = FT300(line.port, clock=clock, open_port=open_port)
+    ft.connect()
+    ft.start()
+    assert ft._reader.running
+    ft.close()
