@@ -349,12 +349,22 @@ def _serial_client(port: str, baudrate: int, timeout_s: float):
     from pymodbus.client import ModbusSerialClient
     from pymodbus.framer import FramerType
 
+    class SerialClient(ModbusSerialClient):
+        """pymodbus's serial client, except that a reply already waiting when its wait for data
+        ends is taken. pymodbus 3.16 (``ModbusSerialClient._wait_for_data``) looks at the clock
+        before it looks at the port: a host that slept past the timeout in that loop returns
+        nothing, and the next send discards the reply that had come ("Cleanup recv buffer before
+        send"), so a busy machine turned a gripper's prompt answer into a failed try."""
+
+        def _wait_for_data(self) -> int:
+            return super()._wait_for_data() or self._in_waiting()
+
     # pymodbus logs each timed-out try as an ERROR line on stderr (Python's last-resort handler);
     # the driver counts them and raises once with the device named instead.
     log = logging.getLogger("pymodbus")
     if not log.handlers:
         log.addHandler(logging.NullHandler())
-    return ModbusSerialClient(port, framer=FramerType.RTU, baudrate=baudrate, timeout=timeout_s, retries=0)
+    return SerialClient(port, framer=FramerType.RTU, baudrate=baudrate, timeout=timeout_s, retries=0)
 
 
 # The URCap's variables are ACT GTO ATR ARD FOR SPE OBJ STA FLT POS PRE (ur_rtde's

@@ -388,3 +388,30 @@ with NullModem() as modem:  # nobody answers at the other end
     r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
     assert "status registers failed after 2 tries" in r.stdout, r.stdout + r.stderr
     assert r.stderr == ""
+
+
+def test_a_reply_that_came_while_this_host_overslept_is_taken(modbus, monkeypatch):
+    """pymodbus waits for a reply in a loop that sleeps between looks at the port and checks
+    the clock first: a host descheduled in one of those sleeps for longer than the request
+    timeout found nothing although the gripper had answered, and the next send threw the answer
+    away. The driver's client takes a reply that is there when the wait ends."""
+    import pymodbus.client.serial as pymodbus_serial
+
+    with RobotiqGripper(modbus.port, calibration=UNIT) as g:
+        g.activate()
+        real_sleep, overslept = time.sleep, []
+
+        class Time:  # pymodbus's time module, with one sleep that lasts past the 0.3 s timeout
+            @staticmethod
+            def sleep(s):
+                if not overslept:
+                    overslept.append(s)
+                    s = 0.5
+                real_sleep(s)
+
+            time = staticmethod(time.time)
+
+        failed = g.failed_requests
+        monkeypatch.setattr(pymodbus_serial, "time", Time)
+        assert g.status().activated
+        assert overslept and g.failed_requests == failed
