@@ -51,6 +51,14 @@ def test_garbage_and_corruption_never_yield_a_wrong_wrench(frames, garbage, data
         assert out[-len(good):] == good  # and every intact frame comes through
 
 
+def until(done, what: str, timeout_s: float = 10.0) -> None:
+    """Wait for what the emulator or the reader does on the wall clock (never a fixed sleep)."""
+    deadline = time.monotonic() + timeout_s
+    while not done():
+        assert time.monotonic() < deadline, f"not within {timeout_s} s: {what}"
+        time.sleep(0.01)
+
+
 def test_stream_start_read_zero_and_stop():
     emu = FT300Emulator(lambda: ((1.0, -2.0, 10.0), (0.1, 0.0, -0.05)))
     try:
@@ -59,14 +67,13 @@ def test_stream_start_read_zero_and_stop():
             w = ft.read(1.0)
             assert w is not None and w.force == pytest.approx((1.0, -2.0, 10.0)) and w.torque[0] == pytest.approx(0.1)
             emu.garbage = b"\x20\x4e\x00garbage"
-            time.sleep(0.1)
+            until(lambda: ft.read(0.1) is not None and ft.frames_bad >= 1, "the garbage reached the parser")
             ft.zero(samples=5)
             w = ft.read(1.0)
             assert max(abs(v) for v in (*w.force, *w.torque)) < 1e-9
             assert ft.frames_ok > 5 and ft.frames_bad >= 1
             ft.stop()
-            time.sleep(0.1)
-            assert not emu.streaming.is_set()
+            until(lambda: not emu.streaming.is_set(), "the sensor saw the stop burst")
     finally:
         emu.close()
 
@@ -79,7 +86,7 @@ def test_the_reader_keeps_up_with_100_hz_without_losing_frames():
             got = [ft.read(0.5) for _ in range(50)]
             assert all(w is not None for w in got)
             emu.streaming.clear()  # the sensor goes quiet: everything sent must have arrived
-            time.sleep(0.1)
+            until(lambda: ft.frames_ok >= emu.frames_sent, "every frame sent was parsed")
             assert ft.frames_ok == emu.frames_sent and ft.frames_bad == 0 and ft.overruns == 0
     finally:
         emu.close()
@@ -123,11 +130,11 @@ def test_a_start_command_glued_to_the_stop_burst_is_not_seen():
     try:
         with serial.Serial(emu.port, 19200, timeout=0.05) as port:
             port.write(b"\xff" * 960 + start_command(9))  # no silence between: one garbled frame
-            time.sleep(0.2)
-            assert not emu.streaming.is_set() and emu.ignored_requests == 1
+            until(lambda: emu.ignored_requests == 1, "the garbled frame was framed and ignored")
+            assert not emu.streaming.is_set()
             port.write(start_command(9))  # alone between silences: the sensor answers and streams
-            time.sleep(0.1)
-            assert emu.streaming.is_set() and port.read(8) == start_reply(9)
+            until(emu.streaming.is_set, "the sensor streams")
+            assert port.read(8) == start_reply(9)
     finally:
         emu.close()
 
@@ -140,7 +147,7 @@ def test_start_leaves_the_silence_checks_the_answer_and_starts_one_reader():
             assert ft.read(1.0) is not None and emu.ignored_requests == 0
             ft.start()  # again: nothing happens
             assert sum(t.name == ft.name for t in threading.enumerate()) == 1
-            time.sleep(0.1)
+            assert all(ft.read(1.0) is not None for _ in range(10))
             assert ft.frames_bad == 0  # the start answer was read as an answer, not as garbage
             assert ft.low_latency.startswith("not set (")  # a pty has no ASYNC_LOW_LATENCY; said, not hidden
     finally:
