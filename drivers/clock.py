@@ -58,7 +58,6 @@ class FakeLoop:
     def __init__(self, clock: FakeClock, step, stop: threading.Event, period_s: float):
         self._clock, self._step, self._stop, self.period_s = clock, step, stop, period_s
         self._alive, self._frozen_until = True, -float("inf")
-        self.steps = 0
         clock.call_later(period_s, self._tick)
 
     def _tick(self) -> None:
@@ -66,7 +65,6 @@ class FakeLoop:
             self._alive = False
             return
         if self._clock.now >= self._frozen_until:
-            self.steps += 1
             if not self._step():
                 self._alive = False
                 return
@@ -93,7 +91,6 @@ class FakeClock(Clock):
         self.now = start
         self._due: list[tuple[float, int, object]] = []
         self._seq = itertools.count()
-        self.slept = 0.0  # how long the code under test slept or waited in all (s)
         self.loop_period_s = 0.002  # a reader loop's step: its port's read timeout, in effect
         self.loops: dict[str, FakeLoop] = {}
         self._depth = 0
@@ -139,25 +136,20 @@ class FakeClock(Clock):
                 self._depth -= 1
             if stop is not None and stop():
                 return
-        self.now = end
+        self.now = max(self.now, end)  # a sleep inside something scheduled may have gone further
 
     def sleep(self, seconds: float) -> None:
-        self.slept += max(0.0, seconds)
         self.advance(seconds)
 
     def wait(self, event: threading.Event, timeout_s: float) -> bool:
-        t0 = self.now
         if not event.is_set():
             self.advance(timeout_s, event.is_set)
-        self.slept += self.now - t0
         return event.is_set()
 
     def wait_for(self, cond: threading.Condition, predicate, timeout_s: float):
         """Time moves on until ``predicate()`` holds after something scheduled ran, or the
         timeout passes (the caller holds ``cond``'s lock; a Condition's default lock is reentrant,
         so what runs here can take it)."""
-        t0 = self.now
         if not predicate():
             self.advance(timeout_s, predicate)
-        self.slept += self.now - t0
         return predicate()
