@@ -11,7 +11,6 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.stats import qmc
 
 from .config import BeliefConfig
 from .probe_model import ProbeModel, closing_sweeps
@@ -121,6 +120,7 @@ class Belief:
     # ----- proposals -----------------------------------------------------------------------
     def _uniform(self, n: int) -> np.ndarray:
         m = max(int(np.ceil(np.log2(max(n, 2)))), 1)
+        from scipy.stats import qmc  # here, not at the top: scipy.stats takes 0.4 s to import in every process
         u = qmc.Sobol(3, scramble=True, seed=self.rng).random_base2(m)[:n] * 2.0 - 1.0
         scale = np.array([self.cfg.support_xy, self.cfg.support_xy, self.yaw_support])
         return self.nominal + u * scale

@@ -13,7 +13,6 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 
 import numpy as np
-from scipy.stats import qmc
 
 from .belief import Belief
 from .candidates import clip_to_disc, horizontal_candidates, scan_height, vertical_candidates
@@ -257,6 +256,7 @@ class LGWS(_FixedScans):
         super().begin(memory, nominal)
         n = self.cfg.belief.n_particles
         m = int(np.ceil(np.log2(n)))
+        from scipy.stats import qmc  # here, not at the top: scipy.stats takes 0.4 s to import in every process
         u = qmc.Sobol(2, scramble=True, seed=self.rng).random_base2(m)[:n] * 2 - 1
         self.xy = memory.origin_xy + u * self.cfg.belief.support_xy
         self.w = np.full(n, 1.0 / n)

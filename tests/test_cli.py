@@ -1,6 +1,3 @@
-import subprocess
-import sys
-
 import pytest
 
 from trials.cli import main
@@ -28,13 +25,12 @@ def test_demo_json_lines_carry_the_steps(capsys):
     assert {"perturbation", "steps", "lift_success", "task_success", "probes"} <= set(rec)
 
 
-def test_bad_arguments_fail_with_the_option_named():
-    r = subprocess.run([sys.executable, "-m", "trials.cli", "demo", "--shape", "teapot"],
-                       capture_output=True, text=True)
-    assert r.returncode == 2 and "--shape" in r.stderr and "teapot" in r.stderr
-    r = subprocess.run([sys.executable, "-m", "trials.cli", "demo", "--episodes", "0"],
-                       capture_output=True, text=True)
-    assert r.returncode == 2 and "--episodes" in r.stderr
+def test_bad_arguments_fail_with_the_option_named(capsys):
+    for argv, names in ((["demo", "--shape", "teapot"], ("--shape", "teapot")), (["demo", "--episodes", "0"], ("--episodes",))):
+        with pytest.raises(SystemExit) as e:
+            main(argv)
+        err = capsys.readouterr().err
+        assert e.value.code == 2 and all(n in err for n in names), err
 
 
 def test_twin_demo_performs_a_probe_and_a_grasp(capsys):
@@ -46,14 +42,12 @@ def test_twin_demo_performs_a_probe_and_a_grasp(capsys):
     assert "x real time" in out
 
 
-def test_viewer_without_a_display_says_so_and_carries_on():
-    import os
-
-    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
-    r = subprocess.run([sys.executable, "-m", "trials.cli", "twin-demo", "--object", "cube", "--viewer",
-                        "--perturbation", "none"], capture_output=True, text=True, env=env)
-    assert r.returncode == 0
-    assert "--viewer: no display found" in r.stderr and "stale grasp" in r.stdout
+def test_viewer_without_a_display_says_so_and_carries_on(monkeypatch, capsys):
+    for var in ("DISPLAY", "WAYLAND_DISPLAY"):
+        monkeypatch.delenv(var, raising=False)
+    assert main(["twin-demo", "--object", "cube", "--viewer", "--perturbation", "none"]) == 0
+    out = capsys.readouterr()
+    assert "--viewer: no display found" in out.err and "stale grasp" in out.out
 
 
 @pytest.mark.parametrize("argv, says", [

@@ -1,10 +1,6 @@
 """Trial protocol, episode logs, resume, reports and the CLI's errors (the twin backend)."""
 
 import json
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,8 +11,6 @@ from trials.episodes.spec import TrialSpec
 from trials.episodes.trial import run_trial
 from trials.results.record import FIELDS as RECORD_FIELDS
 from trials.results.report import read_log, summarize
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 def test_a_trial_logs_every_episode_and_writes_its_report(tmp_path, capsys):
@@ -121,13 +115,16 @@ def test_summary_means_probes_over_lifts_and_overall_over_objects():
     (["trial", "--object", "hammer", "--dry-run", "--out", "X"], "--dry-run is for --backend real or emulated"),
     (["trial", "--object", "hammer", "--perturbation", "free", "--out", "X"], "free needs an operator"),
 ])
-def test_bad_input_is_a_one_line_error(tmp_path, args, needle):
+def test_bad_input_is_a_one_line_error(tmp_path, monkeypatch, capsys, args, needle):
     args = [str(tmp_path / a) if a == "X" else a for a in args]
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
-    r = subprocess.run([sys.executable, "-m", "trials.cli", *args], capture_output=True, text=True, cwd=tmp_path,
-                       env=env)
-    assert r.returncode == 2
-    assert needle in r.stderr.strip().splitlines()[-1], r.stderr  # the last line names the problem
+    monkeypatch.chdir(tmp_path)  # the relative paths name nothing
+    try:
+        rc = main(args)
+    except SystemExit as e:  # argparse's errors
+        rc = e.code
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert needle in err.strip().splitlines()[-1], err  # the last line names the problem
 
 
 def test_report_regenerates_from_logs(tmp_path, capsys):
@@ -149,13 +146,13 @@ def test_a_box_drawn_on_the_image_grounds_the_trial(tmp_path):
         run_trial(TrialSpec("cube", "ag", 1, 0, part_boxes=("top:0:1,2",)), tmp_path / "bad", progress=False)
 
 
-def test_trial_viewer_without_a_display_says_so(tmp_path):
-    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
-    env["PYTHONPATH"] = str(REPO)
-    r = subprocess.run([sys.executable, "-m", "trials.cli", "trial", "--object", "cube", "--method", "ag",
-                        "--episodes", "1", "--out", str(tmp_path / "r"), "--viewer", "--quiet"],
-                       capture_output=True, text=True, env=env)
-    assert r.returncode == 0 and "--viewer: no display found" in r.stderr and "cube ag ep" in r.stdout
+def test_trial_viewer_without_a_display_says_so(tmp_path, monkeypatch, capsys):
+    for var in ("DISPLAY", "WAYLAND_DISPLAY"):
+        monkeypatch.delenv(var, raising=False)
+    rc = main(["trial", "--object", "cube", "--method", "ag", "--episodes", "1", "--out", str(tmp_path / "r"),
+               "--viewer", "--quiet"])
+    out = capsys.readouterr()
+    assert rc == 0 and "--viewer: no display found" in out.err and "cube ag ep" in out.out
 
 
 def test_report_draws_one_episode_on_request(tmp_path, capsys):

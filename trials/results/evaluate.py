@@ -18,7 +18,6 @@ import math
 from collections import defaultdict
 
 import numpy as np
-from scipy.stats import binomtest, bootstrap
 
 from dagrd.se2 import wrap_half_turn
 from dagrd.types import Grasp
@@ -111,6 +110,8 @@ def wilson(k: int, n: int, conf: float = 0.95) -> list[float] | None:
     """Wilson score interval of a rate k/n (scipy's, beside the McNemar test's binomtest)."""
     if n == 0:
         return None
+    from scipy.stats import binomtest  # imported where used: scipy.stats takes 0.4 s, and every process imports this module
+
     ci = binomtest(k, n).proportion_ci(confidence_level=conf, method="wilson")
     p = k / n
     return [min(p, float(ci.low)), max(p, float(ci.high))]  # rounding never leaves p outside
@@ -123,6 +124,8 @@ def bootstrap_mean(values, seed: int = 0, conf: float = 0.95) -> list[float] | N
         return None
     if len(v) == 1 or np.all(v == v[0]):  # every resample has the same mean
         return [float(v[0]), float(v[0])] if len(v) == 1 else [float(v.mean())] * 2
+    from scipy.stats import bootstrap
+
     res = bootstrap((v,), np.mean, n_resamples=BOOTSTRAP, confidence_level=conf, method="percentile",
                     rng=np.random.default_rng(seed), vectorized=True)
     return [float(res.confidence_interval.low), float(res.confidence_interval.high)]
@@ -171,6 +174,8 @@ def paired(records: list[dict], a: str, b: str, key: str = "task_success") -> di
     x = np.array(pairs, float)
     d = x[:, 0] - x[:, 1]
     a_only, b_only = int(np.sum(d > 0)), int(np.sum(d < 0))
+    from scipy.stats import binomtest
+
     p = 1.0 if a_only + b_only == 0 else float(binomtest(a_only, a_only + b_only, 0.5).pvalue)
     return {"a": a, "b": b, "metric": key, "episodes": len(pairs), "a_rate": float(x[:, 0].mean()),
             "b_rate": float(x[:, 1].mean()), "difference": float(d.mean()), "difference_ci95": bootstrap_mean(d),
