@@ -76,3 +76,41 @@ def test_the_fsr_rate_is_the_boards_not_how_fast_a_busy_host_reads_it():
     assert ok and text.startswith("250.0 samples/s by the board's clock"), text
     ok, text = fsr_rate(Stream(150.0), [], seconds=0.3)
     assert not ok and text.startswith("150.0 samples/s"), text
+
+
+class _PausedHostStream:
+    """A 100 Hz sensor's frames as a host reads them on fake time: those sent while the host
+    was not scheduled (``paused``, a (from, to) span) wait in the port's buffer and are read
+    together when it wakes."""
+
+    def __init__(self, clock, hz=100.0, paused=None):
+        self.clock, self.period, self.paused = clock, 1.0 / hz, paused
+        self.sent = clock.monotonic()
+
+    def discard_pending(self):
+        self.sent = self.clock.monotonic()
+
+    def read(self, timeout):
+        due = self.sent + self.period
+        if self.paused and self.paused[0] <= due < self.paused[1]:
+            due = self.paused[1]  # read when the host wakes
+        if due > self.clock.monotonic() + timeout:
+            self.clock.sleep(timeout)
+            return None
+        self.clock.sleep(max(0.0, due - self.clock.monotonic()))
+        self.sent += self.period
+        return self.sent
+
+
+def test_the_frame_rate_survives_a_host_pause_and_a_slow_stream_still_fails():
+    """A host paused for the last 0.2 s of the 1 s count read a 100 Hz FT300 as 80 frames/s and
+    failed the check; the median of the window's stretches reads 100. A 60 Hz stream reads 60."""
+    from drivers.clock import FakeClock
+    from trials.lab.check import FT_HZ, _rate
+
+    clock = FakeClock()
+    t0 = clock.monotonic()
+    hz = _rate(_PausedHostStream(clock, paused=(t0 + 0.8, t0 + 1.05)), 1.0, [], clock=clock)
+    assert FT_HZ[0] <= hz <= FT_HZ[1], hz
+    assert _rate(_PausedHostStream(clock, hz=60.0), 1.0, [], clock=clock) == pytest.approx(60.0, abs=4.0)
+    assert _rate(_PausedHostStream(clock), 1.0, [], clock=clock) == pytest.approx(100.0, abs=4.0)

@@ -16,6 +16,7 @@ from typing import Callable
 import numpy as np
 
 from calibration.files import CalibrationError
+from drivers.clock import SYSTEM_CLOCK, Clock
 from drivers.interfaces import DeviceError, SafetyState
 
 from trials.lab.config import LabConfig
@@ -64,15 +65,24 @@ def format_line(c: Check) -> str:
     return line + (f"\n{'':<8} {'':<30}       fix: {c.fix}" if c.fix else "")
 
 
-def _rate(stream, seconds: float, into: list) -> float:
-    """Fresh samples for ``seconds`` (appended to ``into``); returns their rate (Hz)."""
+def _rate(stream, seconds: float, into: list, *, windows: int = 4, clock: Clock = SYSTEM_CLOCK) -> float:
+    """Fresh samples for ``seconds`` (appended to ``into``); returns their rate (Hz) as received,
+    the median over ``windows`` equal stretches. A host that was not scheduled for a moment
+    reads one stretch short and the next long (the device's bytes wait in the port's buffer);
+    a stream that is slow is slow in every stretch. Counted over the whole time, one pause at
+    its end read as a slow sensor (82 frames/s from a 100 Hz FT300 beside a busy core)."""
     stream.discard_pending()
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < seconds:
-        s = stream.read(0.05)
-        if s is not None:
-            into.append(s)
-    return len(into) / (time.monotonic() - t0)
+    span = seconds / windows
+    start, counts = clock.monotonic(), []
+    for k in range(1, windows + 1):
+        end, n = start + k * span, 0
+        while (left := end - clock.monotonic()) > 0:
+            sample = stream.read(min(0.05, left))
+            if sample is not None:
+                into.append(sample)
+                n += 1
+        counts.append(n)
+    return float(np.median(counts)) / span
 
 
 def fsr_rate(fsr, samples: list, seconds: float = 1.0) -> tuple[bool, str]:
