@@ -232,3 +232,16 @@ def test_the_report_counts_mujoco_warnings_and_says_none_when_healthy():
     assert "BADQACC x4, CONTACTFULL x2" in summary_table(sick)
     lab_robot = {k: v for k, v in rec(0, {}).items() if k != "mujoco_warnings"}  # no twin, no line
     assert summarize([lab_robot])["mujoco_warnings"] is None and "MuJoCo" not in summary_table(summarize([lab_robot]))
+
+
+def test_an_object_without_symmetry_has_no_modulo_symmetry_rate_and_one_with_it_counts_its_turns():
+    """Every record carries ``task_success_symmetric``, null where the object has no symmetry: a
+    null is no figure (the console printed 0.0 % beside a strict 80 % for the hammer)."""
+    base = {"method": "m", "lift_success": True, "probes": 2, "outcome": "task_success"}
+    recs = [{**base, "object": "hammer", "task_success": True, "task_success_symmetric": None},
+            {**base, "object": "hammer", "task_success": False, "task_success_symmetric": None},
+            {**base, "object": "torus", "task_success": False, "task_success_symmetric": True},
+            {**base, "object": "torus", "task_success": False, "task_success_symmetric": False}]
+    rows = {r["object"]: r for r in summarize(recs)["results"]}
+    assert "task_rate_symmetric" not in rows["hammer"] and rows["hammer"]["task_rate"] == 0.5
+    assert rows["torus"]["task_rate_symmetric"] == 0.5 and rows["torus"]["task_rate"] == 0.0

@@ -27,8 +27,10 @@ COMPARISONS = (("da-grd-pi", "lgws-a"), ("da-grd-pi", "da-grd-pi-paper"), ("da-g
 
 
 def _symmetric(r: dict) -> bool:
-    """An episode's task success modulo the object's symmetry (strict where it has none)."""
-    return bool(r.get("task_success_symmetric", r["task_success"]))
+    """An episode's task success modulo the object's symmetry (strict where it has none: every
+    record has the key, null there)."""
+    sym = r.get("task_success_symmetric")
+    return bool(r["task_success"] if sym is None else sym)
 
 
 def _rate(rs: list[dict], fn) -> tuple[float, list[float]]:
@@ -66,7 +68,7 @@ def summarize(records: list[dict]) -> dict:
                "mean_probes": float(np.mean(probes)) if probes else None, "probes_ci95": bootstrap_mean(probes),
                "aborted": sum(r["outcome"] == "aborted" for r in rs),
                "not_upright": sum(r.get("upright") is False for r in rs)}
-        if any("task_success_symmetric" in r for r in rs):
+        if any(r.get("task_success_symmetric") is not None for r in rs):
             row["task_rate_symmetric"], row["task_symmetric_ci95"] = _rate(rs, _symmetric)
         errs = [r["perturbation_measured"]["error"] for r in rs if "error" in (r.get("perturbation_measured") or {})]
         if errs:
