@@ -77,3 +77,18 @@ def test_dagrd_objects_writes_the_set_and_says_how_to_run_it(tmp_path, capsys):
     out = capsys.readouterr().out
     assert sorted(p.name for p in (tmp_path / "objs").glob("*.stl")) == sorted(f"{n}.stl" for n in LAB_OBJECT_NAMES)
     assert "dagrd trial --backend sim --object-mesh" in out and "grasp the bottle by the neck" in out
+
+
+def test_a_box_named_for_another_part_gives_the_trial_its_instruction(lab_dir):
+    """The mug's own instruction names its rim; a box drawn on its handle, with no --instruction,
+    grasps it by the handle (the trial line `dagrd capture` prints ran into "names no known
+    part"). A box on the rim, or an instruction given, leaves the instruction alone."""
+    from trials.episodes.spec import validate, with_box_instruction
+
+    mug = dict(object="mug", method="da-grd-pi", mesh=str(lab_dir / "mug.stl"))
+    spec = with_box_instruction(TrialSpec(**mug, part_boxes=("handle:0:10,10,40,40",)))
+    assert spec.instruction == "grasp the mug by the handle"
+    validate(spec)
+    assert with_box_instruction(TrialSpec(**mug, part_boxes=("rim:0:10,10,40,40",))).instruction is None
+    given = TrialSpec(**mug, instruction="grasp the mug by the rim", part_boxes=("handle:0:10,10,40,40",))
+    assert with_box_instruction(given).instruction == "grasp the mug by the rim"

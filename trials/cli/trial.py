@@ -14,12 +14,12 @@ from trials.cli.common import (add_run_options, add_twin_options, add_view_optio
 
 def trial_spec(args):
     """The trial's spec from its options; with --object-mesh the log names the mesh (its stem)."""
-    from trials.episodes.spec import TrialSpec
+    from trials.episodes.spec import TrialSpec, with_box_instruction
 
     name = Path(args.object_mesh).stem if args.object_mesh else args.object
-    return TrialSpec(name, args.method, args.episodes, args.seed, args.perturbation, args.contact_model,
+    return with_box_instruction(TrialSpec(name, args.method, args.episodes, args.seed, args.perturbation, args.contact_model,
                      args.contact_position, args.instruction, args.object_mesh, args.mesh_mass, args.mesh_scale,
-                     tuple(args.part_box or ()), args.grounder, args.grounder_model, *twin_options(args))
+                     tuple(args.part_box or ()), args.grounder, args.grounder_model, *twin_options(args)))
 
 
 def _twin_only(args) -> str | None:

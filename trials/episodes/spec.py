@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import functools
 import re
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 from dagrd.config import PlannerConfig
 from dagrd.grounding import ImageBoxPart, PartNameGrounder, match_part
@@ -89,6 +89,23 @@ def trial_object(spec: TrialSpec):
         return twin_object(spec)
     part = parse_part_box(spec.part_boxes[0]).name if spec.part_boxes else "body"
     return LabelObject(spec.object, spec.instruction or f"grasp the {spec.object} by the {part}")
+
+
+def with_box_instruction(spec: TrialSpec) -> TrialSpec:
+    """Boxes drawn and no ``--instruction``: an object whose own instruction names none of the
+    boxes' parts is grasped by the first box's part ("grasp the mug by the handle" from a box
+    named handle, where the mug's own says the rim), so that the trial line ``dagrd capture``
+    prints runs as printed."""
+    if spec.instruction or not spec.part_boxes or spec.grounder != "parts":
+        return spec
+    try:
+        names = [parse_part_box(b).name for b in spec.part_boxes]
+        match_part(trial_object(spec).instruction, names)
+        return spec
+    except InputError:
+        return spec  # validate() names what is wrong
+    except ValueError:
+        return replace(spec, instruction=f"grasp the {spec.object} by the {names[0]}")
 
 
 def planner_config(spec: TrialSpec, limits: MotionLimits, memory=None) -> PlannerConfig:
