@@ -128,6 +128,9 @@ def test_dry_run_prints_motions_and_moves_nothing(tmp_path, capsys):
     assert out.count("[dry-run] moveL") >= 3 and "[dry-run] gripper" in out
     rec = json.loads((tmp_path / "dry" / "episodes.jsonl").read_text())
     assert not rec["lift_success"]  # nothing moved, so nothing was lifted
+    assert rec["dry_run"] is True and rec["code"]  # marked, and which code ran it
+    assert "DRY RUN: 1 episode(s) moved nothing" in out  # the summary says so too
+    assert json.loads((tmp_path / "dry" / "summary.json").read_text())["dry_run"] == 1
 
 
 def test_declining_the_plan_runs_nothing(tmp_path):

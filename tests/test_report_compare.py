@@ -57,3 +57,51 @@ def test_the_report_command_prints_the_table_and_writes_csv(runs, tmp_path, caps
     assert mine[0]["task_diff"] == "" and float(mine[1]["task_diff"]) == pytest.approx(-0.25)
     assert float(mine[1]["task_lo"]) < float(mine[1]["task_rate"]) < float(mine[1]["task_hi"])
     assert main(["report", *map(str, runs), "--episode", "hammer:da-grd-pi:0"]) == 2
+
+
+def _set_run(d, **run):
+    (d / "run.json").write_text(json.dumps({"kind": "trial", "seed": 0, "backend": "sim", "realism": "nominal", **run}))
+
+
+def test_a_dry_run_is_marked_and_is_not_compared_with_runs_that_moved_unless_asked(runs, capsys):
+    before, after = runs
+    lines = (after / "episodes.jsonl").read_text().splitlines()
+    (after / "episodes.jsonl").write_text("".join(json.dumps({**json.loads(l), "dry_run": True, "backend": "real"}) + "\n"
+                                                  for l in lines))
+    _set_run(before)
+    _set_run(after, backend="real", dry_run=True, realism=None)
+    assert main(["report", str(after)]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("DRY RUN: 6 episode(s) moved nothing")
+    assert "**DRY RUN: 6 episode(s) moved nothing" in (after / "tables.md").read_text()
+    assert json.loads((after / "summary.json").read_text())["dry_run"] == 6
+    assert main(["report", str(before), str(after)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and f"{after} is a dry run" in err and "--mix-dry-runs" in err
+    assert main(["report", str(before), str(after), "--mix-dry-runs"]) == 0
+    said = capsys.readouterr().out
+    assert "The runs differ in backend: before sim vs after real; dry run: before no vs after yes" in said
+
+
+def test_report_says_what_differs_between_runs_and_when_nothing_does(runs, capsys):
+    before, after = runs
+    _set_run(before, seed=0)
+    _set_run(after, seed=7, realism="lab")
+    assert main(["report", str(before), str(after)]) == 0
+    out = capsys.readouterr().out
+    assert "realism: before nominal vs after lab" in out and "seed: before 0 vs after 7" in out
+    assert "backend" not in out.split("The runs differ in", 1)[1].split("\n")[0]
+    _set_run(after, seed=0)
+    assert main(["report", str(before), str(after)]) == 0
+    assert "The runs share backend, dry run or not, realism, seed and code." in capsys.readouterr().out
+
+
+def test_mujoco_warnings_are_counted_over_twin_episodes_only():
+    from trials.results.report import summarize, warnings_line
+
+    base = {"method": "m", "object": "hammer", "seed": 0, "probes": 0, "lift_success": True, "task_success": True,
+            "outcome": "task_success"}
+    lab = [{**base, "episode": k, "backend": "real", "mujoco_warnings": None} for k in range(2)]
+    assert warnings_line(summarize(lab)) is None  # a lab run said "none in 2 twin episodes"
+    twin = [{**base, "episode": 2, "backend": "sim", "mujoco_warnings": {}}]
+    assert warnings_line(summarize(lab + twin)) == "MuJoCo warnings: none in 1 twin episodes"

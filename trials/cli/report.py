@@ -21,12 +21,12 @@ def run_report_command(args) -> int:
             print(f"episode figure: {episode_figure(dirs[0], obj, method, k, strip=args.strip)}")
         print(summary_table(summary))
         if args.csv:
-            compare_csv(compare(dirs), Path(args.csv))
+            compare_csv(compare(dirs, mix_dry_runs=args.mix_dry_runs), Path(args.csv))
             print(f"csv: {args.csv}")
         return 0
     if args.episode:
         raise InputError("--episode: draw an episode from one run at a time")
-    cmp = compare(dirs)
+    cmp = compare(dirs, mix_dry_runs=args.mix_dry_runs)
     print(compare_table(cmp), end="")
     if args.csv:
         compare_csv(cmp, Path(args.csv))
@@ -43,5 +43,7 @@ def add_parser(sub) -> None:
     report.add_argument("--episode", action="append", metavar="OBJECT:METHOD:K",
                         help="also draw that episode: particles, probes, contacts, committed grasp (repeatable)")
     report.add_argument("--strip", action="store_true", help="with --episode: add a strip of every step's belief")
+    report.add_argument("--mix-dry-runs", action="store_true",
+                        help="compare a dry run (nothing moved) with runs that moved; refused without this")
     report.add_argument("--csv", metavar="FILE", help="also write the table as CSV, one line per cell and run")
     report.set_defaults(func=run_report_command)

@@ -66,10 +66,11 @@ class RunResult:
 
 
 def run_logged(spec: TrialSpec, out: Path, world_for, *, log: EpisodeLog, stop_arm=lambda: None,
-               stop_on_abort: bool = False, backend: str = "sim", progress: bool = True, echo=print,
-               view=None, todo: list[int]) -> RunResult:
-    """Episodes ``todo`` through the runner, each in ``world_for(k)``, appended to ``log``.
-    Ctrl-C logs the running episode as interrupted (``stop_arm()`` first gives the arm's state)."""
+               stop_on_abort: bool = False, backend: str = "sim", dry_run: bool = False, progress: bool = True,
+               echo=print, view=None, todo: list[int]) -> RunResult:
+    """Episodes ``todo`` through the runner, each in ``world_for(k)``, appended to ``log``, each
+    marked ``dry_run`` on a dry run. Ctrl-C logs the running episode as interrupted
+    (``stop_arm()`` first gives the arm's state)."""
     name = trial_object(spec).name
     bar = Progress(spec.episodes, spec.episodes - len(todo)) if progress else None
     res = RunResult(log.records)
@@ -77,9 +78,10 @@ def run_logged(spec: TrialSpec, out: Path, world_for, *, log: EpisodeLog, stop_a
         for k in todo:
             try:
                 rec = run_episode(spec, k, world_for(k), memory_dir=out / "memory", view=view)
+                rec["dry_run"] = dry_run
             except KeyboardInterrupt:
                 log.append(EpisodeRecord.aborted(spec.method, name, k, spec.seed, INTERRUPTED, safety=stop_arm(),
-                                                 backend=backend).to_dict())
+                                                 backend=backend, dry_run=dry_run).to_dict())
                 raise TrialInterrupted(out, k) from None
             log.append(rec)
             res.ran += 1

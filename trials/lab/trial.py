@@ -66,6 +66,6 @@ def run_lab_trial(spec: TrialSpec, lab: LabConfig, out: Path, operator, *, backe
         world = LabEpisodeWorld(spec, trial_object(spec), devices, operator, grounder, backend=backend,
                                 recordings_dir=out / "recordings")
         return run_logged(spec, out, lambda k: world, log=log, stop_arm=lambda: stop_arm(devices),
-                          stop_on_abort=True, backend=backend, progress=progress, echo=echo, view=view, todo=todo)
+                          stop_on_abort=True, backend=backend, dry_run=dry_run, progress=progress, echo=echo, view=view, todo=todo)
     finally:
         devices.close()

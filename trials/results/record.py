@@ -5,11 +5,39 @@ apply to it is null (``sim_s`` on the robot, ``recording`` in the twin)."""
 from __future__ import annotations
 
 import dataclasses
+import functools
+import subprocess
 from dataclasses import dataclass, field
+from pathlib import Path
 
 OUTCOMES = ("task_success", "lift_only", "failure", "aborted", "error")
 INTERRUPTED = "interrupted"  # the abort reason of an episode cut short by the operator: run again by --resume
 ERROR = "error"  # the outcome of an episode the software could not run to its end (the bench's)
+
+
+@functools.cache
+def code_version() -> str:
+    """The code that ran an episode: the installed dagrd's version, and the git commit of the
+    checkout it runs from where there is one ("+dirty" with uncommitted changes)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        v = version("dagrd")
+    except PackageNotFoundError:
+        v = "unknown"
+    root = Path(__file__).resolve().parents[2]
+    if (root / ".git").exists():
+        try:
+            git = ["git", "-C", str(root)]
+            commit = subprocess.run([*git, "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                                    timeout=5).stdout.strip()
+            dirty = subprocess.run([*git, "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                                   text=True, timeout=5).stdout.strip()
+            if commit:
+                v += f" ({commit}{'+dirty' if dirty else ''})"
+        except (OSError, subprocess.SubprocessError):
+            pass  # no git here: the version alone
+    return v
 
 
 @dataclass
@@ -21,6 +49,8 @@ class EpisodeRecord:
     seed: int
     instruction: str | None = None
     backend: str = "sim"
+    dry_run: bool = False  # lab: nothing moved (the motions were printed); its outcome measures nothing
+    code: str = field(default_factory=code_version)  # the dagrd version (and git commit) that ran it
     # how it ended: task_success, lift_only, failure, aborted (a device or the capture), error (the software)
     outcome: str = "aborted"
     lift_success: bool = False

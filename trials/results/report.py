@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from dagrd.policies import ABLATION
+from drivers.errors import InputError
 
 from trials.results.figures import bar_plot
 from trials.results.log import ERROR, read_log
@@ -105,14 +106,16 @@ def summarize(records: list[dict]) -> dict:
     return {"results": results, "overall": overall, "paired": comparisons, "mujoco_warnings": mujoco_warnings(records),
             "errors": {"episodes": len(errors), "first": [f"{r['object']}:{r['method']}:{r['episode']}: {r.get('error')}"
                                                           for r in errors[:5]]},
-            "realism": sorted({(r.get("realism") or {}).get("profile", "nominal") for r in records
-                               if "realism" in r})}
+            "realism": sorted({r["realism"].get("profile", "nominal") for r in records if r.get("realism")}),
+            "backends": sorted({r.get("backend", "sim") for r in records}),
+            "dry_run": sum(bool(r.get("dry_run")) for r in records),
+            "code": sorted({r["code"] for r in records if r.get("code")})}
 
 
 def mujoco_warnings(records: list[dict]) -> dict | None:
     """MuJoCo's warnings over the twin's episodes (None: no twin episode in the log): how many
     episodes had any, the counts by kind, and the first episodes with them."""
-    twin = [r for r in records if "mujoco_warnings" in r]
+    twin = [r for r in records if r.get("mujoco_warnings") is not None]  # null on the lab's backends
     if not twin:
         return None
     hit = [r for r in twin if r["mujoco_warnings"]]
@@ -130,6 +133,14 @@ def errors_line(summary: dict) -> str | None:
         return None
     return (f"errors: {e['episodes']} episode(s) could not be run and are not counted above (--resume runs them "
             f"again); first: {'; '.join(e['first'])}")
+
+
+def dry_run_line(summary: dict) -> str | None:
+    n = summary.get("dry_run") or 0
+    if not n:
+        return None
+    return (f"DRY RUN: {n} episode(s) moved nothing (their motions were printed, not sent); "
+            "their outcomes measure nothing")
 
 
 def warnings_line(summary: dict) -> str | None:
@@ -165,7 +176,7 @@ def tables_md(summary: dict) -> str:
     objects = sorted({r["object"] for r in res})
     cell = {(r["method"], r["object"]): r for r in res}
     sym = any("task_rate_symmetric" in o for o in overall)
-    lines = ["# Trial results", "", "Each figure with its 95 % interval (Wilson for rates, bootstrap for probes; overall "
+    lines = ["# Trial results", ""] + ([f"**{dry}.**", ""] if (dry := dry_run_line(summary)) else []) + ["Each figure with its 95 % interval (Wilson for rates, bootstrap for probes; overall "
              "figures are the mean of the per-object figures: Wilson on the pooled episodes where each object ran as many, "
              "else bootstrapped within each object). Task-conditioned "
              "success (TCS) is strict: the executed grasp within 10 mm and 10 deg of the true task grasp.", "",
@@ -240,7 +251,7 @@ def summary_table(summary: dict) -> str:
         return "-" if v is None else f"{100 * v:5.1f} [{100 * c[0]:3.0f}-{100 * c[1]:3.0f}]"
 
     head = f"{'method':<20} {'object':<14} {'n':>4} {'lift % [95%]':>16} {'TCS % [95%]':>16} {'mod sym %':>9} {'probes':>6}"
-    lines = [head]
+    lines = [head] if (dry := dry_run_line(summary)) is None else [dry, head]
     for r in summary["results"] + [{**o, "object": "OVERALL", "episodes": ""} for o in summary["overall"]]:
         p = "-" if r["mean_probes"] is None else f"{r['mean_probes']:.2f}"
         lines.append(f"{r['method']:<20} {r['object']:<14} {r['episodes']:>4} {ci(r['lift_rate'], r['lift_ci95']):>16} "
@@ -259,12 +270,37 @@ def _labels(dirs: list[Path]) -> list[str]:
     return names if len(set(names)) == len(names) else [str(d) for d in dirs]
 
 
-def compare(dirs: list[Path]) -> dict:
+def _run_facts(d: Path, records: list[dict]) -> dict[str, str]:
+    """What a comparison of runs must say when it differs: backend, dry run, twin realism,
+    seed (from run.json where there is one, else the records) and the code that ran them."""
+    run = json.loads((d / "run.json").read_text()) if (d / "run.json").exists() else {}
+
+    def of(key, default):
+        vals = sorted({str(r.get(key, default)) for r in records}) if key not in run else [str(run[key])]
+        return ", ".join(vals) or str(default)
+
+    realism = sorted({(r.get("realism") or {}).get("profile") for r in records if r.get("realism")})
+    return {"backend": of("backend", "sim"), "dry run": "yes" if any(r.get("dry_run") for r in records) else "no",
+            "realism": run.get("realism") or ", ".join(realism) or "none (lab)", "seed": of("seed", "?"),
+            "code": ", ".join(sorted({r["code"] for r in records if r.get("code")})) or "not recorded"}
+
+
+def compare(dirs: list[Path], *, mix_dry_runs: bool = False) -> dict:
     """Runs side by side: per (object, method) cell and per method overall, each run's figures
     with intervals, and each later run against the first on the episodes both ran (same object,
-    method, seed and episode): paired differences with bootstrap intervals and McNemar's test."""
+    method, seed and episode): paired differences with bootstrap intervals and McNemar's test.
+    ``differs``: what the runs were not alike in. A dry run (nothing moved) is compared with one
+    that moved only if ``mix_dry_runs``."""
     labels = _labels(dirs)
     records = [read_log(d) for d in dirs]
+    facts = [_run_facts(d, rs) for d, rs in zip(dirs, records)]
+    dry = {facts[i]["dry run"] for i in range(len(dirs))}
+    if len(dry) > 1 and not mix_dry_runs:
+        names = ", ".join(str(d) for d, f in zip(dirs, facts) if f["dry run"] == "yes")
+        raise InputError(f"report: {names} is a dry run (nothing moved; its outcomes measure nothing) and the others "
+                         "are not; pass --mix-dry-runs to compare them anyway")
+    differs = [f"{key}: " + " vs ".join(f"{lab} {f[key]}" for lab, f in zip(labels, facts))
+               for key in facts[0] if len({f[key] for f in facts}) > 1]
     summaries = [summarize(rs) for rs in records]
     cells = sorted({(r["method"], r["object"]) for sm in summaries for r in sm["results"]},
                    key=lambda c: (_order(c[0]), c[1]))
@@ -285,7 +321,7 @@ def compare(dirs: list[Path]) -> dict:
             row["paired"].append({"run": label, **{key: paired(both, "a", "b", key)
                                                    for key in ("task_success", "lift_success")}})
         rows.append(row)
-    return {"runs": labels, "dirs": [str(d) for d in dirs], "rows": rows}
+    return {"runs": labels, "dirs": [str(d) for d in dirs], "rows": rows, "differs": differs}
 
 
 def _cell(r: dict | None) -> tuple[str, str, str, str]:
@@ -308,6 +344,8 @@ def compare_table(cmp: dict) -> str:
     head = "| object | method | " + " | ".join(f"{r}: n, lift %, TCS %, probes" for r in runs)
     head += "".join(f" | TCS {r} - {runs[0]} (points)" for r in runs[1:]) + " |"
     lines = ["Runs: " + "; ".join(f"{r} = {d}" for r, d in zip(runs, cmp["dirs"])),
+             ("The runs differ in " + "; ".join(cmp["differs"]) + ".") if cmp.get("differs")
+             else "The runs share backend, dry run or not, realism, seed and code.",
              "Figures with 95 % intervals; differences are paired on the episodes both runs have "
              "(bootstrap interval, McNemar p).", "", head, "|---" * (head.count("|") - 1) + "|"]
     for row in cmp["rows"]:
