@@ -55,7 +55,7 @@ class GripperFault(DeviceError):
 
     def __init__(self, device: str, code: int):
         self.code, self.kind = code, fault_class(code)
-        hint = " (reactivate the gripper: activate(reset=True))" if self.kind == "major" else ""
+        hint = " (it holds until the gripper is reactivated, which activate() does)" if self.kind == "major" else ""
         super().__init__(f"{device}: {self.kind} fault 0x{code:02X}, {FAULTS.get(code, 'unknown fault code')}{hint}")
 
 

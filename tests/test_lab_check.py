@@ -1,6 +1,8 @@
 """`dagrd lab check` against the emulated lab: every line passes as it is, and each injected fault
 fails exactly the line that names it (the rest still run, or are skipped for that device)."""
 
+import re
+
 import pytest
 
 from trials.cli import main
@@ -10,7 +12,15 @@ from trials.lab.check import run_lab_check
 
 
 def _failed(lines):
-    return [(c.device, c.what) for c in lines if not c.ok]
+    return [(c.device, c.what) for c in lines if c.ok is False]
+
+
+# the checks a failure leaves undone, shown as skipped (missing-port used to hide them)
+SKIPPED = {"missing-port": [("fsr", "USB low-latency mode"), ("fsr", "sample rate"), ("fsr", "rest noise vs calibration")],
+           "silent-stream": [("ft300", "rest noise vs calibration")],
+           "gripper-fault": [("gripper", "2 mm open/close")],
+           "script-stopped": [("arm", "safety mode normal"), ("arm", "watchdog armed"), ("arm", "TCP inside the workspace"),
+                              ("arm", "2 mm move up and back")]}
 
 
 def test_the_emulated_lab_passes_every_check(tmp_path, capsys):
@@ -32,14 +42,19 @@ def test_each_injected_fault_fails_its_own_line(tmp_path, inject, want):
     lab, devices, hooks = emulated_lab_check(tmp_path, inject)
     lines = run_lab_check(lab, devices=devices, after_connect=hooks, echo=None)
     assert _failed(lines) == want, [(c.what, c.figure) for c in lines if not c.ok]
-    bad = next(c for c in lines if not c.ok)
+    assert [(c.device, c.what) for c in lines if c.ok is None] == SKIPPED[inject]
+    bad = next(c for c in lines if c.ok is False)
     assert bad.fix  # a one-line fix beside it
+    assert "activate(reset=True)" not in bad.fix + bad.figure  # no library call for a person at the CLI
     assert any(c.device == "camera0" for c in lines)  # the devices after it were still checked
 
 
 def test_the_cli_exit_status_says_whether_all_passed(tmp_path, capsys):
     assert main(["lab", "check", "--backend", "emulated", "--inject", "gripper-fault", "--out", str(tmp_path)]) == 1
-    assert "FAILED (first: gripper activation)" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "FAILED (first: gripper activation), 1 not run after them" in out
+    assert re.search(r"gripper  2 mm open/close +SKIP  not run: 'activation' failed", out)
+    assert re.search(r"then run `dagrd lab check --config \S+lab\S*\.toml` again", out)  # the command, with its config
     assert main(["lab", "check", "--inject", "gripper-fault", "--config", "x.toml"]) == 2  # faults: emulated only
 
 

@@ -32,20 +32,43 @@ MOVE_STEP_M = 0.02  # with --move
 class Check:
     device: str
     what: str
-    ok: bool
+    ok: bool | None  # None: skipped, as an earlier check of its device failed
     figure: str
     fix: str = ""
 
 
-class _Checks:
-    """Collects the lines; a device whose connection failed has its other lines skipped, and says so."""
+def expected_checks(move: bool) -> dict[str, tuple[str, ...]]:
+    """Each device's checks in their order: those a failure leaves undone are shown as skipped."""
+    step = f"{(MOVE_STEP_M if move else SMALL_STEP_M) * 1000:.0f} mm"
+    return {"fsr": ("port opens, board talks", "USB low-latency mode", "sample rate", "rest noise vs calibration"),
+            "ft300": ("port opens, stream starts", "USB low-latency mode", "frame rate", "rest noise vs calibration"),
+            "gripper": ("port opens", "activation", f"{step} open/close"),
+            "arm": ("controller answers", "control script running", "safety mode normal", "watchdog armed",
+                    "TCP inside the workspace", f"{step} move up and back")}
 
-    def __init__(self, echo):
+
+class _Checks:
+    """Collects the lines; a device whose connection failed has its other lines skipped, and says
+    so. ``config`` is the lab.toml the fixes' commands name."""
+
+    def __init__(self, echo, config=None):
         self.lines: list[Check] = []
         self.echo = echo
+        self.config = f" --config {config}" if config is not None else ""
+
+    def skip_rest(self, device: str, names: tuple[str, ...]) -> None:
+        """Lines for the checks of ``device`` that did not run (one before them failed)."""
+        done = {c.what for c in self.lines if c.device == device}
+        failed = next((c.what for c in self.lines if c.device == device and c.ok is False), None)
+        for what in names:
+            if what not in done and failed is not None:
+                c = Check(device, what, None, f"not run: {failed!r} failed")
+                self.lines.append(c)
+                if self.echo:
+                    self.echo(format_line(c))
 
     def add(self, device: str, what: str, ok: bool, figure: str, fix: str = "") -> bool:
-        c = Check(device, what, bool(ok), figure, "" if ok else fix)
+        c = Check(device, what, bool(ok), figure, "" if ok else fix.replace("{config}", self.config))
         self.lines.append(c)
         if self.echo:
             self.echo(format_line(c))
@@ -61,7 +84,7 @@ class _Checks:
 
 
 def format_line(c: Check) -> str:
-    line = f"{c.device:<8} {c.what:<30} {'PASS' if c.ok else 'FAIL'}  {c.figure}"
+    line = f"{c.device:<8} {c.what:<30} {'SKIP' if c.ok is None else 'PASS' if c.ok else 'FAIL'}  {c.figure}"
     return line + (f"\n{'':<8} {'':<30}       fix: {c.fix}" if c.fix else "")
 
 
@@ -119,7 +142,7 @@ def _check_fsr(ck: _Checks, fsr, cal) -> None:
     ck.add("fsr", "rest noise vs calibration", ok,
            f"std {' / '.join(f'{v:.1f}' for v in noise)} counts (6 sigma below trigger {trig:.0f}); "
            f"baseline off by {' / '.join(f'{v:.0f}' for v in drift)} counts",
-           "noisy or drifted pads: nothing may touch them; recalibrate with `dagrd calibrate fsr --backend real`")
+           "noisy or drifted pads: nothing may touch them; recalibrate with `dagrd calibrate fsr --backend real{config}`")
 
 
 def _timed(fn, t0: float) -> float:
@@ -147,7 +170,7 @@ def _check_ft(ck: _Checks, wrench, cal) -> None:
     trig = float(cal.values["fz_trigger_n"])
     ck.add("ft300", "rest noise vs calibration", bool(6 * fz.std() < trig),
            f"Fz std {fz.std():.3f} N (6 sigma below trigger {trig:.2f} N)",
-           "a noisy wrist: check the sensor's cable and mounting; recalibrate with `dagrd calibrate ft --backend real`")
+           "a noisy wrist: check the sensor's cable and mounting; recalibrate with `dagrd calibrate ft --backend real{config}`")
 
 
 def _check_gripper(ck: _Checks, gripper, move: bool) -> None:
@@ -161,8 +184,9 @@ def _check_gripper(ck: _Checks, gripper, move: bool) -> None:
         return True, f"active after {time.monotonic() - t0:.2f} s"
 
     if not ck.run("gripper", "activation", activate,
-                  "a gripper fault: clear what blocks the fingers, then `activate(reset=True)` (dagrd lab check "
-                  "--move reactivates); a major fault needs the reactivation"):
+                  "the activation already reactivates a gripper with a major fault, so the fault came back: clear what "
+                  "blocks or jams the fingers (0x0E: overcurrent), check the gripper's power, then run "
+                  "`dagrd lab check{config}` again"):
         return
     step = MOVE_STEP_M if move else SMALL_STEP_M
 
@@ -176,7 +200,7 @@ def _check_gripper(ck: _Checks, gripper, move: bool) -> None:
                     f"{b * 1000:.1f} mm")
 
     ck.run("gripper", f"{step * 1000:.0f} mm open/close", open_close,
-           "the width read back is off: rerun `dagrd calibrate gripper --backend real`, or something is in the way")
+           "the width read back is off: rerun `dagrd calibrate gripper --backend real{config}`, or something is in the way")
 
 
 def _check_arm(ck: _Checks, arm, limits, move: bool) -> None:
@@ -250,7 +274,7 @@ def run_lab_check(lab: LabConfig, *, move: bool = False, echo=print, devices: La
                   after_connect: dict | None = None) -> list[Check]:
     """Every check, device by device; returns the lines (``all(c.ok for c in ...)`` is the verdict).
     ``after_connect`` (device -> callable) lets the emulated lab inject a fault once a device is up."""
-    ck = _Checks(echo)
+    ck = _Checks(echo, lab.path)
     hooks = after_connect or {}
     cal = {}
     # A virtual lab's cameras carry their registration in each recording (no calibration file).
@@ -266,6 +290,7 @@ def run_lab_check(lab: LabConfig, *, move: bool = False, echo=print, devices: La
     if len(cal) < len(kinds):
         return ck.lines
     devices = devices or build_devices(lab)
+    expected = expected_checks(move)
     try:
         for key, fn in (("fsr", lambda: _check_fsr(ck, devices.fsr, cal["fsr"])),
                         ("ft300", lambda: _check_ft(ck, devices.wrench, cal["ft"])),
@@ -275,6 +300,7 @@ def run_lab_check(lab: LabConfig, *, move: bool = False, echo=print, devices: La
             if key in hooks:
                 _with_hook(devices, key, hooks[key])
             fn()
+            ck.skip_rest(key, expected.get(key, ()))
     finally:
         devices.close()
     return ck.lines
@@ -296,7 +322,10 @@ def _with_hook(devices: LabDevices, key: str, hook) -> None:
 
 
 def summary_line(lines: list[Check]) -> str:
-    failed = [c for c in lines if not c.ok]
-    if not failed:
+    failed = [c for c in lines if c.ok is False]
+    skipped = sum(c.ok is None for c in lines)
+    if not failed and not skipped:
         return f"lab check: all {len(lines)} checks passed"
-    return f"lab check: {len(failed)} of {len(lines)} checks FAILED (first: {failed[0].device} {failed[0].what})"
+    first = f" (first: {failed[0].device} {failed[0].what})" if failed else ""
+    return (f"lab check: {len(failed)} of {len(lines)} checks FAILED{first}"
+            + (f", {skipped} not run after them" if skipped else ""))
