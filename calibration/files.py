@@ -82,10 +82,11 @@ def read_toml(path, error: type[Exception], missing: str) -> dict:
         raise error(f"{path}: not valid TOML ({e})") from None
 
 
-def load(path: Path, kind: str, unit: str | None = None) -> Calibration:
-    """Read and check one file; ``unit`` is the id the lab config expects (None: any)."""
+def load(path: Path, kind: str, unit: str | None = None, *, make: str | None = None) -> Calibration:
+    """Read and check one file; ``unit`` is the id the lab config expects (None: any); ``make``
+    is the command that writes it, for the error when it is missing."""
     path = Path(path)
-    doc = read_toml(path, CalibrationError, f"calibration file not found (run `dagrd calibrate {kind}`)")
+    doc = read_toml(path, CalibrationError, f"calibration file not found (run `{make or f'dagrd calibrate {kind}'}`)")
     head = doc.get("calibration")
     if not isinstance(head, dict):
         raise CalibrationError(f"{path}: no [calibration] header")

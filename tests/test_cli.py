@@ -80,6 +80,32 @@ def test_out_naming_an_existing_file_is_a_one_line_error(tmp_path, capsys, argv)
     assert f.read_text() == "mine\n"  # nothing lost
 
 
+def test_capture_out_naming_a_file_is_a_one_line_error(tmp_path, capsys):
+    f = tmp_path / "afile"
+    f.write_text("mine\n")
+    assert main(["capture", "--out", str(f)]) == 2  # was a NotADirectoryError traceback
+    err = capsys.readouterr().err
+    assert err == f"dagrd capture: --out: {f} is a file; name a directory (new or empty)\n"
+    assert f.read_text() == "mine\n"
+
+
+@pytest.mark.parametrize("argv, names", [
+    (["trial", "--object", "hammer", "--episodes", "0", "--out", "X"], "argument --episodes: 0 must be at least 1"),
+    (["bench", "--episodes", "0", "--out", "X"], "argument --episodes: 0 must be at least 1"),
+    (["trial", "--object", "hammer", "--method", "pi", "--out", "X"], "argument --method: invalid choice: 'pi'"),
+])
+def test_a_bad_option_is_two_lines_under_its_own_command(capsys, argv, names):
+    """The command's name and a pointer to its help, then the problem (argparse printed the whole
+    usage first: 16 lines for a mistyped --method; --episodes 0 was refused under dagrd's usage)."""
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    err = capsys.readouterr().err.splitlines()
+    command = f"dagrd {argv[0]}"
+    assert e.value.code == 2 and len(err) == 2, err
+    assert err[0] == f"{command}: see `{command} --help` for every option"
+    assert err[1].startswith(f"{command}: error: {names}"), err
+
+
 def test_calibrate_out_under_or_at_an_existing_file_is_a_one_line_error(tmp_path, capsys):
     f = tmp_path / "afile"
     f.write_text("x")

@@ -82,3 +82,16 @@ def test_device_kinds_come_from_a_registry_with_the_configs_choices(tmp_path):
     gripper, wrench = make_gripper(lab), make_wrench(lab)
     assert isinstance(gripper, RobotiqSocketGripper) and isinstance(wrench, FT300Socket)
     assert lab.host_of(lab.gripper) == lab.robot.host == "192.168.1.10"  # a URCap's host defaults to the robot's
+
+
+def test_a_missing_calibration_file_names_the_command_that_writes_it_for_this_lab(tmp_path):
+    """The trial's error said `dagrd calibrate fsr`, which calibrates the twin (and writes
+    fsr-twin-fsr.toml, which no unit of lab.toml names): it names the lab's command now."""
+    from calibration.files import CalibrationError
+    from trials.lab.devices import load_calibrations
+
+    lab = C.load_lab_config(C.write_template(tmp_path / "lab.toml"))
+    with pytest.raises(CalibrationError) as e:
+        load_calibrations(lab, ("fsr",))
+    assert str(e.value).endswith(f"fsr-fsr-1.toml: calibration file not found "
+                                 f"(run `dagrd calibrate fsr --backend real --config {lab.path}`)")

@@ -51,8 +51,6 @@ def main(argv=None) -> int:
     if not getattr(args, "func", None):
         ap.print_help()
         return 2
-    if getattr(args, "episodes", 1) < 1:
-        ap.error("--episodes: must be at least 1")
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
         signal.signal(signal.SIGINT, signal.default_int_handler)

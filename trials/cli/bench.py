@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from trials.cli.common import add_run_options, add_twin_options, check_out, twin_options
+from trials.cli.common import add_run_options, add_twin_options, check_out, positive_int, twin_options
 
 
 def run_bench_command(args) -> int:
@@ -41,7 +41,7 @@ def add_parser(sub) -> None:
                        help="comma-separated methods; all: the five methods and the paper's two DA-GRD variants "
                             "(da-grd-pi-paper, da-grd-ps-paper); ablation: DA-GRD-PI with each of its additions "
                             "off in turn, and the paper variant (default: all)")
-    bench.add_argument("--episodes", type=int, default=100, help="episodes per object and method")
+    bench.add_argument("--episodes", type=positive_int, default=100, help="episodes per object and method")
     bench.add_argument("--workers", type=int, default=2,
                        help="local: worker processes; ray without --address: the CPUs of the local instance")
     bench.add_argument("--engine", default="local", choices=("local", "ray"),

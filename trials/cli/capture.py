@@ -6,6 +6,7 @@ from pathlib import Path
 
 from drivers.errors import InputError
 
+from trials.cli.common import check_out
 from trials.limits import MotionLimits
 
 
@@ -66,6 +67,7 @@ def run_capture_command(args) -> int:
     from trials.episodes.capture_files import part_box_hint, write_capture
 
     out = Path(args.out)
+    check_out(out, wanted="new or empty")
     if out.exists() and any(out.iterdir()):
         raise InputError(f"--out: {out} is not empty; choose another directory")
     pick = _recorded_cameras if args.recording else _twin_cameras if args.backend == "sim" else _lab_cameras

@@ -31,6 +31,11 @@ class Parser(argparse.ArgumentParser):
         kw.setdefault("formatter_class", HelpFormatter)
         super().__init__(*a, **kw)
 
+    def error(self, message: str):
+        """Two lines, the problem last, under this command's name: argparse's own prints the
+        whole usage first (16 lines for a mistyped --method)."""
+        self.exit(2, f"{self.prog}: see `{self.prog} --help` for every option\n{self.prog}: error: {message}\n")
+
 
 def positive(text: str) -> float:
     try:
@@ -52,13 +57,13 @@ def positive_int(text: str) -> int:
     return v
 
 
-def check_out(path, *, file_ok: bool = False) -> None:
+def check_out(path, *, file_ok: bool = False, wanted: str = "new or empty, or a run's with --resume") -> None:
     """Refuse an ``--out`` that cannot be written: an existing file where a directory is wanted
     (``file_ok``: a file path is wanted where the name has a suffix), or a file among its parents."""
     p = Path(path)
     wants_file = file_ok and bool(p.suffix) and not p.is_dir()
     if p.exists() and not p.is_dir() and not wants_file:
-        raise InputError(f"--out: {p} is a file; name a directory (new or empty, or a run's with --resume)")
+        raise InputError(f"--out: {p} is a file; name a directory ({wanted})")
     for parent in (p.parent, *p.parent.parents) if wants_file else (p, *p.parents):
         if parent.exists() and not parent.is_dir():
             raise InputError(f"--out: {parent} is a file, so {p} cannot be made under it")

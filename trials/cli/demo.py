@@ -13,6 +13,7 @@ from dagrd.shapes import SHAPES
 from sim_twin.objects import OBJECT_NAMES
 
 from trials.episodes.executor import CONTACT_POSITIONS
+from trials.cli.common import positive_int
 
 
 def run_demo_command(args) -> int:
@@ -58,7 +59,7 @@ def add_parsers(sub) -> None:
     demo = sub.add_parser("demo", help="run the recovery loop on a synthetic shape (geometric oracle, no physics)")
     demo.add_argument("--shape", default="hammer-t", choices=sorted(SHAPES), help="the synthetic shape")
     demo.add_argument("--method", default="da-grd-pi", choices=list(POLICIES), help="the recovery method")
-    demo.add_argument("--episodes", type=int, default=5, help="how many episodes")
+    demo.add_argument("--episodes", type=positive_int, default=5, help="how many episodes")
     demo.add_argument("--seed", type=int, default=0, help="seeds the perturbations and the planner")
     demo.add_argument("--contact-report", default="exact", choices=CONTACT_REPORTS,
                       help="what the oracle's sensor reports: the exact contact point or only the pad centre")

@@ -8,7 +8,8 @@ from dagrd.policies import POLICIES
 from drivers.errors import InputError
 from sim_twin.objects import OBJECT_NAMES
 
-from trials.cli.common import (add_run_options, add_twin_options, add_view_options, check_out, positive, print_run,
+from trials.cli.common import (add_run_options, add_twin_options, add_view_options, check_out, positive, positive_int,
+                               print_run,
                                twin_options, view_sinks)
 
 
@@ -109,7 +110,7 @@ def add_parser(sub) -> None:
                        help="owlv2: a transformers save_pretrained directory (default: google/owlv2-base-patch16-ensemble "
                             "from the local model cache; nothing is downloaded)")
     trial.add_argument("--method", default="da-grd-pi", choices=list(POLICIES), help="the recovery method")
-    trial.add_argument("--episodes", type=int, default=10, help="how many episodes")
+    trial.add_argument("--episodes", type=positive_int, default=10, help="how many episodes")
     trial.add_argument("--config", metavar="lab.toml", help="the lab config (--backend real)")
     trial.add_argument("--dry-run", action="store_true",
                        help="real/emulated: print every arm and gripper motion instead of moving")

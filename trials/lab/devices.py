@@ -41,7 +41,8 @@ def load_calibrations(lab: LabConfig, kinds=("fsr", "ft", "gripper", "camera")) 
     out = {}
     for kind in kinds:
         unit = getattr(lab, CALIBRATION_SECTION[kind]).unit
-        out[kind] = load(lab.calibration_dir / file_name(kind, unit), kind, unit)
+        out[kind] = load(lab.calibration_dir / file_name(kind, unit), kind, unit,
+                         make=f"dagrd calibrate {kind} --backend real --config {lab.path}")
     return out
 
 
