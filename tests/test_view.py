@@ -115,3 +115,27 @@ def test_a_viewer_without_a_display_is_refused_in_one_line(tmp_path, monkeypatch
     err = capsys.readouterr().err
     assert rc == 2 and "--view: no display" in err and "--view-save" in err and err.count("\n") == 1
     assert not (tmp_path / "r").exists()
+
+
+def test_view_serve_listens_on_this_machine_only_unless_told(capsys):
+    """rerun's own serve_grpc and serve_web_viewer listen on every interface (on a lab network,
+    the robot's live data for anyone); --view-serve binds 127.0.0.1, --view-host another address."""
+    import psutil
+
+    from trials.view.episode import ViewSinks
+
+    said = []
+    sinks = ViewSinks(serve=True, echo=said.append)
+    try:
+        procs = [psutil.Process(sinks._server.proc.pid)]
+        procs += procs[0].children(recursive=True)
+        listening = {c.laddr.ip for p in procs for c in p.net_connections() if c.status == psutil.CONN_LISTEN}
+        assert listening == {"127.0.0.1"}, listening
+        assert said and said[0].startswith("view: open http://127.0.0.1:") and said[0].endswith("on this machine")
+        stream = sinks.open("cube:ag:0")
+        sinks.close(stream)
+    finally:
+        sinks._server.close()
+    assert not any(p.is_running() and p.status() != psutil.STATUS_ZOMBIE for p in procs)  # the server ends with it
+    assert main(["trial", "--object", "cube", "--episodes", "1", "--out", "x", "--view-host", "0.0.0.0"]) == 2
+    assert capsys.readouterr().err.strip() == "dagrd trial: --view-host: only with --view-serve"

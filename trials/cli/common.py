@@ -101,7 +101,11 @@ def add_view_options(p, view_help: str) -> None:
                    help="write the recording to this file instead (episodes appended as they end; open it with "
                         "`rerun FILE.rrd`)")
     g.add_argument("--view-serve", action="store_true",
-                   help="serve the recording on localhost to a browser (prints the address)")
+                   help="serve the recording to a browser (prints the address); on this machine only, unless "
+                        "--view-host says otherwise")
+    g.add_argument("--view-host", default="127.0.0.1", metavar="ADDRESS",
+                   help="with --view-serve: the address to listen on (0.0.0.0: every interface, so anyone on the "
+                        "network can watch the robot's live data)")
 
 
 def add_twin_options(p) -> None:
@@ -126,11 +130,13 @@ def twin_options(args) -> tuple:
 
 def view_sinks(args):
     """--view, --view-save, --view-serve -> where the episodes' recordings go (None: no view)."""
+    if args.view_host != "127.0.0.1" and not args.view_serve:
+        raise InputError("--view-host: only with --view-serve")
     if not (args.view or args.view_save or args.view_serve):
         return None
     from trials.view.episode import ViewSinks
 
-    return ViewSinks(spawn=args.view, save=args.view_save, serve=args.view_serve)
+    return ViewSinks(spawn=args.view, save=args.view_save, serve=args.view_serve, host=args.view_host)
 
 
 def print_run(out: Path, records: list[dict], sinks=None) -> None:

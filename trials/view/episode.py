@@ -22,12 +22,17 @@ The timeline is ``sim_time`` in the twin and ``wall_time`` on the robot.
 
 from __future__ import annotations
 
+import atexit
 import math
 import os
+import re
 import shutil
+import signal
+import subprocess
 import sys
 import threading
 import time
+from urllib.parse import quote
 from pathlib import Path
 
 import numpy as np
@@ -246,12 +251,66 @@ class EpisodeView:
                                 level="WARN" if rec.get("outcome") in ("failure", "aborted") else "INFO"))
 
 
+class _ViewServer:
+    """``rerun --serve-web`` in a child process, bound to ``host``: rerun's Python API has no bind
+    address (its serve_grpc and serve_web_viewer listen on every interface, which on a lab
+    network hands the robot's live data to anyone), its command line has ``--bind``. Ended when
+    this process exits."""
+
+    START_S = 20.0
+
+    def __init__(self, host: str):
+        exe = shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
+        if exe is None:
+            raise InputError("--view-serve: the rerun command is not installed (pip install 'dagrd[view]')")
+        self.proc = subprocess.Popen([exe, "--serve-web", "--bind", host, "--port", "0", "--web-viewer-port", "0"],
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                     env={**os.environ, "RUST_LOG": "info", "NO_COLOR": "1"},
+                                     start_new_session=True)  # its group: the rerun script runs the binary as a child
+        atexit.register(self.close)
+        grpc = web = None
+        deadline = time.monotonic() + self.START_S
+        while (grpc is None or web is None) and time.monotonic() < deadline:
+            line = self.proc.stderr.readline()
+            if not line:
+                break
+            line = re.sub(r"\x1b\[[0-9;]*m", "", line)
+            if m := re.search(r"Listening for gRPC connections on (\S+):(\d+)", line):
+                grpc = int(m.group(2))
+            if m := re.search(r"Hosting a web-viewer at http://(\S+):(\d+)", line):
+                web = int(m.group(2))
+        if grpc is None or web is None:
+            self.close()
+            raise InputError(f"--view-serve: rerun did not start serving on {host} within {self.START_S:g} s")
+        threading.Thread(target=self.proc.stderr.read, daemon=True).start()  # its log must not fill the pipe
+        near = "127.0.0.1" if host in ("0.0.0.0", "::") else host
+        self.grpc_url = f"rerun+http://{near}:{grpc}/proxy"
+        self.web_url = f"http://{near}:{web}/?url={quote(self.grpc_url, safe=':/')}"
+
+    def close(self) -> None:
+        """End the server's whole process group (the rerun script and the viewer binary it runs)."""
+        try:
+            os.killpg(self.proc.pid, signal.SIGTERM)
+        except ProcessLookupError:
+            return
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline:
+            self.proc.poll()  # reap the script
+            try:
+                os.killpg(self.proc.pid, 0)
+            except ProcessLookupError:
+                return
+            time.sleep(0.02)
+        os.killpg(self.proc.pid, signal.SIGKILL)
+
+
 class ViewSinks:
     """Where a trial's episode recordings go: a spawned viewer (``spawn``), an .rrd file
     (``save``: each episode appended as it ends, so an interrupted trial keeps what it showed)
-    and a gRPC server on localhost with a web viewer (``serve``)."""
+    and a gRPC server with a web viewer (``serve``) on ``host``: this machine only unless told."""
 
-    def __init__(self, *, spawn: bool = False, save: str | Path | None = None, serve: bool = False, echo=print):
+    def __init__(self, *, spawn: bool = False, save: str | Path | None = None, serve: bool = False,
+                 host: str = "127.0.0.1", echo=print):
         self.rr = _rr()
         self.save = Path(save) if save else None
         self.spawn, self.serve, self.echo = spawn, serve, echo
@@ -268,12 +327,10 @@ class ViewSinks:
             self.rr.spawn(connect=False)
             self._url = "rerun+http://127.0.0.1:9876/proxy"
         if serve:
-            self._server = self.rr.RecordingStream("dagrd", recording_id="dagrd-server")
-            self._url = self._server.serve_grpc()
-            self.rr.serve_web_viewer(connect_to=self._url, open_browser=False)
-            from urllib.parse import quote
-
-            self.echo(f"view: open http://localhost:9090/?url={quote(self._url, safe=':/')} in a browser on this machine")
+            self._server = _ViewServer(host)
+            self._url = self._server.grpc_url
+            self.echo(f"view: open {self._server.web_url} in a browser"
+                      + (" on this machine" if host in ("127.0.0.1", "localhost", "::1") else ""))
 
     def hold(self) -> None:
         """Keep serving (``serve``) until the person watching presses Enter: the server ends with this process."""
