@@ -139,3 +139,16 @@ def test_view_serve_listens_on_this_machine_only_unless_told(capsys):
     assert not any(p.is_running() and p.status() != psutil.STATUS_ZOMBIE for p in procs)  # the server ends with it
     assert main(["trial", "--object", "cube", "--episodes", "1", "--out", "x", "--view-host", "0.0.0.0"]) == 2
     assert capsys.readouterr().err.strip() == "dagrd trial: --view-host: only with --view-serve"
+
+
+def test_a_file_of_several_episodes_verifies_and_holds_each_as_its_own_recording(tmp_path):
+    """Episodes appended byte for byte made a file `rerun rrd verify` rejected ("Corrupt RRD
+    manifest ... chunk IDs don't align"; one episode verified); each is merged in now."""
+    rrd = tmp_path / "two.rrd"
+    assert main(["trial", "--object", "cube", "--method", "ag", "--episodes", "2", "--out", str(tmp_path / "run"),
+                 "--quiet", "--view-save", str(rrd)]) == 0
+    r = subprocess.run([str(RERUN), "rrd", "verify", str(rrd)], capture_output=True, text=True)
+    assert r.returncode == 0 and "verified without error" in r.stdout + r.stderr, r.stdout + r.stderr
+    printed = subprocess.run([str(RERUN), "rrd", "print", str(rrd)], capture_output=True, text=True, check=True).stdout
+    assert len(set(re.findall(r'"(cube-ag-\d-\d+)"', printed))) == 2  # episode 0 and 1, apart
+    assert not list(tmp_path.glob("two.rrd.*"))  # no part or merge file left beside it

@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from trials.results.trace import TIMELINES
-from drivers.errors import InputError
+from drivers.errors import DagrdError, InputError
 
 FIELDS_WRENCH = ("fx", "fy", "fz", "mx", "my", "mz")
 GREEN, GREY, RED, BLUE, PURPLE = (40, 170, 60), (150, 150, 150), (220, 40, 40), (40, 110, 220), (150, 60, 190)
@@ -251,6 +251,14 @@ class EpisodeView:
                                 level="WARN" if rec.get("outcome") in ("failure", "aborted") else "INFO"))
 
 
+def rerun_command(option: str) -> str:
+    """The ``rerun`` command of the installed rerun-sdk (beside this Python, else on PATH)."""
+    exe = shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
+    if exe is None:
+        raise InputError(f"{option}: the rerun command is not installed (pip install 'dagrd[view]')")
+    return exe
+
+
 class _ViewServer:
     """``rerun --serve-web`` in a child process, bound to ``host``: rerun's Python API has no bind
     address (its serve_grpc and serve_web_viewer listen on every interface, which on a lab
@@ -260,9 +268,7 @@ class _ViewServer:
     START_S = 20.0
 
     def __init__(self, host: str):
-        exe = shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
-        if exe is None:
-            raise InputError("--view-serve: the rerun command is not installed (pip install 'dagrd[view]')")
+        exe = rerun_command("--view-serve")
         self.proc = subprocess.Popen([exe, "--serve-web", "--bind", host, "--port", "0", "--web-viewer-port", "0"],
                                      stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                                      env={**os.environ, "RUST_LOG": "info", "NO_COLOR": "1"},
@@ -363,8 +369,21 @@ class ViewSinks:
         stream.disconnect()
         if self.save is not None:
             part = self._part()
-            with open(self.save, "ab") as out, open(part, "rb") as src:
-                shutil.copyfileobj(src, out)
+            if not self.save.exists():
+                part.replace(self.save)
+                return
+            # An .rrd is one stream with its own manifest: bytes appended after it made a file that
+            # `rerun rrd verify` rejects ("chunk IDs don't align"); rerun's merge keeps each
+            # episode's recording apart in one file. Written aside, then renamed over: an
+            # interrupted trial keeps every episode it finished.
+            merged = self.save.with_name(self.save.name + ".merged")
+            r = subprocess.run([rerun_command("--view-save"), "rrd", "merge", str(self.save), str(part), "-o", str(merged)],
+                               capture_output=True, text=True)
+            if r.returncode != 0:
+                raise DagrdError(f"--view-save: rerun could not add the episode to {self.save} "
+                                  f"({r.stderr.strip().splitlines()[-1] if r.stderr.strip() else r.returncode}); "
+                                  f"it is kept in {part}")
+            merged.replace(self.save)
             part.unlink()
 
 
