@@ -3,10 +3,12 @@
 episodes, and the cameras' registration error per object.
 
     dagrd bench --methods all,ablation ... --seed 7 --out runs/headline-seed7
-    python benchmarks/headline.py runs/headline-seed7 [--episodes K]
+    python benchmarks/headline.py runs/headline-seed7 [--episodes K] [--write docs/results.md]
 
 ``--episodes K`` keeps episodes 0..K-1 only, so that a run stopped part-way is reported on the
-episodes every object and method finished.
+episodes every object and method finished. ``--write PAGE`` puts the tables into the docs page
+between its ``<!-- headline:begin -->`` and ``<!-- headline:end -->`` lines (the results page
+is written from a run, not by hand), leaving the rest of the page as it is.
 """
 
 from __future__ import annotations
@@ -93,11 +95,22 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("run", type=Path, help="a bench --out directory")
     ap.add_argument("--episodes", type=int, help="keep episodes 0..K-1 only")
+    ap.add_argument("--write", type=Path, metavar="PAGE", help="write the tables into this docs page, between its markers")
     args = ap.parse_args()
     records = read_log(args.run)
     if args.episodes is not None:
         records = [r for r in records if r["episode"] < args.episodes]
-    print(tables(records))
+    text = tables(records)
+    if args.write is None:
+        print(text)
+        return
+    page = args.write.read_text()
+    begin, end = "<!-- headline:begin -->", "<!-- headline:end -->"
+    if page.count(begin) != 1 or page.count(end) != 1 or page.index(begin) > page.index(end):
+        raise SystemExit(f"--write: {args.write} needs one {begin} line and one {end} line after it")
+    head, rest = page.split(begin)
+    args.write.write_text(f"{head}{begin}\n\n{text.strip()}\n\n{end}{rest.split(end, 1)[1]}")
+    print(f"wrote the tables of {args.run} ({len(records)} episodes) into {args.write}")
 
 
 if __name__ == "__main__":
