@@ -49,11 +49,12 @@ def test_a_twin_episode_streams_its_belief_probes_and_signals_to_an_rrd(twin_run
     believed = [s for s in rec["steps"] if s["belief"] is not None]
     assert rows["/belief/particles"] == len(believed)  # one batch per update
     assert rows["/belief/yaw"] == len(believed) and rows["/belief/best/1"] == len(believed)
-    for n in range(1, len(probes) + 1):
-        assert rows[f"/probes/{n}"] == 1
+    for n in range(1, len(probes) + 1):  # each probe once, and its label turned off when the next one comes
+        assert rows[f"/probes/{n}"] == (2 if n < len(probes) else 1)
     assert rows[f"/probes/{len(probes) + 1}"] == 0
-    hits = sum(p["outcome"]["hit"] for p in probes)
-    assert sum(rows[k] for k in rows if k.startswith("/contacts/")) == hits
+    touched = [n for n, p in enumerate(probes, 1) if p["outcome"].get("contact")]
+    assert touched and sum(rows[k] for k in rows if k.startswith("/contacts/")) == \
+        sum(2 if n < len(probes) else 1 for n in touched)
     # The FSR at its 500 Hz through every sweep, the wrench at 100 Hz through every descent.
     sweep_s = sum(p["outcome"]["duration_s"] for p in probes if p["action"]["kind"] == "horizontal")
     assert rows["/signals/fsr/ch0"] == rows["/signals/fsr/ch1"] >= 500 * sweep_s * 0.9
@@ -61,6 +62,20 @@ def test_a_twin_episode_streams_its_belief_probes_and_signals_to_an_rrd(twin_run
     assert rows["/signals/gripper/width_m"] > 10
     assert rows["/evaluator/true_pose"] == 1 and rows["/grasps/committed"] >= 2  # the nominal and the final
     assert rows["/world/capture/cloud"] == 1 and rows["/log"] == len(rec["steps"]) + 1
+
+
+def test_the_recording_carries_a_layout_framed_on_the_object_and_labels_only_the_latest_probe(twin_run):
+    """The web viewer gave the 3D scene a ninth of the screen, framed on the whole table, with
+    every label piled up: a blueprint comes with the recording now."""
+    out, rrd, rec = twin_run
+    printed = subprocess.run([str(RERUN), "rrd", "print", "--verbose", str(rrd)], capture_output=True, text=True,
+                             check=True).stdout
+    assert "BlueprintActivationCommand" in printed  # a blueprint store beside the recording, made active
+    views = set(re.findall(r" - (/view/[0-9a-f-]+) - data columns: \[\S+@ViewBlueprint:class_identifier", printed))
+    assert len(views) == 6  # the scene, the belief from above, three signal series, the step log
+    assert len(re.findall(r"/EyeControls3D@EyeControls3D:look_target", printed)) == 2  # both 3D views framed
+    for entity in ("/grasps/candidates", "/belief/best/1"):  # labels off where they piled up
+        assert re.search(rf" - {entity} - data columns: \[[^\]]*{entity}@\w+:show_labels", printed), entity
 
 
 def test_every_steps_belief_is_kept_beside_the_memory_and_ends_on_the_truth(twin_run):

@@ -62,6 +62,30 @@ def _viridis(w: np.ndarray) -> np.ndarray:
     return (colormaps["viridis"](w / top)[:, :3] * 255).astype(np.uint8)
 
 
+def episode_blueprint(target, table_z: float):
+    """How an episode opens in the viewer: the 3D scene large and framed on the object
+    (``target``: x, y, z of it), beside it the belief seen from above (particles, the remembered
+    footprint, the contacts) over the FSR, wrench and gripper series stacked, the step log below."""
+    import rerun.blueprint as rrb
+
+    x, y, z = (float(v) for v in target)
+    scene = rrb.Spatial3DView(name="scene", origin="/",
+                              contents=["/world/**", "/grasps/**", "/probes/**", "/contacts/**", "/belief/particles",
+                                        "/belief/best/**", "/evaluator/**"],
+                              eye_controls=rrb.EyeControls3D(position=[x - 0.32, y - 0.32, z + 0.28], look_target=[x, y, z],
+                                                             eye_up=[0.0, 0.0, 1.0]))
+    above = rrb.Spatial3DView(name="belief from above", origin="/",
+                              contents=["/belief/**", "/world/memory", "/contacts/**", "/evaluator/true_pose",
+                                        "/grasps/best", "/grasps/committed"],
+                              eye_controls=rrb.EyeControls3D(position=[x, y, table_z + 0.42],
+                                                             look_target=[x, y, table_z], eye_up=[1.0, 0.0, 0.0]))
+    series = [rrb.TimeSeriesView(name=name, origin=f"/signals/{name}") for name in ("fsr", "wrench", "gripper")]
+    right = rrb.Vertical(above, *series, row_shares=[3, 1, 1, 1])
+    return rrb.Blueprint(rrb.Vertical(rrb.Horizontal(scene, right, column_shares=[3, 2]),
+                                      rrb.TextLogView(name="steps", origin="/log"), row_shares=[5, 1]),
+                         collapse_panels=True)
+
+
 def _grasp_segment(g: dict, z: float | None = None) -> list[list[float]]:
     """The closing axis of a grasp, fingertip to fingertip."""
     u = np.array([math.cos(g["yaw"]), math.sin(g["yaw"])]) * g["width"] / 2
@@ -87,6 +111,7 @@ class EpisodeView:
         self.timeline, self.truth = timeline, truth
         self.to_time = to_time or (lambda t: t)
         self.probes = 0
+        self._contacts: set[str] = set()
         self._outline = memory.geometry.outline(0.003)[0] if memory is not None else None
         self._signals: dict[str, tuple[list[float], list[float]]] = {}
         self._lock = threading.Lock()  # the lab drivers' taps append on their reader threads
@@ -147,8 +172,11 @@ class EpisodeView:
         return np.c_[xy, np.full(len(xy), self.memory.table_z + 0.001)]
 
     def scene(self, workspace=None) -> None:
-        """The static scene: the table, the captured cloud, the remembered footprint."""
+        """The static scene: the table, the captured cloud, the remembered footprint, and the
+        blueprint that lays the views out around the object."""
         rr, m, s = self.rr, self.memory, self.stream
+        height = float(np.ptp(m.capture_points[:, 2])) if m.capture_points is not None and len(m.capture_points) else 0.05
+        s.send_blueprint(episode_blueprint([*np.asarray(m.nominal_pose, float)[:2], m.table_z + height / 2], m.table_z))
         if workspace is not None:
             x0, x1, y0, y1 = workspace[:4]
             s.log("world/table", rr.Boxes3D(centers=[[(x0 + x1) / 2, (y0 + y1) / 2, m.table_z - 0.005]],
@@ -184,11 +212,17 @@ class EpisodeView:
                 stop = a["z_start"] - o["travel"]
                 strips = [[[g["x"], g["y"], a["z_start"]], [g["x"], g["y"], stop]]] + _finger_boxes({**g, "z": stop})
             label = f"probe {n}: {'hit' if hit else 'miss'} ({a['kind']})"
+            if n > 1:  # labels on the latest probe only; the earlier ones show theirs when selected
+                s.log(f"probes/{n - 1}", rr.LineStrips3D.from_fields(show_labels=False))
+                if f"contacts/{n - 1}" in self._contacts:
+                    s.log(f"contacts/{n - 1}", rr.Points3D.from_fields(show_labels=False))
             s.log(f"probes/{n}", rr.LineStrips3D(strips, colors=[GREEN if hit else GREY], radii=0.0012,
-                                                 labels=[label] + [""] * (len(strips) - 1)))
+                                                 labels=[label] + [""] * (len(strips) - 1), show_labels=True))
             if o.get("contact"):
+                self._contacts.add(f"contacts/{n}")
                 s.log(f"contacts/{n}", rr.Points3D(o["contact"]["points"], colors=[RED], radii=0.003,
-                                                   labels=[f"contact {n}"] * len(o["contact"]["points"])))
+                                                   labels=[f"contact {n}"] * len(o["contact"]["points"]),
+                                                   show_labels=True))
         elif step["kind"] in ("grasp", "nominal"):
             desc = o.get("descent", {})
             what = "nominal (stale) grasp" if step["kind"] == "nominal" else "grasp"
@@ -210,7 +244,8 @@ class EpisodeView:
                     i = order[k]
                     s.log(f"belief/best/{k + 1}", rr.Points3D(self._footprint(poses[i]), radii=0.0008,
                                                               colors=[tuple(colours[i])],
-                                                              labels=[f"hypothesis {k + 1}: w {w[i]:.3f}"] + [""] * (len(self._outline) - 1)))
+                                                              labels=[f"hypothesis {k + 1}: w {w[i]:.3f}"] + [""] * (len(self._outline) - 1),
+                                                              show_labels=False))
                 else:
                     s.log(f"belief/best/{k + 1}", rr.Clear(recursive=False))
             from dagrd.config import PlannerConfig
@@ -221,7 +256,7 @@ class EpisodeView:
             cov = coverage(every[top], every, w / max(w.sum(), 1e-12), PlannerConfig().coverage)
             segs = [_grasp_segment({"x": g[0], "y": g[1], "z": g[2], "yaw": g[3], "width": g[4]}) for g in every[top]]
             s.log("grasps/candidates", rr.LineStrips3D(segs, colors=colours[top], radii=0.0005,
-                                                       labels=[f"C {c:.2f}" for c in cov]))
+                                                       labels=[f"C {c:.2f}" for c in cov], show_labels=False))
         choice = (step.get("info") or {}).get("choice")
         cov = step.get("coverage")
         if choice:
