@@ -224,7 +224,8 @@ OBJECT_NAMES = ("airplane", "binoculars", "cube", "game-controller", "hammer", "
 def get_object(name: str) -> TwinObject:
     """One of the paper's ten objects."""
     if name not in OBJECT_NAMES:
-        raise InputError(f"object: unknown object {name!r}; choose one of {', '.join(OBJECT_NAMES)}")
+        raise InputError(f"object: unknown object {name!r}; choose one of {', '.join(OBJECT_NAMES)}"
+                         f"{lab_object_hint(name, pathlib.Path('objects'), mesh=True)}")
     return _torus() if name == "torus" else _primitive_objects()[name]
 
 
@@ -312,6 +313,16 @@ def mesh_yaw_symmetry(mesh: trimesh.Trimesh, tol: float = SYMMETRY_TOL, seed: in
     return 1
 
 
+def lab_object_hint(name: str, directory: pathlib.Path, *, mesh: bool = False) -> str:
+    """What to run when ``name`` is one of the lab-like mesh set, which is written, not built in."""
+    from sim_twin.lab_objects import LAB_OBJECT_NAMES
+
+    if name not in LAB_OBJECT_NAMES:
+        return ""
+    use = f", then --object-mesh {directory / (name + '.stl')}" if mesh else ""
+    return f" ({name} is one of the lab-like mesh objects: `dagrd objects --out {directory}` writes them{use})"
+
+
 def object_from_mesh(path, *, mass: float | None = None, scale: float = 1.0, name: str | None = None,
                      instruction: str | None = None) -> TwinObject:
     """A lab object from an STL/OBJ/PLY mesh: scaled, set on the table with O at its footprint
@@ -323,7 +334,7 @@ def object_from_mesh(path, *, mass: float | None = None, scale: float = 1.0, nam
     if path.suffix.lower() not in MESH_SUFFIXES:
         raise InputError(f"{path}: not a mesh file (expected one of {', '.join(MESH_SUFFIXES)})")
     if not path.is_file():
-        raise InputError(f"{path}: no such mesh file")
+        raise InputError(f"{path}: no such mesh file{lab_object_hint(path.stem, path.parent)}")
     if not ((mass is None or mass > 0) and scale > 0):
         raise InputError(f"{path}: mass and scale must be positive (got mass={mass}, scale={scale})")
     annotation = path.with_name(path.stem + ".parts.toml")

@@ -69,7 +69,7 @@ def test_every_command_of_the_first_week_page_works_as_written(tmp_path):
         capture = next(out for c, out in said.items() if c.startswith("dagrd capture"))
         boxes = re.findall(r"--part-box handle:(\d):([\d,]+)", PAGE.read_text())
         cam = int(boxes[0][0])
-        assert f"--part-box PART:{cam}:" in capture  # the camera the page tells the reader to open
+        assert f"--part-box handle:{cam}:" in capture  # the part, on the camera the page tells the reader to open
         assert (tmp_path / "captures" / "first" / f"camera{cam}-overlay.png").exists()
         from trials.lab.config import load_lab_config
         from trials.lab.virtual_client import VirtualLabClient

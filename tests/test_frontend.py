@@ -125,8 +125,17 @@ def test_dagrd_capture_writes_what_a_person_reads_part_boxes_from(tmp_path, caps
     import trimesh
 
     assert len(trimesh.load(out / "cloud.ply").vertices) == info["points"]
-    hint = [line for line in printed.splitlines() if "--part-box" in line][0]
-    assert "dagrd trial --backend sim --object stapler" in hint and "--part-box PART:" in hint
+    hint = [line for line in printed.splitlines() if "--part-box" in line][0].strip()
+    best = max(info["cameras"], key=lambda c: c["object_pixels"])
+    box = ",".join(str(v) for v in best["object_box"])
+    part = next(p for p in ("top", "body", "handle", "arm") if f"--part-box {p}:" in hint)  # the instruction's part
+    assert hint.startswith("dagrd trial --backend sim --object stapler") and f"--part-box {part}:{best['camera']}:{box}" in hint
+    assert f"camera{best['camera']}-overlay.png" in printed  # the overlay of the camera the line names
+    # the line runs as printed (one episode of it here, into this test's directory)
+    argv = hint.split()[1:]
+    argv[argv.index("--out") + 1] = str(tmp_path / "run")
+    capsys.readouterr()
+    assert main([*argv, "--episodes", "1", "--quiet"]) == 0, capsys.readouterr().err
     assert main(["capture", "--object", "stapler", "--out", str(out)]) == 2  # never over an earlier capture
 
 

@@ -64,7 +64,7 @@ def _lab_cameras(args):
 
 
 def run_capture_command(args) -> int:
-    from trials.episodes.capture_files import part_box_hint, write_capture
+    from trials.episodes.capture_files import best_camera, part_box_hint, write_capture
 
     out = Path(args.out)
     check_out(out, wanted="new or empty")
@@ -93,9 +93,28 @@ def run_capture_command(args) -> int:
     if args.record:
         replay = " ".join(f"--recording {out / ('camera%d.db3' % c['camera'])}" for c in info["cameras"])
         print(f"recorded as RealSense recordings; replay: dagrd capture {replay} --out DIR")
-    print("read a part's box off the overlay (the grid is in pixels), then run:")
-    print("  " + part_box_hint(info, f"{what} --out runs/NAME"))
+    part = _part_name(args)
+    cam = best_camera(info)["camera"]
+    print(f"the trial, as it runs; the box is the whole object's in camera {cam}: for a tighter one, read the "
+          f"{part}'s box off {out / ('camera%d-overlay.png' % cam)} (the grid is in pixels) and put it in its place:")
+    print("  " + part_box_hint(info, f"{what} --out runs/NAME", part))
     return 0
+
+
+def _part_name(args) -> str:
+    """The part a box would be named for: --part, else the one the twin object's instruction
+    names, else ``body`` (a label on the robot: its instruction comes from the box's name)."""
+    if args.part:
+        return args.part
+    if args.backend in ("sim", "emulated") and not args.recording:
+        from dagrd.grounding import match_part
+
+        from trials.episodes.spec import TrialSpec, twin_object
+
+        obj = twin_object(TrialSpec(Path(args.object_mesh).stem if args.object_mesh else args.object, "da-grd-pi",
+                                    mesh=args.object_mesh, mesh_scale=args.mesh_scale))
+        return match_part(obj.instruction, list(obj.part_names))
+    return "body"
 
 
 def add_parser(sub) -> None:
@@ -107,6 +126,9 @@ def add_parser(sub) -> None:
     cap.add_argument("--object-mesh", metavar="PATH", help="sim: an STL/OBJ/PLY mesh to place instead")
     cap.add_argument("--mesh-scale", type=float, default=1.0, help="mesh units to metres (default: 1)")
     cap.add_argument("--config", metavar="lab.toml", help="real: the lab config")
+    cap.add_argument("--part", metavar="NAME",
+                     help="the part the trial will grasp by, the name of the printed --part-box (default: the part "
+                          "the twin object's instruction names; body for a label on the robot)")
     cap.add_argument("--seed", type=int, default=0, help="sim: camera noise seed (default: 0)")
     cap.add_argument("--recording", action="append", metavar="FILE",
                      help="replay a RealSense recording (.db3, or .bag from older SDKs) instead of a camera, "

@@ -7,12 +7,13 @@ from __future__ import annotations
 import functools
 import re
 from dataclasses import asdict, dataclass, replace
+from pathlib import Path
 
 from dagrd.config import PlannerConfig
 from dagrd.grounding import ImageBoxPart, PartNameGrounder, match_part
 from dagrd.policies import POLICIES
 from drivers.errors import InputError
-from sim_twin.objects import OBJECT_NAMES, get_object, object_from_mesh
+from sim_twin.objects import OBJECT_NAMES, get_object, lab_object_hint, object_from_mesh
 
 from trials.episodes.executor import transit_height
 from trials.episodes.twin_setup import calibrated, profile
@@ -164,7 +165,8 @@ def validate(spec: TrialSpec, *, any_label: bool = False) -> None:
             return
     if spec.mesh is None and spec.object not in OBJECT_NAMES:
         raise InputError(f"--object: unknown object {spec.object!r}; choose one of {', '.join(OBJECT_NAMES)} "
-                         "(any label on --backend real), or give --object-mesh")
+                         f"(any label on --backend real), or give --object-mesh"
+                         f"{lab_object_hint(spec.object, Path('objects'), mesh=True)}")
     if spec.perturbation not in PERTURBATIONS:
         raise InputError(f"--perturbation: {spec.perturbation!r} is not random, none or free")
     if spec.episodes < 1:
