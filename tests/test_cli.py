@@ -260,3 +260,14 @@ def test_the_emulated_backend_checks_a_part_box_as_the_robot_does(tmp_path, caps
     err = capsys.readouterr().err
     assert rc == 2 and "--part-box handle:0:300,200,900,900: the box leaves camera 0's 320 x 240 image" in err, err
     assert err.count("\n") == 1
+
+
+def test_a_lab_like_object_not_yet_written_says_which_command_writes_it(tmp_path, capsys):
+    """`dagrd capture --object-mesh objects/mug.stl` failed with 'no such mesh file' and nothing
+    said that `dagrd objects` writes the set."""
+    missing = tmp_path / "objects" / "mug.stl"
+    assert main(["capture", "--object-mesh", str(missing), "--out", str(tmp_path / "cap")]) == 2
+    err = capsys.readouterr().err
+    assert f"`dagrd objects --out {missing.parent}` writes them" in err and err.count("\n") == 1
+    assert main(["trial", "--object", "mug", "--episodes", "1", "--out", str(tmp_path / "run")]) == 2
+    assert "`dagrd objects --out objects` writes them, then --object-mesh objects/mug.stl" in capsys.readouterr().err
