@@ -75,8 +75,11 @@ def test_every_command_of_the_first_week_page_works_as_written(tmp_path):
         from trials.lab.virtual_client import VirtualLabClient
 
         client = VirtualLabClient(load_lab_config(tmp_path / "vlab" / "lab.toml").virtual_lab.control)
-        try:  # the page's box is where the virtual lab's hammer has its handle on that camera
-            assert client.call("part_box", part="handle", camera=cam)["box"] == [int(v) for v in boxes[0][1].split(",")]
+        try:  # the page's box is where the virtual lab's hammer has its handle on that camera (to a pixel or two:
+            # the hammer settles a little differently each time the lab starts)
+            have = client.call("part_box", part="handle", camera=cam)["box"]
+            page = [int(v) for v in boxes[0][1].split(",")]
+            assert max(abs(a - b) for a, b in zip(have, page)) <= 4, (have, page)
         finally:
             client.close()
         assert "DRY RUN: 1 episode(s) moved nothing" in (tmp_path / "runs" / "dry" / "tables.md").read_text()

@@ -21,7 +21,7 @@ def test_the_real_code_path_runs_episodes_against_emulated_devices(tmp_path):
     spec = TrialSpec("hammer", "da-grd-pi", episodes=2, seed=0)
     lab, devices, operator, grounder = emulated_backend(spec, tmp_path)
     fsr, ft, gripper = devices.fsr, devices.wrench, devices.gripper
-    from trials.view.episode import ViewSinks
+    from trials.view.sinks import ViewSinks
 
     view = ViewSinks(save=tmp_path / "view.rrd")  # streamed from the drivers' reader threads
     records = run_lab_trial(spec, lab, tmp_path, operator, backend="emulated", devices=devices, grounder=grounder,
@@ -54,7 +54,7 @@ def test_the_real_code_path_runs_episodes_against_emulated_devices(tmp_path):
     recorded = sum(r["recording"]["samples"]["fsr"] for r in records)
     assert rows["/signals/fsr/ch0"] == rows["/signals/fsr/ch1"] >= 0.98 * recorded
     assert len({rows[f"/signals/wrench/{c}"] for c in ("fx", "fy", "fz", "mx", "my", "mz")}) == 1
-    assert rows["/belief/particles"] >= 1 and rows["/probes/1"] == 1
+    assert rows["/belief/particles"] >= 1 and rows["/probes/1"] == (2 if rows["/probes/2"] else 1)  # its label off later
 
 
 def check_recording(run, rec):

@@ -137,7 +137,7 @@ def test_view_serve_listens_on_this_machine_only_unless_told(capsys):
     the robot's live data for anyone); --view-serve binds 127.0.0.1, --view-host another address."""
     import psutil
 
-    from trials.view.episode import ViewSinks
+    from trials.view.sinks import ViewSinks
 
     said = []
     sinks = ViewSinks(serve=True, echo=said.append)

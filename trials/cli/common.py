@@ -134,7 +134,7 @@ def view_sinks(args):
         raise InputError("--view-host: only with --view-serve")
     if not (args.view or args.view_save or args.view_serve):
         return None
-    from trials.view.episode import ViewSinks
+    from trials.view.sinks import ViewSinks
 
     return ViewSinks(spawn=args.view, save=args.view_save, serve=args.view_serve, host=args.view_host)
 

@@ -51,7 +51,7 @@ def drawn_perturbation(spec: TrialSpec, episode: int) -> tuple[float, float, flo
 def run_episode(spec: TrialSpec, episode: int, world, *, memory_dir: Path | None = None, captures: dict | None = None,
                 view=None) -> dict:
     """One episode in ``world``; returns its record (``EpisodeRecord`` as a dict). ``captures``:
-    see ``capture_memory``; ``view``: a ``trials.view.episode.ViewSinks`` it is streamed to."""
+    see ``capture_memory``; ``view``: a ``trials.view.sinks.ViewSinks`` it is streamed to."""
     stream = None if view is None else view.open(f"{world.object.name}:{spec.method}:{episode}")
     try:
         return _run(spec, episode, world, memory_dir, captures, stream).to_dict()
