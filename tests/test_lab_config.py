@@ -95,3 +95,55 @@ def test_a_missing_calibration_file_names_the_command_that_writes_it_for_this_la
         load_calibrations(lab, ("fsr",))
     assert str(e.value).endswith(f"fsr-fsr-1.toml: calibration file not found "
                                  f"(run `dagrd calibrate fsr --backend real --config {lab.path}`)")
+
+
+class _Dev:
+    """A device whose connect meets the others' at a barrier: connected one after another, the
+    first would wait there alone until the barrier's timeout broke it."""
+
+    def __init__(self, name, barrier=None, fails=None):
+        self.name, self.barrier, self.fails, self.ended = name, barrier, fails, False
+        self.activated = self.started = False
+
+    def connect(self):
+        try:
+            if self.barrier is not None:
+                self.barrier.wait(timeout=10)
+            if self.fails:
+                raise self.fails
+        finally:
+            self.ended = True
+
+    def activate(self):
+        self.activated = True
+
+    def start(self):
+        self.started = True
+
+
+def _devices(arm, gripper, fsr, wrench, cameras=()):
+    from drivers.contact import ContactDetector, ContactThresholds
+    from trials.lab.devices import LabDevices
+
+    return LabDevices(arm, gripper, fsr, wrench, list(cameras), ContactDetector(ContactThresholds(60, 30, 3, 1.5)),
+                      MotionLimits(), 0.0)
+
+
+def test_the_devices_connect_at_once_and_the_first_failure_in_order_is_raised_after_all_ended():
+    """An Arduino resets for 1-2 s on open and ur_rtde's client starts a process: one after
+    another, the bring-up took their sum."""
+    import threading
+
+    from drivers.interfaces import DeviceError
+
+    together = threading.Barrier(5)
+    devs = [_Dev(n, together) for n in ("arm", "gripper", "fsr", "wrench", "camera0")]
+    lab = _devices(*devs[:4], cameras=devs[4:])
+    lab.connect()  # sequential connects break the barrier: BrokenBarrierError
+    assert all(d.ended for d in devs) and devs[1].activated and devs[3].started
+    slow = _Dev("arm", threading.Barrier(2))  # ends only when the fsr has reached it too
+    bad = [_Dev("gripper", fails=DeviceError("gripper: no answer")), _Dev("fsr", slow.barrier, DeviceError("fsr: gone"))]
+    lab = _devices(slow, bad[0], bad[1], _Dev("wrench"))
+    with pytest.raises(DeviceError, match="gripper: no answer"):  # the gripper's, before the fsr's
+        lab.connect()
+    assert slow.ended and all(d.ended for d in bad) and not bad[0].activated

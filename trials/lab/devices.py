@@ -3,6 +3,8 @@ kind (``GRIPPERS``, ``WRENCHES``), so a new connection is one entry, not another
 
 from __future__ import annotations
 
+import threading
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -138,8 +140,35 @@ class LabDevices:
     owned: list = field(default_factory=list)  # things to close after the devices (a virtual lab, an emulator)
 
     def connect(self) -> None:
-        for dev in (self.arm, self.gripper, self.fsr, self.wrench, *self.cameras):
-            dev.connect()
+        """Every device at once: an Arduino resets for 1-2 s when its port opens and ur_rtde's
+        client starts a process, and one after another the bring-up took their sum. The cameras
+        connect one after another (a virtual lab's share one channel). The first failure, in the
+        devices' order, is raised once every connect has ended, so that none is left half-open
+        behind the caller's close; so is Ctrl-C. Then the gripper is activated and the wrist's
+        stream started."""
+        groups = [[self.arm], [self.gripper], [self.fsr], [self.wrench], list(self.cameras)]
+        errors: list[BaseException | None] = [None] * len(groups)
+
+        def run(k: int) -> None:
+            try:
+                for dev in groups[k]:
+                    dev.connect()
+            except BaseException as e:  # re-raised below, in the caller's thread
+                errors[k] = e
+
+        threads = [threading.Thread(target=run, args=(k,), name=f"connect {k}", daemon=True) for k in range(len(groups))]
+        for t in threads:
+            t.start()
+        try:
+            for t in threads:
+                t.join()
+        except KeyboardInterrupt:
+            for t in threads:
+                t.join()
+            raise
+        for e in errors:
+            if e is not None:
+                raise e
         self.gripper.activate()
         if hasattr(self.wrench, "start"):
             self.wrench.start()
