@@ -68,3 +68,70 @@ def test_a_read_that_times_out_on_a_busy_host_is_waited_out_and_a_dead_stream_is
     assert DeviceExecutor._read(stream) is sample and stream.reads == 4
     with pytest.raises(DeviceError, match=r"executor: no sample from late stream within 5 s"):
         DeviceExecutor._read(LateStream(10, sample))
+
+
+class _Timeline:
+    t = 0.0
+
+    def now(self):
+        return self.t
+
+
+class _SweepingArm:
+    """A TCP moving along +x at ``v`` m/s from the moment a move is sent until it is stopped."""
+
+    def __init__(self, clock, v=0.05):
+        self.clock, self.v, self.x0, self.t0, self.moving, self.frozen = clock, v, 0.5, None, False, None
+
+    def tcp_pose(self):
+        if self.frozen is not None:
+            return self.frozen
+        x = self.x0 if self.t0 is None else self.x0 + self.v * (self.clock.t - self.t0)
+        return [x, 0.0, 0.1, 3.14159, 0.0, 0.0]
+
+    def move_linear(self, pose, speed, accel, wait=True):
+        self.t0, self.moving = self.clock.t, True
+
+    def is_moving(self):
+        return self.moving
+
+    def stop(self, decel):
+        self.frozen, self.moving = self.tcp_pose(), False
+
+
+class _LateFSR:
+    """Pads at rest, then a press at ``t_touch`` that reaches the executor ``lag`` s later (a
+    busy host: the line waited in the reader's queue while the arm moved on)."""
+
+    name = "fsr"
+
+    def __init__(self, clock, t_touch, lag):
+        self.clock, self.t_touch, self.lag = clock, t_touch, lag
+
+    def discard_pending(self):
+        pass
+
+    def read(self, timeout_s):
+        from drivers.interfaces import FSRSample
+
+        return FSRSample(0, self.clock.t, self.clock.t, (40, 40))
+
+    def read_until(self, stop, timeout_s):
+        from drivers.interfaces import FSRSample
+
+        self.clock.t = self.t_touch + self.lag
+        stop(FSRSample(1, self.t_touch, self.t_touch, (400, 40)))
+
+
+@pytest.mark.parametrize("lag_s", [0.0, 0.2])
+def test_a_contact_is_placed_where_the_tcp_was_at_its_sample_not_where_it_got_to(lag_s):
+    """A pad contact read 0.2 s late (a busy host) was placed where the arm had got to by then,
+    10 mm further along a 50 mm/s sweep (in the virtual lab, at 4x, 40 mm); it is placed where
+    the TCP was when the pad fired."""
+    clock = _Timeline()
+    arm = _SweepingArm(clock)
+    ex = DeviceExecutor(arm, None, _LateFSR(clock, t_touch=0.4, lag=lag_s), None, sample_clock=clock.now)
+    event, at, _ = ex._monitored([0.7, 0.0, 0.1, 3.14159, 0.0, 0.0], 0.05, vertical=False)
+    assert event is not None
+    assert at[0] == pytest.approx(0.5 + 0.05 * 0.4, abs=1e-9)  # 20 mm along, whatever the lag
+    assert arm.frozen[0] == pytest.approx(0.5 + 0.05 * (0.4 + lag_s))  # the arm itself stopped later

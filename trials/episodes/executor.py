@@ -40,15 +40,32 @@ def transit_height(limits: MotionLimits, table_z: float, object_height: float | 
     return table_z + max(limits.clear_height, top)
 
 
+def sample_time(sample) -> float:
+    """A stream sample's host time: an FSR line's, a wrench frame's."""
+    return sample.t_host_s if hasattr(sample, "t_host_s") else sample.t
+
+
+def pose_at_sample(start, now, t: float) -> list[float]:
+    """The TCP's pose at time ``t`` on a straight move from ``start`` to ``now`` (each a (time,
+    pose)), interpolated in time, clamped to the two (a sample older than the move is its start).
+    The orientation is now's: a monitored move does not turn the tool."""
+    (t0, p0), (t1, p1) = start, now
+    u = 1.0 if t1 <= t0 else min(1.0, max(0.0, (t - t0) / (t1 - t0)))
+    return [float(a + u * (b - a)) for a, b in zip(p0[:3], p1[:3])] + list(p1[3:])
+
+
 class DeviceExecutor:
     """Implements the recovery loop's executor on an arm, a gripper and two signal streams."""
 
     def __init__(self, arm: Arm, gripper: Gripper, fsr, wrench, detector: ContactDetector | None = None, *,
                  finger: FingerGeometry | None = None, table_z: float = 0.0, limits: MotionLimits | None = None,
-                 contact_position: str = "pad", object_height: float | None = None):
+                 contact_position: str = "pad", object_height: float | None = None, sample_clock=None):
         """``object_height``: the remembered object's top above the table. A perturbation moves
         the object in the plane only, so nothing can be touched above it: descents run at
-        transit speed to ``FAST_MARGIN`` above it and only the rest is a monitored probe."""
+        transit speed to ``FAST_MARGIN`` above it and only the rest is a monitored probe.
+        ``sample_clock``: the clock the streams stamp their samples on (the lab's host clock),
+        where samples reach this loop after the arm has moved on; the contact's pose is then
+        the TCP's at the sample's time (None: the twin, whose streams and arm are in step)."""
         if contact_position not in CONTACT_POSITIONS:
             raise InputError(f"contact_position: {contact_position!r} is not one of {CONTACT_POSITIONS}")
         if contact_position == "exact" and not hasattr(fsr, "exact_contact_point"):
@@ -61,6 +78,7 @@ class DeviceExecutor:
         self.limits = limits or MotionLimits()
         self.contact_position = contact_position
         self.object_height = object_height
+        self.sample_clock = sample_clock
         self.on_phase = None  # the evaluator's hook: called with "lift" and "held" around each lift
 
     # ----- guarded motion --------------------------------------------------------------------
@@ -92,6 +110,7 @@ class DeviceExecutor:
             self.detector.tare(wrench=self._read(self.wrench))
         else:
             self.detector.tare(fsr=self._read(self.fsr))
+        start = (self.sample_clock(), self.arm.tcp_pose()) if self.sample_clock is not None else None
         self.arm.move_linear(pose, speed, min(self.limits.accel, self.limits.max_accel), wait=False)
         update = self.detector.update_wrench if vertical else self.detector.update_fsr
         events: list = []
@@ -99,7 +118,7 @@ class DeviceExecutor:
         def stop(sample) -> bool:  # each sample to the detector, as long as the arm moves
             event = update(sample)
             if event is not None:
-                events.append(event)
+                events.append((event, sample))
                 return True
             return not self.arm.is_moving()
 
@@ -108,8 +127,10 @@ class DeviceExecutor:
             while self.arm.is_moving() and not events:
                 stream.read_until(stop, 0.05)
             if events:
-                event = events[0]
+                event, sample = events[0]
                 at = self.arm.tcp_pose()
+                if start is not None:
+                    at = pose_at_sample(start, (self.sample_clock(), at), sample_time(sample))
                 if not vertical and self.contact_position == "exact":
                     exact = self.fsr.exact_contact_point(int(event.source[-1]))
                 self.arm.stop(self.limits.stop_decel)

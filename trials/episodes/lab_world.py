@@ -37,6 +37,7 @@ class LabEpisodeWorld:
 
     timeline = "wall_time"
     truth_in_view = False
+    sample_clock = staticmethod(time.monotonic)  # the drivers stamp their samples on it
 
     def __init__(self, spec, obj, devices, operator, grounder, *, backend: str = "real",
                  recordings_dir: Path | None = None):

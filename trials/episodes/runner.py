@@ -105,7 +105,7 @@ def _run(spec, episode, world, memory_dir, captures, stream) -> EpisodeRecord:
         world.measure(memory, rec)
     inner = DeviceExecutor(world.arm, world.gripper, world.fsr, world.wrench, world.detector, finger=memory.finger,
                            table_z=world.table_z, limits=world.limits, contact_position=spec.contact_position,
-                           object_height=memory.height)
+                           object_height=memory.height, sample_clock=getattr(world, "sample_clock", None))
     ex = world.executor(inner)
     policy = make_policy(spec.method, planner_config(spec, world.limits, memory),
                          np.random.default_rng([spec.seed, episode, 5]))
