@@ -92,6 +92,7 @@ _SAFETY_HINT = {
                          "contact stop is tuned for; leave it first",
 }
 ARRIVAL_TOL_M = 0.005  # a finished move must end this close to its target
+ARRIVAL_WAIT_S = 0.5  # how long the receive interface's pose may trail a finished move
 
 # UR5 CB3 standard DH (m, rad): d, a, alpha per joint (UR's published parameters).
 UR5_DH = (
@@ -151,6 +152,7 @@ class _Move:
     sent: float
     deadline: float
     started: bool = False
+    done_at: float | None = None  # when the script said done with the pose read still off the target
 
 
 RECORDED = ("timestamp", "actual_TCP_pose", "actual_q")  # RTDE output variables an episode's recording keeps
@@ -372,13 +374,15 @@ class UR5(Arm):
     def is_moving(self) -> bool:
         """True from the moment a move is sent until it ends; raises if the script dies, a
         safety stop or a lost link interrupts it, it does not start or outlasts its deadline,
-        or it ends away from its target."""
+        or it ends away from its target (the pose read ``ARRIVAL_WAIT_S`` after the script said
+        done)."""
         m = self._move
         if m is None:
             return False
         try:
             self._live()
             if not self._ctl("isProgramRunning"):
+                self._raise_if_stopped()  # a safety stop that came after _live's look ends the script too
                 raise DeviceError(f"{self.name}: the RTDE control script stopped during the move "
                                   "(the pendant, the watchdog or a controller fault ended it)")
             st = self._ctl("getAsyncOperationProgressEx")
@@ -398,6 +402,13 @@ class UR5(Arm):
                 return True
             off = math.dist(self.tcp_pose()[:3], m.target[:3])
             if off > ARRIVAL_TOL_M:
+                # The receive interface is an RTDE connection of its own: on a busy host its latest
+                # package can trail the control interface's "done" by more than a cycle. A move
+                # counts as ended away from its target once the poses read for ARRIVAL_WAIT_S agree.
+                if m.done_at is None:
+                    m.done_at = now
+                if now - m.done_at < ARRIVAL_WAIT_S:
+                    return True
                 raise DeviceError(f"{self.name}: the move ended {off * 1000:.0f} mm from its target "
                                   "(was the control script restarted under it?)")
         except BaseException:

@@ -26,7 +26,7 @@ def test_the_real_code_path_runs_episodes_against_emulated_devices(tmp_path):
     view = ViewSinks(save=tmp_path / "view.rrd")  # streamed from the drivers' reader threads
     records = run_lab_trial(spec, lab, tmp_path, operator, backend="emulated", devices=devices, grounder=grounder,
                             progress=False, echo=lambda *a: None, view=view).records
-    assert [r["episode"] for r in records] == [0, 1]
+    assert [r["episode"] for r in records] == [0, 1], [(r["episode"], r["outcome"], r["abort_reason"]) for r in records]
     assert all(r["outcome"] in ("task_success", "lift_only", "failure") for r in records), records[-1].get("abort_reason")
     assert records[0]["lift_success"]  # seed 0's first perturbation is small: the nominal grasp holds
     assert records[1]["probes"] >= 1 and any(s["kind"] == "probe" for s in records[1]["steps"])
@@ -125,8 +125,8 @@ def test_dry_run_prints_motions_and_moves_nothing(tmp_path, capsys):
                "--perturbation", "none", "--out", str(tmp_path / "dry"), "--quiet"])
     out = capsys.readouterr().out
     assert rc == 0 and "DRY RUN" in out
-    assert out.count("[dry-run] moveL") >= 3 and "[dry-run] gripper" in out
     rec = json.loads((tmp_path / "dry" / "episodes.jsonl").read_text())
+    assert out.count("[dry-run] moveL") >= 3 and "[dry-run] gripper" in out, (rec["outcome"], rec["abort_reason"])
     assert not rec["lift_success"]  # nothing moved, so nothing was lifted
     assert rec["dry_run"] is True and rec["code"]  # marked, and which code ran it
     assert "DRY RUN: 1 episode(s) moved nothing" in out  # the summary says so too

@@ -209,3 +209,40 @@ def test_a_half_turn_reported_with_either_sign_is_no_turn_at_all():
 
     assert tool_turn(UP, [0.5, 0.0, 0.3, -math.pi, 0.0, 0.0]) == pytest.approx(0.0, abs=1e-9)
     assert tool_turn(UP, [0.5, 0.0, 0.3, 0.0, math.pi, 0.0]) == pytest.approx(math.pi, abs=1e-9)
+
+
+def test_a_receive_interface_that_trails_the_done_is_waited_for_and_a_move_that_ended_short_is_not(fake_time):
+    """ur_rtde's receive interface is an RTDE connection of its own: beside a busy core its
+    latest pose trailed the control interface's "done" and a finished move read "ended 181 mm
+    from its target" (two emulated episodes aborted in a stress run). The pose gets
+    ARRIVAL_WAIT_S to catch up; a move that really ended short (the script restarted under
+    it) is still an error."""
+    from drivers.ur5 import ARRIVAL_TOL_M, ARRIVAL_WAIT_S
+
+    clock, robot = fake_time
+    arm = fake_arm(clock)
+    arm.connect()
+    robot.receive_lag_s = 0.2  # < ARRIVAL_WAIT_S
+    arm.move_linear(DOWN, 0.25, 1.0)
+    assert arm.tcp_pose()[2] == pytest.approx(DOWN[2], abs=ARRIVAL_TOL_M)  # within the tolerance, not yet exact
+    robot.receive_lag_s = ARRIVAL_WAIT_S + 1.0  # as good as a pose that never arrives
+    with pytest.raises(DeviceError, match=r"the move ended \d+ mm from its target"):
+        arm.move_linear(UP, 0.25, 1.0)
+    arm.close()
+
+
+def test_a_protective_stop_between_the_safety_look_and_the_script_check_is_reported_as_one(fake_time):
+    """is_moving looks at the safety state, then asks whether the script runs: a protective stop
+    landing between the two ended the script and read as "the control script stopped" (seen in
+    test_ur5_wire beside a busy core) instead of the ProtectiveStop it is."""
+    clock, robot = fake_time
+    arm = fake_arm(clock)
+    arm.connect()
+    arm.move_linear(DOWN, 0.05, 1.0, wait=False)
+    clock.sleep(0.1)
+    robot.call_delay_s["isProgramRunning"] = 0.02  # the stop lands while this answer is on its way
+    clock.call_later(0.01, robot.trigger_protective_stop)
+    with pytest.raises(ProtectiveStop, match="protective stop"):
+        while arm.is_moving():
+            clock.sleep(0.008)
+    arm.close()

@@ -135,6 +135,11 @@ class FakeController:
         self.stops: list[str] = []  # "stopl" or "stopj", as the script ran them
         self.unlocks_when_released = 0
         self.call_delay_s: dict[str, float] = {}  # method -> extra seconds it takes (a slow link)
+        # The receive interface is its own RTDE connection with its own thread: on a busy host its
+        # latest package can trail the control interface's by more than a cycle. ``receive_lag_s``
+        # makes getActualTCPPose give the pose of that long ago.
+        self.receive_lag_s = 0.0
+        self._poses: list[tuple[float, list[float]]] = []
         self._stop_type = 0  # the script's global: 0 stopj, 1 stopl
         self._op_id = self._wr_count = 0
         self._running = False
@@ -151,6 +156,15 @@ class FakeController:
         # the controller's own cycle, finer than the CB3's 8 ms RTDE cycle
         self._monitor = clock.loop(f"fake controller {host}", self._watch, self._quit, period_s=0.005)
         CONTROLLERS[host] = self
+
+    def received_pose(self) -> list[float]:
+        """The TCP pose as the receive interface has it: of ``receive_lag_s`` ago (the controller's
+        cycle records the poses while a lag is set)."""
+        if self.receive_lag_s <= 0:
+            return self.plant.pose()
+        cut = self.clock.monotonic() - self.receive_lag_s
+        old = [p for t, p in self._poses if t <= cut]
+        return list(old[-1] if old else self._poses[0][1] if self._poses else self.plant.pose())
 
     # ----- the async register, as the script writes it --------------------------------------------
     def _write_async(self, value: int) -> None:
@@ -227,6 +241,9 @@ class FakeController:
     def _watch(self) -> bool:
         with self.lock:
             now = self.clock.monotonic()
+            if self.receive_lag_s > 0:
+                self._poses = [(t, p) for t, p in self._poses if t > now - self.receive_lag_s - 0.1]
+                self._poses.append((now, self.plant.pose()))
             if self._script_due is not None and now >= self._script_due and self.safety_mode in (
                     SAFETY_NORMAL, SAFETY_REDUCED):
                 self._script_due = None
@@ -540,7 +557,7 @@ class FakeRTDEReceiveInterface(_Interface):
     def getActualTCPPose(self) -> list[float]:
         ctl = self._call("getActualTCPPose")
         with ctl.lock:
-            return ctl.plant.pose()
+            return ctl.received_pose()
 
     def getActualQ(self) -> list[float]:
         ctl = self._call("getActualQ")
