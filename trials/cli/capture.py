@@ -28,16 +28,22 @@ def _recorded_cameras(args):
     return cameras, workspace, f"--backend real --config {args.config or 'lab.toml'} --object {args.object}", []
 
 
+def _twin_object(args):
+    """The twin object --object or --object-mesh names (a mesh is named by its stem)."""
+    from trials.episodes.spec import TrialSpec, twin_object
+
+    name = Path(args.object_mesh).stem if args.object_mesh else args.object
+    return twin_object(TrialSpec(name, "da-grd-pi", mesh=args.object_mesh, mesh_scale=args.mesh_scale))
+
+
 def _twin_cameras(args):
     from sim_twin.world import TwinWorld
 
-    from trials.episodes.spec import NOMINAL, TrialSpec, twin_object
+    from trials.episodes.spec import NOMINAL
 
     if args.config:
         raise InputError("--config: --backend sim needs no lab config")
-    spec = TrialSpec(Path(args.object_mesh).stem if args.object_mesh else args.object, "da-grd-pi",
-                     mesh=args.object_mesh, mesh_scale=args.mesh_scale)
-    world = TwinWorld(twin_object(spec), NOMINAL, seed=args.seed)
+    world = TwinWorld(_twin_object(args), NOMINAL, seed=args.seed)
     what = f"--backend sim {'--object-mesh ' + args.object_mesh if args.object_mesh else '--object ' + args.object}"
     return world.cameras, MotionLimits().workspace[:4], what, []
 
@@ -109,10 +115,7 @@ def _part_name(args) -> str:
     if args.backend in ("sim", "emulated") and not args.recording:
         from dagrd.grounding import match_part
 
-        from trials.episodes.spec import TrialSpec, twin_object
-
-        obj = twin_object(TrialSpec(Path(args.object_mesh).stem if args.object_mesh else args.object, "da-grd-pi",
-                                    mesh=args.object_mesh, mesh_scale=args.mesh_scale))
+        obj = _twin_object(args)
         return match_part(obj.instruction, list(obj.part_names))
     return "body"
 
