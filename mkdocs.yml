@@ -30,6 +30,7 @@ validation:
     unrecognized_links: warn
 exclude_docs: |
   hooks.py
+  screenshots.py
 nav:
   - Getting started: index.md
   - The first week on the robot: first-week.md

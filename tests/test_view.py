@@ -74,7 +74,8 @@ def test_the_recording_carries_a_layout_framed_on_the_object_and_labels_only_the
     views = set(re.findall(r" - (/view/[0-9a-f-]+) - data columns: \[\S+@ViewBlueprint:class_identifier", printed))
     assert len(views) == 6  # the scene, the belief from above, three signal series, the step log
     assert len(re.findall(r"/EyeControls3D@EyeControls3D:look_target", printed)) == 2  # both 3D views framed
-    for entity in ("/grasps/candidates", "/belief/best/1"):  # labels off where they piled up
+    for entity in ("/grasps/candidates", "/belief/best/1", "/grasps/stale", "/grasps/best", "/grasps/committed",
+                   "/evaluator/true_pose", "/evaluator/true_task_grasp"):  # labels off where they piled up
         assert re.search(rf" - {entity} - data columns: \[[^\]]*{entity}@\w+:show_labels", printed), entity
 
 

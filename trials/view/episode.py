@@ -63,7 +63,7 @@ def episode_blueprint(target, table_z: float):
     scene = rrb.Spatial3DView(name="scene", origin="/",
                               contents=["/world/**", "/grasps/**", "/probes/**", "/contacts/**", "/belief/particles",
                                         "/belief/best/**", "/evaluator/**"],
-                              eye_controls=rrb.EyeControls3D(position=[x - 0.32, y - 0.32, z + 0.28], look_target=[x, y, z],
+                              eye_controls=rrb.EyeControls3D(position=[x - 0.24, y - 0.24, z + 0.22], look_target=[x, y, z],
                                                              eye_up=[0.0, 0.0, 1.0]))
     above = rrb.Spatial3DView(name="belief from above", origin="/",
                               contents=["/belief/**", "/world/memory", "/contacts/**", "/evaluator/true_pose",
@@ -180,7 +180,7 @@ class EpisodeView:
                                           labels=None), static=True)
         tg = m.stale_grasp.to_dict()
         s.log("grasps/stale", rr.LineStrips3D(_finger_boxes(tg), colors=[GREY], radii=0.0006,
-                                              labels=["stale task grasp (as seen)", ""]), static=True)
+                                              labels=["stale task grasp (as seen)", ""], show_labels=False), static=True)
 
     # ----- the steps ---------------------------------------------------------------------------
     def step(self, t: float, step: dict, poses: np.ndarray, weights: np.ndarray) -> None:
@@ -220,7 +220,7 @@ class EpisodeView:
             landed = desc.get("hit") and not o.get("caught")
             label = f"{what}: {'lifted' if o.get('lifted') else 'landed on the object' if landed else 'not lifted'}"
             s.log("grasps/committed", rr.LineStrips3D(_finger_boxes(a), colors=[GREEN if o.get("lifted") else RED],
-                                                      radii=0.0015, labels=[label, ""]))
+                                                      radii=0.0015, labels=[label, ""], show_labels=False))
         if len(poses):
             w = np.asarray(weights, float)
             colours = _viridis(w)
@@ -252,7 +252,8 @@ class EpisodeView:
         cov = step.get("coverage")
         if choice:
             s.log("grasps/best", rr.LineStrips3D(_finger_boxes(choice["grasp"]), colors=[BLUE], radii=0.001,
-                                                 labels=[f"best grasp: coverage {choice['coverage']:.2f}", ""]))
+                                                 labels=[f"best grasp: coverage {choice['coverage']:.2f}", ""],
+                                                 show_labels=False))
         text = f"step {step['index']}: {label or step['kind']}"
         if step.get("reason"):
             text += f"; {step['reason']}"
@@ -266,11 +267,13 @@ class EpisodeView:
         self.flush_signals()
         if self.truth and rec.get("true_pose") is not None and self.memory is not None:
             s.log("evaluator/true_pose", rr.Points3D(self._footprint(rec["true_pose"]), colors=[RED], radii=0.001,
-                                                     labels=["true pose (the evaluator's)"] + [""] * (len(self._outline) - 1)),
+                                                     labels=["true pose (the evaluator's)"] + [""] * (len(self._outline) - 1),
+                                                     show_labels=False),
                   static=True)
         if self.truth and rec.get("true_task_grasp"):
             s.log("evaluator/true_task_grasp", rr.LineStrips3D(_finger_boxes(rec["true_task_grasp"]), colors=[RED],
-                                                               radii=0.0008, labels=["true task grasp", ""]), static=True)
+                                                               radii=0.0008, labels=["true task grasp", ""],
+                                                               show_labels=False), static=True)
         probes = "-" if rec.get("probes") is None else rec["probes"]
         reason = f" ({rec['abort_reason']})" if rec.get("outcome") == "aborted" else ""
         s.log("log", rr.TextLog(f"episode {rec['episode']}: {rec['outcome']}{reason}, {probes} probes",
