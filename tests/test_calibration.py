@@ -96,3 +96,16 @@ def test_the_cli_writes_the_file_and_refuses_bad_requests(tmp_path, capsys):
     assert "--config" in capsys.readouterr().err
     assert main(["calibrate", "fsr", "--backend", "real", "--config", str(tmp_path / "nope.toml")]) == 2
     assert "lab config not found" in capsys.readouterr().err
+
+
+def test_a_twin_calibration_given_the_lab_config_is_named_by_its_unit_id(tmp_path, capsys):
+    """The twin's files were named twin-fsr, emulated-2f140, ids no lab.toml names: with
+    --config the file takes the id the lab will look it up by."""
+    from trials.lab.config import write_template
+
+    lab = write_template(tmp_path / "lab.toml")
+    out = tmp_path / "cal"
+    assert main(["calibrate", "gripper", "--backend", "sim", "--config", str(lab), "--out", str(out)]) == 0
+    assert (out / "gripper-2f140-1.toml").is_file() and "gripper-2f140-1.toml" in capsys.readouterr().out
+    assert main(["calibrate", "gripper", "--backend", "sim", "--config", str(lab), "--unit", "x"]) == 2
+    assert "--unit" in capsys.readouterr().err

@@ -22,9 +22,14 @@ def run_calibrate_command(args) -> int:
     if args.kind == "ft" and "presses" in procedure:
         raise InputError("--presses: the wrist's trigger comes from its rest noise; only --validate-presses apply to ft")
     if args.backend == "sim":
-        if args.config:
-            raise InputError("--config: --backend sim calibrates the twin's rig and needs no lab config")
-        path, report = calibrate_sim(args.kind, args.out or ".", unit=args.unit, seed=args.seed, procedure=procedure)
+        unit = args.unit
+        if args.config:  # the twin's rig, its file named as the lab will look for it
+            from trials.lab.devices import CALIBRATION_SECTION
+
+            if args.unit:
+                raise InputError("--unit: with --config the unit id comes from lab.toml; give one or the other")
+            unit = getattr(load_lab_config(args.config), CALIBRATION_SECTION[args.kind]).unit
+        path, report = calibrate_sim(args.kind, args.out or ".", unit=unit, seed=args.seed, procedure=procedure)
     else:
         if not args.config:
             raise InputError("--config: --backend real needs the lab config (write one with `dagrd config init`)")
@@ -43,10 +48,12 @@ def add_parser(sub) -> None:
     cal.add_argument("kind", choices=("fsr", "ft", "gripper", "camera"), help="what to calibrate")
     cal.add_argument("--backend", default="sim", choices=("sim", "real"),
                      help="sim: the twin's rig; real: the lab's devices from --config")
-    cal.add_argument("--config", metavar="lab.toml", help="the lab config (--backend real)")
+    cal.add_argument("--config", metavar="lab.toml",
+                     help="the lab config (--backend real); with sim, the file takes the unit id lab.toml names")
     cal.add_argument("--out", metavar="PATH", help="the calibration file, or a directory for <kind>-<unit>.toml "
                                                    "(default: the lab's calibration dir; the current directory in sim)")
-    cal.add_argument("--unit", help="sim: the unit id written in the file")
+    cal.add_argument("--unit", help="sim: the unit id written in the file (default: the twin's own, such as "
+                                    "twin-fsr; lab.toml's with --config)")
     cal.add_argument("--seed", type=int, default=0, help="sim: sensor noise seed")
     cal.add_argument("--rest-s", type=positive, help="fsr, ft: seconds recorded at rest for the noise (default: 3)")
     cal.add_argument("--presses", type=positive_int, help="fsr: presses per pad for the trigger (default: 3)")
