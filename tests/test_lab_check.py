@@ -63,7 +63,9 @@ def test_missing_calibration_files_fail_before_any_device_is_touched(tmp_path, c
     assert main(["lab", "check", "--config", str(cfg)]) == 1
     out = capsys.readouterr().out
     assert "files    fsr calibration                FAIL" in out and "dagrd calibrate fsr --backend real" in out
-    assert "fsr      port opens" not in out  # no device was opened
+    assert "fsr      port opens, board talks        SKIP  not run: a calibration file is missing" in out  # none opened
+    assert "arm      controller answers             SKIP" in out  # every undone check shown, none hidden
+    assert "4 of 21 checks FAILED (first: files fsr calibration), 17 not run after them" in out
 
 
 def test_the_fsr_rate_is_the_boards_not_how_fast_a_busy_host_reads_it():

@@ -56,13 +56,14 @@ class _Checks:
         self.echo = echo
         self.config = f" --config {config}" if config is not None else ""
 
-    def skip_rest(self, device: str, names: tuple[str, ...]) -> None:
-        """Lines for the checks of ``device`` that did not run (one before them failed)."""
+    def skip_rest(self, device: str, names: tuple[str, ...], why: str | None = None) -> None:
+        """Lines for the checks of ``device`` that did not run: one before them failed, or
+        ``why`` (the devices were not built)."""
         done = {c.what for c in self.lines if c.device == device}
         failed = next((c.what for c in self.lines if c.device == device and c.ok is False), None)
         for what in names:
-            if what not in done and failed is not None:
-                c = Check(device, what, None, f"not run: {failed!r} failed")
+            if what not in done and (failed is not None or why):
+                c = Check(device, what, None, f"not run: {why or repr(failed) + ' failed'}")
                 self.lines.append(c)
                 if self.echo:
                     self.echo(format_line(c))
@@ -287,10 +288,12 @@ def run_lab_check(lab: LabConfig, *, move: bool = False, echo=print, devices: La
         except CalibrationError as e:
             ck.add("files", f"{kind} calibration", False, str(e),
                    f"run `dagrd calibrate {kind} --backend real --config {lab.path}`")
-    if len(cal) < len(kinds):
+    expected = expected_checks(move)
+    if len(cal) < len(kinds):  # the trial's devices are built with their calibrations
+        for key, names in expected.items():
+            ck.skip_rest(key, names, "a calibration file is missing")
         return ck.lines
     devices = devices or build_devices(lab)
-    expected = expected_checks(move)
     try:
         for key, fn in (("fsr", lambda: _check_fsr(ck, devices.fsr, cal["fsr"])),
                         ("ft300", lambda: _check_ft(ck, devices.wrench, cal["ft"])),
