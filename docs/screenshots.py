@@ -19,6 +19,7 @@ import http.server
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -72,7 +73,7 @@ def viewer_url(rrd: Path, log: Path) -> tuple[subprocess.Popen, str]:
         if proc.poll() is not None:
             break
         time.sleep(0.2)
-    proc.kill()
+    os.killpg(proc.pid, signal.SIGTERM)
     sys.exit(f"screenshots: rerun --serve-web printed no address within 30 s (its log: {log})")
 
 
@@ -119,8 +120,9 @@ def main(argv=None) -> int:
             browser.close()
     finally:
         server.shutdown()
-        if viewer is not None:
-            viewer.kill()
+        if viewer is not None:  # its group: the rerun script runs the viewer's binary as a child
+            os.killpg(viewer.pid, signal.SIGTERM)
+            viewer.wait(10.0)
         shutil.rmtree(work, ignore_errors=True)
     return 0
 
