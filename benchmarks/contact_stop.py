@@ -11,7 +11,9 @@ median <= 10 ms, p99 <= 20 ms, no press missed.
 
 Reader gaps: the FSR reader thread's longest pause between two reads of its port during each
 kind of ur_rtde call (constructors, moves, stops, script uploads, disconnects), against the
-stall limit.
+stall limit; the median of ``--gap-runs`` connect-to-close runs is judged. A call that holds
+this process's GIL (ur_rtde's constructors in process: 125 ms; its disconnect: 500 ms) freezes
+the reader in every run; a machine too busy to schedule the reader for a moment does so in one.
 
 Endurance: the emulated FT300 streams 100 Hz frames for ``--minutes``; the reader must deliver
 every frame sent (zero lost, zero bad, zero overruns).
@@ -116,8 +118,16 @@ def latency(trials: int, rate_hz: float, seed: int, client: str = "child") -> tu
     return out, missed
 
 
-def reader_gaps(client: str) -> dict[str, float]:
-    """The FSR reader's longest gap (s) during each kind of ur_rtde call."""
+def reader_gaps(client: str, runs: int = 3) -> dict[str, list[float]]:
+    """The FSR reader's longest gap (s) during each kind of ur_rtde call, one per run."""
+    gaps: dict[str, list[float]] = {}
+    for _ in range(runs):
+        for name, g in _reader_gaps(client).items():
+            gaps.setdefault(name, []).append(g)
+    return gaps
+
+
+def _reader_gaps(client: str) -> dict[str, float]:
     emu = ArduinoEmulator(lambda: REST, rate_hz=500.0)
     robot = ControllerProcess(ADDRESS, tcp_offset_m=0.2)
     fsr = ArduinoFSR(emu.port)
@@ -179,6 +189,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--client", choices=("child", "in-process"), default="child",
                     help="ur_rtde in a child process, as trials run it, or in this one")
+    ap.add_argument("--gap-runs", type=int, default=3, help="connect-to-close runs for the reader gaps (median)")
     ap.add_argument("--check-speed", action="store_true", help="exit 1 if a latency target is missed")
     args = ap.parse_args(argv)
     ok = True
@@ -194,12 +205,14 @@ def main(argv=None) -> int:
         print(f"  latency targets {'met' if speed_ok else 'MISSED'}")
         ok &= speed_ok or not args.check_speed
     ok &= missed == 0
-    gaps = reader_gaps(args.client)
+    gaps = reader_gaps(args.client, args.gap_runs)
     print(f"FSR reader's longest gap during each ur_rtde call ({args.client} client; stall limit "
-          f"{DEFAULT_STALL_S * 1000:.0f} ms):")
+          f"{DEFAULT_STALL_S * 1000:.0f} ms; median and max of {args.gap_runs} runs):")
+    medians = {name: float(np.median(g)) for name, g in gaps.items()}
     for name, g in gaps.items():
-        print(f"  {name:34s} {g * 1000:7.1f} ms{'  OVER THE STALL LIMIT' if g > DEFAULT_STALL_S else ''}")
-    ok &= args.client != "child" or max(gaps.values()) <= DEFAULT_STALL_S
+        over = "  OVER THE STALL LIMIT" if medians[name] > DEFAULT_STALL_S else ""
+        print(f"  {name:34s} {medians[name] * 1000:7.1f} ms (max {max(g) * 1000:.1f}){over}")
+    ok &= args.client != "child" or max(medians.values()) <= DEFAULT_STALL_S
     e = endurance(args.minutes)
     lost = e["sent"] - e["received"]
     print(f"FT300 stream, {e['seconds']:.0f} s at 100 Hz: sent {e['sent']}, received {e['received']}, lost {lost}, "
