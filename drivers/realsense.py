@@ -152,8 +152,16 @@ class RealSenseCamera(Camera):
             self._pipe.stop()
             self._pipe = None
         if self._sensors is not None:
+            # The frames this side holds go first (those paired, joined or queued): freed after
+            # their sensors, they are released into a closed device. pyrealsense2 2.59.1
+            # segfaulted in this close twice in ten full suite runs under load; not reproduced
+            # in about 700 captures on their own, so this order is a precaution, not a proven fix.
+            self._pending, self._join = {}, None
+            while self._queue.poll_for_frame():
+                pass
             for sensor in self._sensors:
                 sensor.stop()
+            for sensor in self._sensors:
                 sensor.close()
             self._sensors = self._queue = self._player = None
             _playing = None
