@@ -24,7 +24,7 @@ def _commands(parser: argparse.ArgumentParser, prefix: str):
 
 
 def cli_reference() -> str:
-    os.environ["COLUMNS"] = "100"  # argparse wraps help to the terminal; the page has a width of its own
+    os.environ["COLUMNS"] = "80"  # argparse wraps help to the terminal; the page's code box shows about 82 columns
     from trials.cli import build_parser
 
     out = []

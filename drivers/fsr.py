@@ -4,6 +4,7 @@ buffer overruns (nothing is dropped silently)."""
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 
 
@@ -61,6 +62,32 @@ def parse_line(raw: bytes) -> FSRLine:
     return FSRLine(seq, millis, tuple(counts))
 
 
+class BoardClock:
+    """When the board sampled each line, on this host's clock, from the board's own: its
+    ``millis()`` plus the smallest host-minus-board offset of the last ``window_s`` (the least
+    delayed line's: the USB link and the reader add delay, never take it away). A line this host
+    read late, in a burst after a busy moment, keeps the time the board took it: a late line put
+    the contact where the arm had got to when it was read (17 mm on in the virtual lab). The
+    window follows the board's clock drift (an Uno's resonator: up to 0.5 %, 10 ms in 2 s)."""
+
+    def __init__(self, window_s: float = 2.0):
+        self.window_s = window_s
+        self._low: deque = deque()  # (t_device, offset), offsets increasing: the window's minimum first
+
+    def reset(self) -> None:
+        """The board restarted (its clock from 0)."""
+        self._low.clear()
+
+    def host_time(self, t_device: float, t_host: float) -> float:
+        offset, low = t_host - t_device, self._low
+        while low and low[-1][1] >= offset:
+            low.pop()
+        low.append((t_device, offset))
+        while low[0][0] < t_device - self.window_s:
+            low.popleft()
+        return t_device + low[0][1]
+
+
 class ArduinoFSR(BufferedStream, Device):
     """``read(timeout_s)`` returns the oldest buffered sample, or None after the timeout; a
     stream silent for longer than ``stall_s`` raises ``StreamStalled``.
@@ -84,6 +111,7 @@ class ArduinoFSR(BufferedStream, Device):
         self.lines_ok = self.lines_bad = self.seq_gaps = self.resets = self._steady_ms = 0
         self.low_latency = "not tried"
         self._last: FSRLine | None = None
+        self._board_clock = BoardClock()
 
     def connect(self) -> None:
         import serial
@@ -95,6 +123,7 @@ class ArduinoFSR(BufferedStream, Device):
         self.low_latency = set_low_latency(self._serial)
         self._serial.reset_input_buffer()
         self._pending, self._last = b"", None
+        self._board_clock.reset()
         self.lines_ok = self.lines_bad = 0
         self._steady_ms = 0  # how long, on the board's clock, the lines have come without a break
         self._reader.start(serial_chunks(self._serial), self._on_bytes)
@@ -164,6 +193,7 @@ class ArduinoFSR(BufferedStream, Device):
         if last is not None:
             if line.seq <= last.seq and line.millis < last.millis:
                 self.resets += 1  # the board restarted (sequence and clock from 0), not a gap
+                self._board_clock.reset()
             else:
                 gap = (line.seq - last.seq - 1) % _SEQ_MOD
                 self.seq_gaps += gap if gap < _SEQ_MOD // 2 else 0
@@ -171,7 +201,8 @@ class ArduinoFSR(BufferedStream, Device):
         self._steady_ms = self._steady_ms + line.millis - last.millis if steady else 0
         self._last = line
         self.lines_ok += 1
-        self._push(FSRSample(line.seq, line.millis / 1000.0, t_host, line.counts))
+        t_device = line.millis / 1000.0
+        self._push(FSRSample(line.seq, t_device, t_host, line.counts, self._board_clock.host_time(t_device, t_host)))
 
     def read(self, timeout_s: float = 0.1) -> FSRSample | None:
         self._require_connected_or_error()

@@ -205,8 +205,9 @@ class Gripper(Device):
 class FSRSample:
     seq: int
     t_device_s: float
-    t_host_s: float
+    t_host_s: float  # when this host read it
     counts: tuple[int, ...]
+    t_sampled_s: float | None = None  # when the board sampled it, on this host's clock (by the board's own)
 
 
 @dataclass(frozen=True)

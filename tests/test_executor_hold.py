@@ -101,7 +101,8 @@ class _SweepingArm:
 
 class _LateFSR:
     """Pads at rest, then a press at ``t_touch`` that reaches the executor ``lag`` s later (a
-    busy host: the line waited in the reader's queue while the arm moved on)."""
+    busy host: the line waited in the port or the reader's queue while the arm moved on); the
+    driver read it late and knows from the board's clock when it was taken."""
 
     name = "fsr"
 
@@ -120,7 +121,7 @@ class _LateFSR:
         from drivers.interfaces import FSRSample
 
         self.clock.t = self.t_touch + self.lag
-        stop(FSRSample(1, self.t_touch, self.t_touch, (400, 40)))
+        stop(FSRSample(1, self.t_touch, self.t_touch + self.lag, (400, 40), t_sampled_s=self.t_touch))
 
 
 @pytest.mark.parametrize("lag_s", [0.0, 0.2])

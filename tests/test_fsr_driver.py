@@ -222,3 +222,53 @@ def test_silence_while_this_process_was_frozen_is_no_stall():
         got = [fsr.read(1.0) for _ in range(200)]  # 0.5 s of the board's lines, and more
         assert all(s is not None for s in got) and fsr.seq_gaps == 0
         assert [s.seq for s in got] == list(range(got[0].seq, got[0].seq + 200))
+
+
+def test_lines_read_late_keep_the_time_the_board_took_them():
+    """A reader kept from running for 0.3 s (a busy host) reads the board's lines late, in one
+    burst: each keeps the host time the board sampled it at (its millis() and the least delayed
+    line's offset), which is where the executor places a contact; stamped as read, a press was
+    placed 17 mm on along a virtual-lab sweep."""
+    b = Board(reset_s=0.1)
+    written: dict[int, float] = {}
+    b.emu.on_write = lambda seq, counts, t: written.setdefault(seq, t)
+    with b.fsr as fsr:
+        for _ in range(50):
+            assert fsr.read(0.5) is not None
+        b.clock.loops[fsr.name].freeze(0.3)
+        got = [fsr.read(1.0) for _ in range(100)]
+        late = max(s.t_host_s - written[s.seq] for s in got)
+        assert late > 0.25  # read late by the freeze
+        assert all(abs(s.t_sampled_s - written[s.seq]) <= b.clock.loop_period_s + 1e-9 for s in got)
+
+
+@given(st.floats(-0.005, 0.005), st.lists(st.floats(0.0, 0.3), min_size=20, max_size=200))
+def test_the_board_clock_follows_drift_and_never_dates_a_line_after_its_read(drift, delays):
+    """Lines 4 ms apart by a board clock running ``drift`` fast or slow, each read some delay
+    late: the sampled time is never after the read, and within the window's drift of the truth
+    whenever a line in the window came without delay."""
+    from drivers.fsr import BoardClock
+
+    clock = BoardClock(window_s=2.0)
+    delays = [0.0] + delays  # the first came at once
+    for k, delay in enumerate(delays):
+        t_true = 100.0 + 0.004 * k
+        t_device = 0.004 * k * (1 + drift)
+        t = clock.host_time(t_device, t_true + delay)
+        assert t <= t_true + delay + 1e-12
+        fresh = [j for j in range(k + 1) if delays[j] == 0.0 and 0.004 * (k - j) * (1 + drift) <= 2.0]
+        if fresh:
+            assert abs(t - t_true) <= abs(drift) * 2.0 * 1.01 + 1e-9
+
+
+def test_the_emulated_board_stamps_a_late_tick_with_the_time_it_took_the_counts():
+    """A tick run late (its thread not scheduled on a busy machine) reads the counts late: the
+    sketch's millis() is when it read them, not the tick's slot, or a late line's counts would
+    carry a time before they were taken."""
+    clock = FakeClock()
+    line = FakeSerialLine(clock, "/dev/fake-fsr")
+    emu = ArduinoEmulator(clock=clock, line=line, reset_s=0.0)
+    t0 = emu._t0
+    clock.now = t0 + 1.25  # the slot was at t0 + 1.0; the thread ran 0.25 s late
+    emu.tick(t0 + 1.0)
+    assert parse_line(bytes(line._to_host)).millis == 1250

@@ -73,6 +73,8 @@ def check_recording(run, rec):
     assert len(seq) > 500 and np.all(np.diff(seq) == 1)  # none lost, none twice
     assert (len(seq) - 1) / (t_dev[-1] - t_dev[0]) == pytest.approx(250, rel=0.01)
     assert (len(seq) - 1) / (t_host[-1] - t_host[0]) == pytest.approx(250, rel=0.05)
+    t_sampled = col("fsr", "t_sampled_s")  # by the board's clock: never after the read
+    assert np.all(t_sampled <= t_host + 1e-9) and np.median(t_host - t_sampled) < 0.02
     assert set(col("fsr", "ch0")) and col("fsr", "ch1").max() <= 1023
     tw = col("wrench", "t_host_s")
     assert (len(tw) - 1) / (tw[-1] - tw[0]) == pytest.approx(100, rel=0.05)

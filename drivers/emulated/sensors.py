@@ -93,7 +93,9 @@ class ArduinoEmulator(_Paced):
         if t < self._t0 or self.silent:
             return
         counts = self.source()
-        millis = int((t - self._t0) * 1000) % 2 ** 32
+        # The sketch stamps a sample with millis() as it reads the ADC: the time these counts were
+        # taken, not the tick's slot (a tick run late on a busy machine takes them late).
+        millis = int((max(t, self.clock.monotonic()) - self._t0) * 1000) % 2 ** 32
         self.pty.write(format_line(self.seq, millis, counts))
         if self.on_write is not None:
             self.on_write(self.seq, counts, self.clock.monotonic())

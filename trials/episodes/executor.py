@@ -41,8 +41,12 @@ def transit_height(limits: MotionLimits, table_z: float, object_height: float | 
 
 
 def sample_time(sample) -> float:
-    """A stream sample's host time: an FSR line's, a wrench frame's."""
-    return sample.t_host_s if hasattr(sample, "t_host_s") else sample.t
+    """When a stream sample was taken, on the host clock: an FSR line's by the board's clock
+    where the driver knows it (a line read late keeps its time), else when it was read; a
+    wrench frame's when it was read (an FT300 frame carries no time)."""
+    if hasattr(sample, "t_host_s"):
+        return sample.t_host_s if sample.t_sampled_s is None else sample.t_sampled_s
+    return sample.t
 
 
 def pose_at_sample(start, now, t: float) -> list[float]:

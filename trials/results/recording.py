@@ -119,6 +119,7 @@ class SensorRecorder:
             "seq": pa.array([s.seq for s in self.fsr], pa.int64()),
             "t_device_s": pa.array([s.t_device_s for s in self.fsr], pa.float64()),
             "t_host_s": pa.array([s.t_host_s for s in self.fsr], pa.float64()),
+            "t_sampled_s": pa.array([s.t_sampled_s for s in self.fsr], pa.float64()),
             **{f"ch{k}": pa.array([s.counts[k] for s in self.fsr], pa.int16()) for k in range(channels)}})
         w = np.array([(s.t, *s.force, *s.torque) for s in self.wrench], float).reshape(-1, 7)
         tables["wrench"] = pa.table({name: pa.array(w[:, i], pa.float64())
