@@ -136,3 +136,55 @@ def test_a_contact_is_placed_where_the_tcp_was_at_its_sample_not_where_it_got_to
     assert event is not None
     assert at[0] == pytest.approx(0.5 + 0.05 * 0.4, abs=1e-9)  # 20 mm along, whatever the lag
     assert arm.frozen[0] == pytest.approx(0.5 + 0.05 * (0.4 + lag_s))  # the arm itself stopped later
+
+
+class _PausingArm(_SweepingArm):
+    """A sweep that stands still for ``pause`` s after its first 0.2 s (the virtual lab's plant
+    not scheduled on a busy machine), then goes on."""
+
+    def __init__(self, clock, pause):
+        super().__init__(clock)
+        self.pause = pause
+
+    def tcp_pose(self):
+        if self.frozen is not None or self.t0 is None:
+            return super().tcp_pose()
+        e = self.clock.t - self.t0
+        moved = min(e, 0.2) + max(0.0, e - 0.2 - self.pause)
+        return [self.x0 + self.v * moved, 0.0, 0.1, 3.14159, 0.0, 0.0]
+
+
+class _PressAfter:
+    """Pads at rest, read in 50 ms steps; a press the board took at ``t_touch``, read ``lag`` later."""
+
+    name = "fsr"
+
+    def __init__(self, clock, t_touch, lag):
+        self.clock, self.t_touch, self.lag = clock, t_touch, lag
+
+    def discard_pending(self):
+        pass
+
+    def read(self, timeout_s):
+        from drivers.interfaces import FSRSample
+
+        return FSRSample(0, self.clock.t, self.clock.t, (40, 40), t_sampled_s=self.clock.t)
+
+    def read_until(self, stop, timeout_s):
+        from drivers.interfaces import FSRSample
+
+        self.clock.t = round(self.clock.t + timeout_s, 9)
+        if self.clock.t >= self.t_touch + self.lag:
+            stop(FSRSample(1, self.t_touch, self.clock.t, (400, 40), t_sampled_s=self.t_touch))
+
+
+def test_a_contact_after_the_arm_paused_is_placed_by_the_reads_around_it():
+    """The arm stood still for 1.5 s mid-sweep, then the pad fired: interpolated over the whole
+    move from its start, the contact was put 3.75 mm short; between the reads around it, where
+    the TCP was."""
+    clock = _Timeline()
+    arm = _PausingArm(clock, pause=1.5)
+    ex = DeviceExecutor(arm, None, _PressAfter(clock, t_touch=1.9, lag=0.1), None, sample_clock=clock.now)
+    event, at, _ = ex._monitored([0.7, 0.0, 0.1, 3.14159, 0.0, 0.0], 0.05, vertical=False)
+    assert event is not None
+    assert at[0] == pytest.approx(0.5 + 0.05 * 0.4, abs=1e-9)  # 0.2 s before the pause and 0.2 s after

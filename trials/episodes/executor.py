@@ -7,6 +7,7 @@ as it must on a CB3. Every motion is checked against the workspace and speed lim
 
 from __future__ import annotations
 
+import bisect
 import math
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -49,13 +50,18 @@ def sample_time(sample) -> float:
     return sample.t
 
 
-def pose_at_sample(start, now, t: float) -> list[float]:
-    """The TCP's pose at time ``t`` on a straight move from ``start`` to ``now`` (each a (time,
-    pose)), interpolated in time, clamped to the two (a sample older than the move is its start).
-    The orientation is now's: a monitored move does not turn the tool."""
-    (t0, p0), (t1, p1) = start, now
+def pose_at_sample(track, t: float) -> list[float]:
+    """The TCP's pose at time ``t`` on a straight move, from its reads along the way (``track``:
+    (time, pose) pairs in time order, the move's start first): interpolated in time between the
+    two reads around ``t``, clamped to the first and the last. Between reads, not over the whole
+    move: an arm that paused on the way (the virtual lab's plant, not scheduled on a busy
+    machine) is not taken to have moved on. The orientation is the last read's: a monitored
+    move does not turn the tool."""
+    times = [tt for tt, _ in track]
+    k = min(max(bisect.bisect_right(times, t), 1), len(track) - 1)
+    (t0, p0), (t1, p1) = track[k - 1], track[k]
     u = 1.0 if t1 <= t0 else min(1.0, max(0.0, (t - t0) / (t1 - t0)))
-    return [float(a + u * (b - a)) for a, b in zip(p0[:3], p1[:3])] + list(p1[3:])
+    return [float(a + u * (b - a)) for a, b in zip(p0[:3], p1[:3])] + list(track[-1][1][3:])
 
 
 class DeviceExecutor:
@@ -114,7 +120,7 @@ class DeviceExecutor:
             self.detector.tare(wrench=self._read(self.wrench))
         else:
             self.detector.tare(fsr=self._read(self.fsr))
-        start = (self.sample_clock(), self.arm.tcp_pose()) if self.sample_clock is not None else None
+        track = [(self.sample_clock(), self.arm.tcp_pose())] if self.sample_clock is not None else None
         self.arm.move_linear(pose, speed, min(self.limits.accel, self.limits.max_accel), wait=False)
         update = self.detector.update_wrench if vertical else self.detector.update_fsr
         events: list = []
@@ -130,11 +136,13 @@ class DeviceExecutor:
         try:
             while self.arm.is_moving() and not events:
                 stream.read_until(stop, 0.05)
+                if track is not None:
+                    track.append((self.sample_clock(), self.arm.tcp_pose()))
             if events:
                 event, sample = events[0]
                 at = self.arm.tcp_pose()
-                if start is not None:
-                    at = pose_at_sample(start, (self.sample_clock(), at), sample_time(sample))
+                if track is not None:
+                    at = pose_at_sample(track + [(self.sample_clock(), at)], sample_time(sample))
                 if not vertical and self.contact_position == "exact":
                     exact = self.fsr.exact_contact_point(int(event.source[-1]))
                 self.arm.stop(self.limits.stop_decel)
