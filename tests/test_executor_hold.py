@@ -154,21 +154,8 @@ class _PausingArm(_SweepingArm):
         return [self.x0 + self.v * moved, 0.0, 0.1, 3.14159, 0.0, 0.0]
 
 
-class _PressAfter:
-    """Pads at rest, read in 50 ms steps; a press the board took at ``t_touch``, read ``lag`` later."""
-
-    name = "fsr"
-
-    def __init__(self, clock, t_touch, lag):
-        self.clock, self.t_touch, self.lag = clock, t_touch, lag
-
-    def discard_pending(self):
-        pass
-
-    def read(self, timeout_s):
-        from drivers.interfaces import FSRSample
-
-        return FSRSample(0, self.clock.t, self.clock.t, (40, 40), t_sampled_s=self.clock.t)
+class _PressAfter(_LateFSR):
+    """``_LateFSR`` read in 50 ms steps, as the executor's loop reads a stream."""
 
     def read_until(self, stop, timeout_s):
         from drivers.interfaces import FSRSample
