@@ -32,6 +32,22 @@ def _quat(r: Rotation) -> np.ndarray:
     return np.array([w, x, y, z])
 
 
+def _rotvec(r: np.ndarray) -> list[float]:
+    """The rotation vector of a rotation matrix, through MuJoCo's quaternion: the emulated
+    controller reads the TCP pose at 500 Hz, and scipy's Rotation costs about 20 times as much
+    per call (112 against 6 us here)."""
+    q = np.empty(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(r, float).ravel())
+    w, v = q[0], q[1:]
+    if w < 0:
+        w, v = -w, -v
+    n = math.sqrt(float(v @ v))
+    if n < 1e-12:
+        return [2.0 * float(x) for x in v]
+    k = 2.0 * math.atan2(n, w) / n
+    return [k * float(x) for x in v]
+
+
 def _quat_matrices(q: np.ndarray) -> np.ndarray:
     """Rotation matrices of unit (w, x, y, z) quaternions, shape (n, 3, 3)."""
     w, x, y, z = q.T
@@ -174,7 +190,7 @@ class TwinArm(Arm):
     def tcp_pose(self) -> list[float]:
         self._require_connected()
         p, r = self.sim.site_pose("tcp")
-        return [*map(float, p), *map(float, Rotation.from_matrix(r).as_rotvec())]
+        return [*map(float, p), *_rotvec(r)]
 
     def joint_positions(self) -> list[float]:
         self._require_connected()

@@ -1,3 +1,12 @@
+import os
+
+# One BLAS thread per process: the xdist workers (and the virtual labs, controllers and CLI runs
+# they start, which inherit this) already fill the cores, and OpenBLAS's pool of spinning threads
+# on top of them cost the numpy-heavy tests a third of their time on two cores (76 s against 50 s
+# for the objects, front-end and policy tests). Set before numpy is first imported.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 import math
 
 import numpy as np
@@ -37,8 +46,6 @@ _ADDRESSES = iter(range(1, 60000))
 def fresh_loopback() -> str:
     """A loopback address of this test process's own (127.0.0.0/8 is all local on Linux), so
     emulated controllers with the standard ports never meet another run's or test's sockets."""
-    import os
-
     n = next(_ADDRESSES)
     return f"127.{20 + os.getpid() % 200}.{n // 250}.{n % 250 + 2}"
 

@@ -4,9 +4,13 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
 
 from dagrd.perception import frame_points
 from dagrd.types import Grasp, HorizontalProbe, VerticalProbe
+from sim_twin.arm import _rotvec
 from sim_twin.objects import OBJECT_NAMES, get_object, object_from_mesh
 from sim_twin.world import TwinWorld, sample_perturbation
 from trials.episodes.executor import BACK_OFF, DeviceExecutor, MotionOutsideLimits
@@ -193,3 +197,24 @@ def test_an_implausible_mesh_is_refused_before_anything_is_written(tmp_path, cap
     err = capsys.readouterr().err
     assert "cup.stl" in err and "m across after scale" in err and hint in err and err.count("\n") == 1
     assert not out.exists()
+
+
+_unit = st.floats(-1.0, 1.0, allow_nan=False)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.tuples(_unit, _unit, _unit, _unit).filter(lambda q: 1e-3 < sum(x * x for x in q)),
+       st.sampled_from([1.0, 1e-9, math.pi - 1e-7]))
+def test_the_tcp_rotation_vector_is_scipys(q, shrink):
+    """The TCP pose's rotation vector (MuJoCo's quaternion, not scipy's Rotation, at the emulated
+    controller's 500 Hz) is scipy's, also near the identity and near a half turn (where either
+    sign of the axis is the same rotation)."""
+    r = Rotation.from_quat(q)
+    angle = r.magnitude()
+    if shrink != 1.0:
+        r = Rotation.from_rotvec(r.as_rotvec() / max(angle, 1e-12) * shrink)
+    mine = np.array(_rotvec(r.as_matrix()))
+    assert np.linalg.norm(mine) <= math.pi + 1e-9
+    assert np.allclose(Rotation.from_rotvec(mine).as_matrix(), r.as_matrix(), atol=1e-9)
+    if r.magnitude() < math.pi - 1e-3:
+        assert np.allclose(mine, r.as_rotvec(), atol=1e-9)

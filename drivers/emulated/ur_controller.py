@@ -129,6 +129,7 @@ class URController:
         self.events: list[Event] = []
         self.commands: list[tuple[float, int]] = []  # (time, id) of every command the script processed
         self.arrivals: list[tuple[float, int]] = []  # (time, id) of every command as it arrived on the wire
+        self._samples: dict[str, tuple[int, object]] = {}  # plant reads of the current cycle
 
     # ----- what the servers and the control channel do ------------------------------------------
     def log(self, what: str, **detail) -> None:
@@ -148,9 +149,9 @@ class URController:
         if name == "timestamp":
             return self.cycles * self.period
         if name in ("actual_q", "target_q"):
-            return self.plant.q()
+            return self._sampled("q", self.plant.q)
         if name in ("actual_TCP_pose", "target_TCP_pose"):
-            return self.plant.pose()
+            return self._sampled("pose", self.plant.pose)
         if name == "runtime_state":
             return self.runtime_state
         if name in ("safety_mode", "safety_status"):
@@ -174,6 +175,14 @@ class URController:
         if name.startswith("input_") and name in self.inputs:
             return self.inputs[name]
         return _zero(OUTPUTS[name])
+
+    def _sampled(self, key: str, read):
+        """The plant read once per control cycle, as the controller samples its joints: every
+        recipe and client of a cycle gets the same value (and a twin plant is not read four times)."""
+        got = self._samples.get(key)
+        if got is None or got[0] != self.cycles:
+            self._samples[key] = got = (self.cycles, read())
+        return got[1]
 
     def upload(self, program: str) -> None:
         """A program arrived on the script port: it replaces the running one and starts

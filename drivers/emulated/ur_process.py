@@ -8,6 +8,7 @@ client against the emulator starts it here, as ``python -m drivers.emulated.ur_s
 from __future__ import annotations
 
 import json
+import os
 import select
 import socket
 import subprocess
@@ -65,8 +66,11 @@ class PeerProcess:
 
     def __init__(self, cmd: list[str], what: str, log, timeout_s: float):
         self.what, self._log = what, log
+        # One BLAS thread: the peer shares the machine with the trial it serves, whose numpy work
+        # is small arrays; a pool of spinning BLAS threads only takes cores from both.
+        env = {**os.environ, **{v: os.environ.get(v, "1") for v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}}
         self.proc = subprocess.Popen([*cmd, "--exit-with-stdin"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     stderr=log, text=True)
+                                     stderr=log, text=True, env=env)
         self.ready = self._ready_line(timeout_s)
 
     def _ready_line(self, timeout_s: float) -> dict:
