@@ -35,6 +35,14 @@ def oracle_for(name: str, truth, report: str = "exact") -> GeometricOracle:
     return GeometricOracle(SHAPES[name], truth, m.table_z, m.finger, contact_report=report)
 
 
+def pytest_xdist_auto_num_workers(config):
+    """One worker more than this process may use cores (``-n auto``): about half of the suite's
+    test time waits on wall clocks (the virtual labs' boards boot, their arms move at 4x real
+    time, streams run at their rates), and a third worker on two cores fills what that leaves
+    idle (pytest 318 s with two workers, 256 s with three; a busy core beside it: 316 s)."""
+    return len(os.sched_getaffinity(0)) + 1
+
+
 @pytest.fixture(params=sorted(SHAPES))
 def shape_name(request):
     return request.param

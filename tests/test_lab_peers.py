@@ -27,11 +27,16 @@ def test_the_devices_answer_on_time_while_the_twin_is_held():
         operator = threading.Thread(target=placement)
         operator.start()
         held.wait()
-        reads = 0
+        retried = []  # failed tries of each status read
         while operator.is_alive():
+            before = gripper.failed_requests
             gripper.status()
+            retried.append(gripper.failed_requests - before)
             assert fsr.read(0.5) is not None
-            reads += 1
         operator.join()
-        assert gripper.failed_requests == 0 and reads > 10
+        # Every read answered during the hold, none after more than one failed try: an emulator
+        # that waited for the twin failed all four tries of its first read (DeviceError). One
+        # failed try, retried, is what the retries are for: a busy machine (three workers and a
+        # busy loop on two cores) delayed one reply of about fifty past its 0.3 s.
+        assert len(retried) > 10 and max(retried) <= 1, retried
         assert gripper.move(0.05, speed=0.25).width_m < 0.06  # commands reach the fingers again
