@@ -5,6 +5,7 @@ episode log. Also the lab config, calibration files, dry run, operator prompts a
 import json
 import threading
 
+import numpy as np
 import pytest
 
 from calibration.files import Calibration, CalibrationError, file_name, load
@@ -57,12 +58,22 @@ def test_the_real_code_path_runs_episodes_against_emulated_devices(tmp_path):
     assert rows["/belief/particles"] >= 1 and rows["/probes/1"] == (2 if rows["/probes/2"] else 1)  # its label off later
 
 
+def rate(t) -> float:
+    """Samples per second of a stream's times: one over Theil-Sen's slope of time against sample
+    number, so that lines written late and together at either end (an emulator's process starved
+    for a moment) do not set it, as they set the end-to-end span (252.8 lines/s by the board's
+    clock in a background stress run, the board steady at 250)."""
+    from scipy.stats import theilslopes
+
+    t = np.asarray(t, float)
+    k = np.arange(0, len(t), max(1, len(t) // 300))
+    return 1.0 / theilslopes(t[k], k).slope
+
+
 def check_recording(run, rec):
     """Every raw sample of the episode, at each device's rate: the emulated Arduino's 250 lines/s
     without a gap in its sequence, the FT300's 100 frames/s, the arm's RTDE packages (8 ms) once each."""
     import time
-
-    import numpy as np
 
     from trials.results.recording import read_recording
 
@@ -71,13 +82,13 @@ def check_recording(run, rec):
     col = lambda name, c: np.asarray(files[name][0].column(c).to_numpy(zero_copy_only=False))  # noqa: E731
     seq, t_dev, t_host = col("fsr", "seq"), col("fsr", "t_device_s"), col("fsr", "t_host_s")
     assert len(seq) > 500 and np.all(np.diff(seq) == 1)  # none lost, none twice
-    assert (len(seq) - 1) / (t_dev[-1] - t_dev[0]) == pytest.approx(250, rel=0.01)
-    assert (len(seq) - 1) / (t_host[-1] - t_host[0]) == pytest.approx(250, rel=0.05)
+    assert rate(t_dev) == pytest.approx(250, rel=0.01)
+    assert rate(t_host) == pytest.approx(250, rel=0.05)
     t_sampled = col("fsr", "t_sampled_s")  # by the board's clock: never after the read
     assert np.all(t_sampled <= t_host + 1e-9) and np.median(t_host - t_sampled) < 0.02
     assert set(col("fsr", "ch0")) and col("fsr", "ch1").max() <= 1023
     tw = col("wrench", "t_host_s")
-    assert (len(tw) - 1) / (tw[-1] - tw[0]) == pytest.approx(100, rel=0.05)
+    assert rate(tw) == pytest.approx(100, rel=0.05)
     assert np.isfinite(col("wrench", "fz_n")).all()
     tc, meta = col("arm", "t_controller_s"), files["arm"][1]
     packages = round((tc[-1] - tc[0]) / 0.008) + 1
