@@ -40,3 +40,24 @@ def test_the_devices_answer_on_time_while_the_twin_is_held():
         # busy loop on two cores) delayed one reply of about fifty past its 0.3 s.
         assert len(retried) > 10 and max(retried) <= 1, retried
         assert gripper.move(0.05, speed=0.25).width_m < 0.06  # commands reach the fingers again
+
+
+def test_an_emulators_device_time_is_its_own_thread_only():
+    """An emulator's thread asks for real-time scheduling (where the process may have it); the
+    thread that asked gets it and no other: the planner's and the test's threads stay ordinary."""
+    import os
+
+    from drivers.emulated.priority import device_thread
+
+    got = {}
+
+    def worker():
+        got["asked"] = device_thread()
+        got["policy"] = os.sched_getscheduler(0)
+
+    before = os.sched_getscheduler(0)
+    t = threading.Thread(target=worker)
+    t.start()
+    t.join()
+    assert got["policy"] == (os.SCHED_RR if got["asked"] else before)
+    assert os.sched_getscheduler(0) == before  # this thread is untouched

@@ -72,8 +72,13 @@ def test_the_twin_the_emulated_lab_and_the_real_backend_share_one_runner(real_ru
     assert sim["sim_s"] is not None and lab_rec["sim_s"] is None
     assert sim["recording"] is None and lab_rec["recording"] is not None
     assert sim["judged_against"] is None and lab_rec["judged_against"] == "cameras"
-    seen = {b: [(r["outcome"], r.get("abort_reason"), r["probes"], r["grasp_error"]) for r in recs]
-            for b, recs in records.items()}
+    def said(r) -> str:  # one line an episode, so that a failure shows every backend's whole
+        e = r["grasp_error"]
+        err = f"{1000 * e['pos_m']:.1f} mm {math.degrees(e['yaw_rad']):.1f} deg" if e else "no grasp"
+        return (f"ep {r['episode']}: {r['outcome']}, lift {r['lift_success']}, probes {r['probes']}, {err}"
+                + (f", {r['abort_reason']}" if r.get("abort_reason") else ""))
+
+    seen = "\n".join(f"{b:>9} {said(r)}" for b, recs in records.items() for r in recs)
     tol_m, tol_rad = SAME_GRASP
     for k, twin in enumerate(records["sim"]):
         for backend in ("emulated", "real"):

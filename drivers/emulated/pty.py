@@ -10,6 +10,8 @@ import threading
 import tty
 from typing import Callable
 
+from .priority import device_thread
+
 
 class NullModem:
     """Copies bytes both ways between ``port_a`` and ``port_b``; ``tamper_b_to_a`` may rewrite
@@ -31,6 +33,7 @@ class NullModem:
         return os.ttyname(slave), master
 
     def _run(self) -> None:
+        device_thread()
         while not self._quit.is_set():
             ready, _, _ = select.select([self._ma, self._mb], [], [], 0.05)
             for fd in ready:

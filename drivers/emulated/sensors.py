@@ -21,6 +21,7 @@ from typing import Callable
 from ..clock import SYSTEM_CLOCK, Clock, FakeClock
 from ..fsr import format_line
 from ..ft300 import encode_frame, start_command, start_reply
+from .priority import device_thread
 from .pty import PtyDevice
 
 
@@ -46,6 +47,7 @@ class _Paced(ABC):
             self._thread.start()
 
     def _run(self) -> None:
+        device_thread()
         period = 1.0 / self.rate_hz
         nxt = time.monotonic()
         while not self._quit.is_set():
@@ -132,6 +134,7 @@ class FT300Emulator(_Paced):
         self._thread.start()
 
     def _listen(self) -> None:
+        device_thread()
         frame, last = bytearray(), 0.0
         while not self._quit.is_set():  # asleep until bytes come or a pending request's silence ends
             wait = max(0.0, last + self.silence_s - time.monotonic()) if frame else 0.1
