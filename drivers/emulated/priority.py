@@ -16,6 +16,6 @@ def device_thread() -> bool:
     wait on a port, a socket or a timer between short answers, so they cannot hold a core."""
     try:
         os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(PRIORITY))
-    except (PermissionError, OSError, AttributeError):
+    except (OSError, AttributeError):  # no right to it (PermissionError), or no such call here
         return False
     return True
