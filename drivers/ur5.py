@@ -32,8 +32,6 @@ import math
 import threading
 from dataclasses import dataclass
 
-from scipy.spatial.transform import Rotation
-
 from .clock import SYSTEM_CLOCK, Clock
 from .interfaces import (Arm, ConnectionLost, DeviceError, EmergencyStop, MotionOutsideLimits, ProtectiveStop,
                          SafetyState, SafetyStop)
@@ -132,7 +130,21 @@ def tool_turn(a, b) -> float:
     """The angle (rad) between two poses' orientations. Their rotation vectors cannot be
     compared as vectors: near a half turn the controller reports [pi, 0, 0] or [-pi, 0, 0] for
     the same tool-down orientation (read from the wire), 2 pi apart as vectors."""
-    return float((Rotation.from_rotvec(a[3:6]).inv() * Rotation.from_rotvec(b[3:6])).magnitude())
+    qa, qb = _quaternion(a[3:6]), _quaternion(b[3:6])
+    w = sum(x * y for x, y in zip(qa, qb))  # the relative rotation's scalar part, conj(qa) * qb
+    v = (qa[0] * qb[1] - qa[1] * qb[0] - qa[2] * qb[3] + qa[3] * qb[2],
+         qa[0] * qb[2] + qa[1] * qb[3] - qa[2] * qb[0] - qa[3] * qb[1],
+         qa[0] * qb[3] - qa[1] * qb[2] + qa[2] * qb[1] - qa[3] * qb[0])
+    return 2.0 * math.atan2(math.sqrt(sum(x * x for x in v)), abs(w))  # well conditioned at 0 and pi
+
+
+def _quaternion(rotvec) -> tuple[float, float, float, float]:
+    """(w, x, y, z) of a rotation vector; by hand, so that the ur_rtde child process, which needs
+    nothing else of scipy, does not import scipy.spatial for it (half a second per arm connect)."""
+    x, y, z = (float(c) for c in rotvec)
+    angle = math.sqrt(x * x + y * y + z * z)
+    k = 0.5 - angle * angle / 48.0 if angle < 1e-6 else math.sin(angle / 2) / angle  # sin(a/2)/a
+    return math.cos(angle / 2), k * x, k * y, k * z
 
 
 def _ur_rtde():

@@ -211,6 +211,28 @@ def test_a_half_turn_reported_with_either_sign_is_no_turn_at_all():
     assert tool_turn(UP, [0.5, 0.0, 0.3, 0.0, math.pi, 0.0]) == pytest.approx(math.pi, abs=1e-9)
 
 
+_ROTVEC = st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3).map(
+    lambda v: [c * math.pi * 1.8 for c in v])  # rotation vectors up to beyond a half turn (norm up to 1.8 pi * sqrt 3)
+
+
+@settings(max_examples=300, deadline=None)
+@given(_ROTVEC, _ROTVEC, st.floats(0.0, 1e-4))
+def test_the_turn_between_two_orientations_is_scipys_everywhere(a, b, near):
+    """By hand (the ur_rtde child imports no scipy), so held to scipy's rotation algebra: on
+    random pairs, on nearly equal ones and at a half turn apart."""
+    from scipy.spatial.transform import Rotation
+
+    from drivers.ur5 import tool_turn
+
+    def scipy_turn(u, v):
+        return (Rotation.from_rotvec(u).inv() * Rotation.from_rotvec(v)).magnitude()
+
+    close = [a[0] + near, a[1], a[2]]
+    half = (Rotation.from_rotvec(a) * Rotation.from_rotvec([0.0, 0.0, math.pi - near])).as_rotvec()
+    for u, v in ((a, b), (a, close), (a, half), (b, b)):
+        assert tool_turn([0, 0, 0, *u], [0, 0, 0, *v]) == pytest.approx(scipy_turn(u, v), abs=1e-9)
+
+
 def test_a_receive_interface_that_trails_the_done_is_waited_for_and_a_move_that_ended_short_is_not(fake_time):
     """ur_rtde's receive interface is an RTDE connection of its own: beside a busy core its
     latest pose trailed the control interface's "done" and a finished move read "ended 181 mm
