@@ -238,7 +238,7 @@ class EmulatedLab:
                 self._gripper_plant.apply_queued()
             # Always a real sleep: Python's locks are not fair, and a plant that re-took the lock at
             # once when behind would starve the emulators' threads (their streams would stall).
-            time.sleep(0.0005 if sim.t >= target else 0.0002)
+            time.sleep(0.002 if sim.t >= target else 0.0002)
 
     def cameras(self) -> list[PausedCamera]:
         return [PausedCamera(self, c) for c in self.world.cameras]
