@@ -10,6 +10,8 @@ import itertools
 import threading
 import time
 
+from .priority import device_thread
+
 
 class Clock:
     """The host's monotonic clock (what every driver uses unless given another)."""
@@ -29,12 +31,15 @@ class Clock:
         return cond.wait_for(predicate, timeout_s)
 
 
-    def loop(self, name: str, step, stop: threading.Event, period_s: float = 0.0):
+    def loop(self, name: str, step, stop: threading.Event, period_s: float = 0.0, realtime: bool = False):
         """Run ``step()`` until it returns False or ``stop`` is set: a daemon thread here. A step
         that blocks by itself (on a port's read timeout) runs back to back; with ``period_s``, the
-        loop waits that long before each step. Returns what ``is_alive()`` and ``join(timeout)``
-        can be asked of."""
+        loop waits that long before each step. ``realtime``: the thread keeps a device's deadline
+        and asks for real-time scheduling (``drivers.priority``). Returns what ``is_alive()`` and
+        ``join(timeout)`` can be asked of."""
         def run():
+            if realtime:
+                device_thread()
             if period_s:
                 while not stop.wait(period_s) and step():
                     pass
@@ -118,7 +123,7 @@ class FakeClock(Clock):
 
         self.call_later(period_s, tick)
 
-    def loop(self, name: str, step, stop: threading.Event, period_s: float = 0.0) -> FakeLoop:
+    def loop(self, name: str, step, stop: threading.Event, period_s: float = 0.0, realtime: bool = False) -> FakeLoop:
         self.loops[name] = FakeLoop(self, step, stop, period_s or self.loop_period_s)
         return self.loops[name]
 

@@ -173,7 +173,7 @@ class StreamReader:
         self._stop.clear()
         self.error = None
         self.last_poll = self.watched_since = self._clock.monotonic()
-        self._loop = self._clock.loop(self.name, lambda: self._poll(read_chunk, on_bytes), self._stop)
+        self._loop = self._clock.loop(self.name, lambda: self._poll(read_chunk, on_bytes), self._stop, realtime=True)
 
     def stop(self) -> None:
         self._stop.set()

@@ -237,7 +237,8 @@ class UR5(Arm):
         self._arm_watchdog()
         self._quit.clear()
         self._was_running = True
-        self._kicker = self.clock.loop(f"{self.name} watchdog", self._kick, self._quit, period_s=0.25 / self.watchdog_hz)
+        self._kicker = self.clock.loop(f"{self.name} watchdog", self._kick, self._quit, period_s=0.25 / self.watchdog_hz,
+                                      realtime=True)
 
     def _arm_watchdog(self) -> None:
         if not self._ctl("setWatchdog", self.watchdog_hz):

@@ -128,6 +128,30 @@ def test_the_emulated_firmware_streams_at_its_rate_without_gaps():
         emu.close()
 
 
+def test_the_reader_thread_alone_gets_device_time_where_the_process_may():
+    """The reader keeps the stream's deadline on a busy host (the planner beside it): its thread
+    asks for real-time scheduling; the caller's thread, which plans, stays ordinary."""
+    import os
+    import threading
+
+    from drivers.priority import device_thread
+
+    may = {}
+    probe = threading.Thread(target=lambda: may.setdefault("rt", device_thread()))
+    probe.start()
+    probe.join()
+    before = os.sched_getscheduler(0)
+    emu = ArduinoEmulator(rate_hz=250.0, reset_s=0.0)
+    try:
+        with ArduinoFSR(emu.port) as fsr:
+            assert fsr.read(0.5) is not None
+            reader = next(t for t in threading.enumerate() if t.name == fsr.name)
+            assert os.sched_getscheduler(reader.native_id) == (os.SCHED_RR if may["rt"] else before)
+            assert os.sched_getscheduler(0) == before
+    finally:
+        emu.close()
+
+
 class Board:
     """The emulated Arduino on a serial line on fake time, and the driver on it."""
 

@@ -47,7 +47,7 @@ def test_an_emulators_device_time_is_its_own_thread_only():
     thread that asked gets it and no other: the planner's and the test's threads stay ordinary."""
     import os
 
-    from drivers.emulated.priority import device_thread
+    from drivers.priority import device_thread
 
     got = {}
 

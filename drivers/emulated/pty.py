@@ -10,7 +10,7 @@ import threading
 import tty
 from typing import Callable
 
-from .priority import device_thread
+from ..priority import device_thread
 
 
 class NullModem:

@@ -28,7 +28,7 @@ import time
 
 from ..robotiq import (COMMAND_REGISTER, SPEED_RANGE, STATUS_REGISTER, Command, GripperCalibration, Status,
                        decode_command, encode_command, encode_status)
-from .priority import device_thread
+from ..priority import device_thread
 from .pty import NullModem
 
 MAJOR_FAULTS = range(0x0A, 0x10)

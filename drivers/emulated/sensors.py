@@ -21,7 +21,7 @@ from typing import Callable
 from ..clock import SYSTEM_CLOCK, Clock, FakeClock
 from ..fsr import format_line
 from ..ft300 import encode_frame, start_command, start_reply
-from .priority import device_thread
+from ..priority import device_thread
 from .pty import PtyDevice
 
 

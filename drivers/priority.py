@@ -1,0 +1,24 @@
+"""Device time for the threads that keep a device's deadlines: a driver's stream reader and its
+watchdog and keep-alive loops, and an emulator's device threads. A real device's firmware is never
+kept from answering by the host's other work, and an emulator on a loaded host must not be either,
+or its silence reads as the device's fault (benchmarks/gripper_under_load.py: beside four busy
+loops a virtual lab's gripper left four tries of a read unanswered, 1.2 s, several times a
+minute); a driver's reader kept from its port by the planner reads as a stalled stream."""
+
+from __future__ import annotations
+
+import os
+
+PRIORITY = 1  # the lowest real-time priority: above every ordinary thread, below the kernel's
+
+
+def device_thread() -> bool:
+    """Put the calling thread under SCHED_RR at ``PRIORITY`` where the process may (root, or
+    CAP_SYS_NICE, or an RLIMIT_RTPRIO of at least 1); True if it did. The threads that ask only
+    wait on a port, a socket or a timer between short answers, so they cannot hold a core (and
+    the kernel keeps 5 % of every second for ordinary threads whatever they do)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(PRIORITY))
+    except (OSError, AttributeError):  # no right to it (PermissionError), or no such call here
+        return False
+    return True
