@@ -1,5 +1,6 @@
-"""Device time for the threads that keep a device's deadlines: a driver's stream reader and its
-watchdog and keep-alive loops, and an emulator's device threads. A real device's firmware is never
+"""Device time for the threads that keep a device's deadlines: a driver's stream reader and an
+emulator's device threads. Never a thread that calls into ur_rtde: its sendCommand spins until
+the script is ready, on a state its own ordinary receive thread updates. A real device's firmware is never
 kept from answering by the host's other work, and an emulator on a loaded host must not be either,
 or its silence reads as the device's fault (benchmarks/gripper_under_load.py: beside four busy
 loops a virtual lab's gripper left four tries of a read unanswered, 1.2 s, several times a

@@ -237,8 +237,11 @@ class UR5(Arm):
         self._arm_watchdog()
         self._quit.clear()
         self._was_running = True
-        self._kicker = self.clock.loop(f"{self.name} watchdog", self._kick, self._quit, period_s=0.25 / self.watchdog_hz,
-                                      realtime=True)
+        # An ordinary thread, never a real-time one: ur_rtde's sendCommand spins without sleeping until
+        # the script is ready for a command, reading a state its own receive thread updates; from a
+        # SCHED_RR thread that spin kept the receive thread off its core, the kick came late and the
+        # watchdog stopped the script (9 emulated episodes of one suite run).
+        self._kicker = self.clock.loop(f"{self.name} watchdog", self._kick, self._quit, period_s=0.25 / self.watchdog_hz)
 
     def _arm_watchdog(self) -> None:
         if not self._ctl("setWatchdog", self.watchdog_hz):

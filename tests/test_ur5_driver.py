@@ -204,6 +204,30 @@ def test_a_receive_drop_reconnects_only_receive_and_the_kicker_keeps_kicking(rob
     arm.close()
 
 
+def test_the_watchdog_kicker_is_an_ordinary_thread_even_where_device_time_is_allowed(robot):
+    """ur_rtde's sendCommand waits for the script's ready state in a loop without a sleep, on
+    a state its own receive thread updates: a real-time kicker's spin kept that thread off its
+    core on a loaded machine, the kick came late and the watchdog stopped the control script
+    (a suite run with the kicker under SCHED_RR: 9 emulated episodes aborted so)."""
+    import os
+    import threading
+
+    from drivers.priority import device_thread
+
+    may = {}
+    probe = threading.Thread(target=lambda: may.setdefault("rt", device_thread()))
+    probe.start()
+    probe.join()
+    if not may["rt"]:
+        pytest.skip("this process may not run real-time threads, so no thread of it can be one")
+    arm = connect(watchdog_hz=5.0)
+    try:
+        kicker = next(t for t in threading.enumerate() if t.name == f"{arm.name} watchdog")
+        assert os.sched_getscheduler(kicker.native_id) == os.sched_getscheduler(0) == os.SCHED_OTHER
+    finally:
+        arm.close()
+
+
 def test_a_half_turn_reported_with_either_sign_is_no_turn_at_all():
     from drivers.ur5 import tool_turn
 
