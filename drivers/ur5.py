@@ -90,6 +90,7 @@ _SAFETY_HINT = {
                          "contact stop is tuned for; leave it first",
 }
 ARRIVAL_TOL_M = 0.005  # a finished move must end this close to its target
+ARRIVAL_SETTLED_M = 0.001  # a finished move read farther than this from its target may be a trailing read
 ARRIVAL_WAIT_S = 0.5  # how long the receive interface's pose may trail a finished move
 
 # UR5 CB3 standard DH (m, rad): d, a, alpha per joint (UR's published parameters).
@@ -417,16 +418,19 @@ class UR5(Arm):
                                       f"{m.deadline - m.sent:.1f} s (no progress)")
                 return True
             off = math.dist(self.tcp_pose()[:3], m.target[:3])
-            if off > ARRIVAL_TOL_M:
+            if off > ARRIVAL_SETTLED_M:
                 # The receive interface is an RTDE connection of its own: on a busy host its latest
-                # package can trail the control interface's "done" by more than a cycle. A move
-                # counts as ended away from its target once the poses read for ARRIVAL_WAIT_S agree.
+                # package can trail the control interface's "done" by more than a cycle, and the
+                # pose read then is one from the move's way (a 2 mm move read 0.6 mm up). The pose
+                # gets ARRIVAL_WAIT_S to come within ARRIVAL_SETTLED_M; a move still farther than
+                # ARRIVAL_TOL_M from its target then ended short.
                 if m.done_at is None:
                     m.done_at = now
                 if now - m.done_at < ARRIVAL_WAIT_S:
                     return True
-                raise DeviceError(f"{self.name}: the move ended {off * 1000:.0f} mm from its target "
-                                  "(was the control script restarted under it?)")
+                if off > ARRIVAL_TOL_M:
+                    raise DeviceError(f"{self.name}: the move ended {off * 1000:.0f} mm from its target "
+                                      "(was the control script restarted under it?)")
         except BaseException:
             self._move = None
             raise

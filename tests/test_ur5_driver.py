@@ -261,16 +261,22 @@ def test_a_receive_interface_that_trails_the_done_is_waited_for_and_a_move_that_
     """ur_rtde's receive interface is an RTDE connection of its own: beside a busy core its
     latest pose trailed the control interface's "done" and a finished move read "ended 181 mm
     from its target" (two emulated episodes aborted in a stress run). The pose gets
-    ARRIVAL_WAIT_S to catch up; a move that really ended short (the script restarted under
-    it) is still an error."""
-    from drivers.ur5 import ARRIVAL_TOL_M, ARRIVAL_WAIT_S
+    ARRIVAL_WAIT_S to catch up, also when it trails by less than the arrival tolerance: a
+    lab check's 2 mm move read 0.6 mm up beside a busy core and the check failed; a move that
+    really ended short (the script restarted under it) is still an error."""
+    from drivers.ur5 import ARRIVAL_SETTLED_M, ARRIVAL_TOL_M, ARRIVAL_WAIT_S
 
     clock, robot = fake_time
     arm = fake_arm(clock)
     arm.connect()
     robot.receive_lag_s = 0.2  # < ARRIVAL_WAIT_S
     arm.move_linear(DOWN, 0.25, 1.0)
-    assert arm.tcp_pose()[2] == pytest.approx(DOWN[2], abs=ARRIVAL_TOL_M)  # within the tolerance, not yet exact
+    assert arm.tcp_pose()[2] == pytest.approx(DOWN[2], abs=ARRIVAL_SETTLED_M)  # caught up, not a read from the way
+    small = [*DOWN[:2], DOWN[2] + 0.002, *DOWN[3:]]
+    robot.receive_lag_s = 0.01  # the last of the way: within the tolerance, but not there
+    arm.move_linear(small, 0.02, 0.5)
+    assert arm.tcp_pose()[2] == pytest.approx(small[2], abs=ARRIVAL_SETTLED_M)
+    robot.receive_lag_s = 0.2
     robot.receive_lag_s = ARRIVAL_WAIT_S + 1.0  # as good as a pose that never arrives
     with pytest.raises(DeviceError, match=r"the move ended \d+ mm from its target"):
         arm.move_linear(UP, 0.25, 1.0)
