@@ -23,3 +23,15 @@ def device_thread() -> bool:
     except (OSError, AttributeError):  # no right to it (PermissionError), or no such call here
         return False
     return True
+
+
+def realtime_allowed() -> bool:
+    """Whether this process may give a thread device time: asked from a throwaway thread, so
+    that the caller's own scheduling is left as it was."""
+    import threading
+
+    got = []
+    probe = threading.Thread(target=lambda: got.append(device_thread()), name="device time probe")
+    probe.start()
+    probe.join()
+    return got[0]

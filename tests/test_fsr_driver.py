@@ -134,19 +134,16 @@ def test_the_reader_thread_alone_gets_device_time_where_the_process_may():
     import os
     import threading
 
-    from drivers.priority import device_thread
+    from drivers.priority import realtime_allowed
 
-    may = {}
-    probe = threading.Thread(target=lambda: may.setdefault("rt", device_thread()))
-    probe.start()
-    probe.join()
+    may = realtime_allowed()
     before = os.sched_getscheduler(0)
     emu = ArduinoEmulator(rate_hz=250.0, reset_s=0.0)
     try:
         with ArduinoFSR(emu.port) as fsr:
             assert fsr.read(0.5) is not None
             reader = next(t for t in threading.enumerate() if t.name == fsr.name)
-            assert os.sched_getscheduler(reader.native_id) == (os.SCHED_RR if may["rt"] else before)
+            assert os.sched_getscheduler(reader.native_id) == (os.SCHED_RR if may else before)
             assert os.sched_getscheduler(0) == before
     finally:
         emu.close()

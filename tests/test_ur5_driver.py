@@ -212,13 +212,9 @@ def test_the_watchdog_kicker_is_an_ordinary_thread_even_where_device_time_is_all
     import os
     import threading
 
-    from drivers.priority import device_thread
+    from drivers.priority import realtime_allowed
 
-    may = {}
-    probe = threading.Thread(target=lambda: may.setdefault("rt", device_thread()))
-    probe.start()
-    probe.join()
-    if not may["rt"]:
+    if not realtime_allowed():
         pytest.skip("this process may not run real-time threads, so no thread of it can be one")
     arm = connect(watchdog_hz=5.0)
     try:
@@ -264,7 +260,7 @@ def test_a_receive_interface_that_trails_the_done_is_waited_for_and_a_move_that_
     ARRIVAL_WAIT_S to catch up, also when it trails by less than the arrival tolerance: a
     lab check's 2 mm move read 0.6 mm up beside a busy core and the check failed; a move that
     really ended short (the script restarted under it) is still an error."""
-    from drivers.ur5 import ARRIVAL_SETTLED_M, ARRIVAL_TOL_M, ARRIVAL_WAIT_S
+    from drivers.ur5 import ARRIVAL_SETTLED_M, ARRIVAL_WAIT_S
 
     clock, robot = fake_time
     arm = fake_arm(clock)
