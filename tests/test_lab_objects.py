@@ -14,6 +14,11 @@ from trials.cli import main
 from trials.episodes.spec import TrialSpec
 from trials.episodes.twin_world import run_twin_episode as run_episode
 
+# One worker for the module: each object's convex decomposition (V-HACD, about a second of CPU)
+# is cached per process, and with the tests spread over the workers each of them decomposed every
+# object again (the module alone: 54 s of CPU on three workers, 41 s with it on one).
+pytestmark = pytest.mark.xdist_group("lab-objects")
+
 
 @pytest.fixture(scope="module")
 def lab_dir(tmp_path_factory):
