@@ -29,10 +29,15 @@ import time
 from multiprocessing.connection import Connection
 
 from .interfaces import Arm, ConnectionLost, DeviceError, NotConnectedError, SafetyState
+from .priority import set_timer_slack
 from .ur5 import UR5, UR5Limits
 
 CALL_TIMEOUT_S = 5.0  # a call the child has not answered by then has hung
 DASHBOARD_PORT = 29999
+# ur_rtde's receive threads (one per interface) poll their socket with a 100 us sleep between
+# tries, 6,000 wake-ups a second each, and RTDE brings a package every 8 ms: woken at a 1 ms
+# grain they see each package at most 1 ms later.
+UR_RTDE_TIMER_SLACK_S = 0.001
 
 
 # What ur_rtde prints when an RTDE link drops (and it starts reconnecting on its own).
@@ -75,6 +80,7 @@ def _serve(fd: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
     conn = Connection(fd)
     host, kwargs = conn.recv()
+    set_timer_slack(UR_RTDE_TIMER_SLACK_S)
     watch = _LinkWatch()
     arm = UR5(host, **kwargs)
     while True:

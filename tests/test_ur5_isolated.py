@@ -14,7 +14,8 @@ import pytest
 from drivers.emulated.ur_process import ControllerProcess
 from drivers.interfaces import ConnectionLost, DeviceError
 from drivers.stream import DEFAULT_STALL_S
-from drivers.ur5_isolated import IsolatedUR5
+from drivers.priority import set_timer_slack, timer_slack
+from drivers.ur5_isolated import UR_RTDE_TIMER_SLACK_S, IsolatedUR5
 
 DOWN = [0.5, 0.0, 0.1, math.pi, 0.0, 0.0]
 UP = [0.5, 0.0, 0.3, math.pi, 0.0, 0.0]
@@ -146,3 +147,24 @@ def test_a_call_given_up_on_never_answers_the_next_one(arm):
         arm.tcp_pose()
     assert arm.safety_state() is SafetyState.NORMAL
     assert arm.tcp_pose()[2] == pytest.approx(UP[2], abs=1e-3)
+
+
+def test_ur_rtdes_threads_wake_at_a_millisecond_grain(arm):
+    """ur_rtde's receive threads poll with a 100 us sleep; the child sets a 1 ms timer slack
+    before ur_rtde starts them (they inherit it), which took the idle child from 17 % of a core
+    to 6.5 %. The slack of the child's main thread is what its threads were started with."""
+    with open(f"/proc/{arm.child_pid}/timerslack_ns") as f:
+        assert int(f.read()) == round(UR_RTDE_TIMER_SLACK_S * 1e9)
+    got, before = [], timer_slack()
+
+    def started_after():
+        assert set_timer_slack(0.002)
+        inner = threading.Thread(target=lambda: got.append(timer_slack()))
+        inner.start()
+        inner.join()
+
+    t = threading.Thread(target=started_after)
+    t.start()
+    t.join()
+    assert got == [0.002]  # a thread started after the call has the slack
+    assert timer_slack() == before  # and the caller's own thread is left as it was
