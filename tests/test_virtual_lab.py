@@ -13,7 +13,7 @@ from trials.episodes.trial import run_trial
 from trials.lab.trial import run_lab_trial
 from trials.lab.virtual_backend import emulated_backend
 from trials.lab.virtual_client import VirtualLabClient, VirtualLabProcess
-from trials.results.evaluate import TASK_POS_TOL, TASK_YAW_TOL
+from trials.results.evaluate import LIFT_RISE_M, TASK_POS_TOL, TASK_YAW_TOL
 from trials.results.record import FIELDS
 
 # How far a lab path's grasp may land from the twin's on the same episode: the lab path reads
@@ -47,6 +47,8 @@ def test_a_real_backend_trial_runs_against_the_virtual_lab(vlab, real_run):
     assert [r["episode"] for r in records] == [0, 1] and all(r["backend"] == "real" for r in records)
     assert all(r["outcome"] in ("task_success", "lift_only", "failure") for r in records)
     assert all(r["capture"]["region"]["part"] == "handle" for r in records)
+    # a lift the lab judged held is one it saw the object rise 4 cm in
+    assert all(r["lift_rise_m"] >= LIFT_RISE_M for r in records if r["lift_success"]), records
     assert len(list((vlab.directory / "captures").glob("*.db3"))) >= 4  # each capture a RealSense recording
 
 
@@ -75,7 +77,10 @@ def test_the_twin_the_emulated_lab_and_the_real_backend_share_one_runner(real_ru
     def said(r) -> str:  # one line an episode, so that a failure shows every backend's whole
         e = r["grasp_error"]
         err = f"{1000 * e['pos_m']:.1f} mm {math.degrees(e['yaw_rad']):.1f} deg" if e else "no grasp"
-        return (f"ep {r['episode']}: {r['outcome']}, lift {r['lift_success']}, probes {r['probes']}, {err}"
+        last = (r["steps"] or [{}])[-1].get("outcome") or {}
+        rise = "-" if r["lift_rise_m"] is None else f"{1000 * r['lift_rise_m']:.0f} mm"
+        return (f"ep {r['episode']}: {r['outcome']}, lift {r['lift_success']} (last step caught "
+                f"{last.get('caught')}, held {last.get('lifted')}; rise {rise}), probes {r['probes']}, {err}"
                 + (f", {r['abort_reason']}" if r.get("abort_reason") else ""))
 
     seen = "\n".join(f"{b:>9} {said(r)}" for b, recs in records.items() for r in recs)

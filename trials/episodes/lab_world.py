@@ -98,6 +98,8 @@ class LabEpisodeWorld:
         lift = bool(result.lifted) and self.operator.judge_lift()
         o = memory.origin_xy
         extra = {"judged_against": "cameras" if by_camera else "operator"}
+        if result.lifted:  # the operator was asked: a virtual lab says how far it saw the object rise
+            extra["lift_rise_m"] = getattr(self.operator, "last_rise_m", None)
         if by_camera and self.spec.perturbation == "random":  # the operator's placement, scored beside
             stated = memory.task_grasp.in_world(true_pose(memory, d), memory.table_z)
             extra["task_success_stated"] = score_episode(result.final_grasp, stated, lift=lift, axis_xy=o,

@@ -57,6 +57,7 @@ class VirtualLabOperator:
 
     def __init__(self, client: VirtualLabClient, echo=print):
         self.client, self.echo = client, echo
+        self.last_rise_m: float | None = None  # the object's rise its last lift judgement saw
 
     def confirm(self, text: str) -> bool:
         self.echo(text)
@@ -75,7 +76,9 @@ class VirtualLabOperator:
         return tuple(self.client.call("measure_perturbation")["d"])
 
     def judge_lift(self) -> bool:
-        return self.client.call("judge_lift")["lifted"]
+        judged = self.client.call("judge_lift")
+        self.last_rise_m = judged["rise_m"]
+        return judged["lifted"]
 
 
 class VirtualLabProcess:

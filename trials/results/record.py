@@ -73,7 +73,8 @@ class EpisodeRecord:
     grasp_error_modulo_turn: dict | None = None
     task_success_symmetric: bool | None = None
     task_success_stated: bool | None = None  # lab, random: against the perturbation the operator was shown
-    lift_rise_m: float | None = None  # twin: the centre of mass rise in the lift-and-hold window
+    lift_rise_m: float | None = None  # twin: the centre of mass rise in the lift-and-hold window; virtual lab: the
+    # object's highest rise in the episode, as its lift judge saw it
     upright: bool | None = None  # twin: the object's axis stayed within the upright tilt
     # what happened
     executed_grasp: dict | None = None
