@@ -114,6 +114,11 @@ class TwinCamera(SimulatedDevice, Camera):
         self._group = np.zeros(6, np.uint8)
         self._group[SCENE_GROUP] = 1
 
+    @property
+    def rays(self) -> np.ndarray:
+        """Each pixel's ray direction in the world (row-major, unit length), as ``cast`` casts it."""
+        return self._dirs
+
     def cast(self) -> tuple[np.ndarray, np.ndarray]:
         """Per pixel: the geom its ray hits (-1 for none) and the distance along the ray."""
         m, d, s = self.sim.model, self.sim.data, self.spec

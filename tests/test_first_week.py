@@ -14,6 +14,9 @@ from pathlib import Path
 
 import pytest
 
+from trials.lab.config import load_lab_config
+from trials.lab.virtual_client import VirtualLabClient
+
 ROOT = Path(__file__).resolve().parents[1]
 PAGE = ROOT / "docs" / "first-week.md"
 
@@ -50,6 +53,16 @@ def test_every_command_of_the_first_week_page_works_as_written(tmp_path):
             if not line or line.startswith("virtual lab on "):
                 break
         assert line.startswith("virtual lab on ") and (tmp_path / "vlab" / "lab.toml").exists(), line
+        boxes = re.findall(r"--part-box handle:(\d):([\d,]+)", PAGE.read_text())
+        cam = int(boxes[0][0])
+        client = VirtualLabClient(load_lab_config(tmp_path / "vlab" / "lab.toml").virtual_lab.control)
+        try:  # the page's box is where the virtual lab's hammer has its handle on that camera, as the
+            # capture step sees it (to a pixel: the settled hammer's pose is the same each start)
+            have = client.call("part_box", part="handle", camera=cam)["box"]
+        finally:
+            client.close()
+        page = [int(v) for v in boxes[0][1].split(",")]
+        assert max(abs(a - b) for a, b in zip(have, page)) <= 1, (have, page)
         for cmd in cmds[1:]:
             r = subprocess.run(["bash", "-c", cmd], cwd=tmp_path, env=env, capture_output=True, text=True,
                                timeout=300)
@@ -67,21 +80,8 @@ def test_every_command_of_the_first_week_page_works_as_written(tmp_path):
             unit = re.search(rf'\[{"ft300" if kind == "ft" else kind}\][^\[]*?unit = "([^"]+)"', toml).group(1)
             assert f"{kind}-{unit}.toml" in units, (kind, unit, units)  # named by lab.toml's unit ids
         capture = next(out for c, out in said.items() if c.startswith("dagrd capture"))
-        boxes = re.findall(r"--part-box handle:(\d):([\d,]+)", PAGE.read_text())
-        cam = int(boxes[0][0])
         assert f"--part-box handle:{cam}:" in capture  # the part, on the camera the page tells the reader to open
         assert (tmp_path / "captures" / "first" / f"camera{cam}-overlay.png").exists()
-        from trials.lab.config import load_lab_config
-        from trials.lab.virtual_client import VirtualLabClient
-
-        client = VirtualLabClient(load_lab_config(tmp_path / "vlab" / "lab.toml").virtual_lab.control)
-        try:  # the page's box is where the virtual lab's hammer has its handle on that camera (to a pixel or two:
-            # the hammer settles a little differently each time the lab starts)
-            have = client.call("part_box", part="handle", camera=cam)["box"]
-            page = [int(v) for v in boxes[0][1].split(",")]
-            assert max(abs(a - b) for a, b in zip(have, page)) <= 4, (have, page)
-        finally:
-            client.close()
         assert "DRY RUN: 1 episode(s) moved nothing" in (tmp_path / "runs" / "dry" / "tables.md").read_text()
         day1 = [json.loads(x) for x in (tmp_path / "runs" / "day1" / "episodes.jsonl").read_text().splitlines()]
         assert [r["episode"] for r in day1] == [0, 1] and not any(r["dry_run"] for r in day1)

@@ -5,8 +5,12 @@ lab's, through the one runner), the calibrations, the lab check and an injected 
 import json
 import math
 
+import numpy as np
+
 import pytest
 
+from sim_twin.camera import look_at
+from sim_twin.world import TwinConfig
 from trials.cli import main
 from trials.episodes.spec import TrialSpec
 from trials.episodes.trial import run_trial
@@ -101,6 +105,36 @@ def test_the_twin_the_emulated_lab_and_the_real_backend_share_one_runner(real_ru
     drawn = {b: [tuple(round(r["perturbation"][k], 9) for k in ("dx_m", "dy_m", "dyaw_rad")) for r in recs]
              for b, recs in records.items()}
     assert drawn["sim"] == drawn["emulated"] == drawn["real"]
+
+
+def test_a_part_box_is_the_parts_own_pixels_where_the_object_lies_now(vlab):
+    """The box a person would draw: the part's own pixels, wherever the object is (moved 3 cm,
+    the box moves in the image as the handle's centre does, to 3 pixels), and the same box again
+    once the object is placed back. (Taken from the points inside the part's box at the nominal
+    pose, it was the table's there: its centre moved 6 pixels down where the handle's moved 10 right
+    and 5 up.)"""
+    client = VirtualLabClient(vlab.state["address"] + ":30201")
+    try:
+        client.call("place")
+        rest = client.call("part_box", part="handle", camera=1)["box"]
+        client.call("perturb", d=[0.0, 0.03, 0.0], pivot=[0.5, 0.0])
+        moved = client.call("part_box", part="handle", camera=1)["box"]
+        client.call("place")
+        again = client.call("part_box", part="handle", camera=1)["box"]
+    finally:
+        client.close()
+    spec = TwinConfig().cameras[1]
+    K, T = spec.intrinsics(), look_at(spec.eye, spec.target)
+
+    def pixel(p):
+        x, y, z = T[:3, :3].T @ (np.asarray(p, float) - T[:3, 3])
+        return np.array([K[0, 0] * x / z + K[0, 2], K[1, 1] * y / z + K[1, 2]])
+
+    handle = np.array([0.47, 0.0, 0.0125])  # the handle's centre at the nominal pose
+    expected = pixel(handle + [0.0, 0.03, 0.0]) - pixel(handle)
+    centre = lambda b: np.array([(b[0] + b[2]) / 2, (b[1] + b[3]) / 2])
+    assert again == rest
+    assert np.abs((centre(moved) - centre(rest)) - expected).max() <= 3, (rest, moved, expected)
 
 
 def test_the_urcap_gripper_socket_answers_on_the_controllers_address(vlab):

@@ -60,6 +60,7 @@ class VirtualLab:
         self._rng = np.random.default_rng([seed, 77])
         self._free = (0.0, 0.0, 0.0)
         self._captures = 0
+        self._object_geoms = np.flatnonzero(self.world.sim.model.geom_bodyid == self.world.body)
         self.heights: list[float] = []
         self.world.sim.every(0.05, lambda: self.heights.append(self.world.evaluator.object_height()))
         self.server = _Server((self.address, LAB_PORT), _Session, self)
@@ -108,23 +109,26 @@ class VirtualLab:
 
     def part_box(self, part: str, camera: int = 0) -> dict:
         """Where ``part`` lies in camera ``camera``'s image, as a person would draw it: the pixel
-        box of the object's points inside the part (the twin knows where its parts are)."""
-        frame = self.lab.do(self.world.cameras[camera].capture)
-        regions = {r.name: r for r in twin_part_regions(self.obj, NOMINAL, self.world.sim.cfg.table_z)}
+        box of the object's own pixels (its geoms' rays, without the depth noise) that fall in the
+        part at the object's pose now. (Taken from a capture's points inside the part's box at the
+        nominal pose, it held whatever lay there: after the first-week page's trials, 5 to 7
+        pixels off the box at the start.)"""
+        cams = self.world.cameras
+        if not 0 <= camera < len(cams):
+            raise InputError(f"camera {camera}: the virtual lab has cameras 0..{len(cams) - 1}")
+        cam = cams[camera]
+        geom, dist = self.lab.do(cam.cast)
+        pose = self.lab.do(self.world.evaluator.object_pose)
+        regions = {r.name: r for r in twin_part_regions(self.obj, pose, self.world.sim.cfg.table_z)}
         if part not in regions:
             raise InputError(f"part {part!r}: the {self.object_name} has {', '.join(regions)}")
-        h, w = frame.depth_m.shape
-        v, u = np.mgrid[0:h, 0:w]
-        z = np.asarray(frame.depth_m, float)
-        ok = np.isfinite(z) & (z > 0)
-        K = np.asarray(frame.K, float)
-        cam = np.stack(((u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z), -1)[ok]
-        T = np.asarray(frame.T_world_camera, float)
-        inside = regions[part].contains(cam @ T[:3, :3].T + T[:3, 3])
-        if not inside.any():
+        mine = np.flatnonzero(np.isin(geom, self._object_geoms) & (dist > 0))
+        points = cam.T[:3, 3] + cam.rays[mine] * dist[mine, None]
+        pixels = mine[regions[part].contains(points)]
+        if not len(pixels):
             raise InputError(f"part {part!r} is not seen by camera {camera}")
-        uu, vv = u[ok][inside], v[ok][inside]
-        return {"box": [int(uu.min()), int(vv.min()), int(uu.max()), int(vv.max())], "camera": camera}
+        v, u = np.divmod(pixels, cam.spec.width)
+        return {"box": [int(u.min()), int(v.min()), int(u.max()), int(v.max())], "camera": camera}
 
     # ----- faults ---------------------------------------------------------------------------------
     def inject(self, fault: str) -> dict:
