@@ -8,7 +8,8 @@ import time
 
 import pytest
 
-from drivers.emulated.ur_controller import FAULT, RECOVERY, REDUCED, SAFEGUARD_STOP, VIOLATION
+from drivers.emulated.rtde_wire import OUTPUTS
+from drivers.emulated.ur_controller import FAULT, PLAYING, RECOVERY, REDUCED, SAFEGUARD_STOP, VIOLATION, URController
 from drivers.emulated.ur_process import ControllerProcess
 from drivers.interfaces import DeviceError, MotionOutsideLimits, ProtectiveStop, SafetyState, SafetyStop
 from drivers.ur5 import UR5
@@ -275,3 +276,27 @@ def test_ur_rtdes_dashboard_client_reads_the_cb3_replies(robot):
     assert d.safetymode() == "Safetymode: NORMAL"
     c.disconnect()
     d.disconnect()
+
+
+def test_a_recipes_readers_read_what_the_controller_reports_as_its_state_changes():
+    """The emulator reads a client's recipe through readers set up once (most variables never
+    change, and are read once): each must still give what ``output`` gives after every kind of
+    change a client can see: cycles, safety mode, teach, program state, registers, inputs."""
+    ctl = URController()
+    readers = {name: ctl.output_reader(name) for name in OUTPUTS}
+
+    def changes():
+        yield
+        for _ in range(3):
+            ctl.cycle()
+        yield
+        ctl.set_safety_mode(REDUCED)
+        yield
+        ctl.teach, ctl.runtime_state = True, PLAYING
+        yield
+        ctl.int_out[0], ctl.double_out[3] = 7, 1.5
+        ctl.inputs["input_int_register_24"] = 5
+        yield
+
+    for _ in changes():
+        assert {n: r() for n, r in readers.items()} == {n: ctl.output(n) for n in OUTPUTS}

@@ -176,6 +176,16 @@ class URController:
             return self.inputs[name]
         return _zero(OUTPUTS[name])
 
+    def output_reader(self, name: str):
+        """A callable that reads output variable ``name`` as ``output`` does. A client's recipe is
+        read every cycle (ur_rtde's receive recipe has 57 variables, at 125 Hz), and most of its
+        variables never change here: those are read once, when the recipe is set up (the receive
+        recipe's package took 178 us to build, 126 us so)."""
+        if name in _CHANGING or name.startswith(("output_int_register_", "output_double_register_", "input_")):
+            return lambda: self.output(name)
+        value = self.output(name)
+        return lambda: value
+
     def _sampled(self, key: str, read):
         """The plant read once per control cycle, as the controller samples its joints: every
         recipe and client of a cycle gets the same value (and a twin plant is not read four times)."""
@@ -364,6 +374,11 @@ class URController:
         else:
             self.log("unsupported command", cmd=cmd)
         return True
+
+
+# The output variables whose values ``output`` reads from the controller's state.
+_CHANGING = frozenset({"timestamp", "actual_q", "target_q", "actual_TCP_pose", "target_TCP_pose", "runtime_state",
+                       "safety_mode", "safety_status", "safety_status_bits", "robot_status_bits"})
 
 
 def _zero(kind: str):
