@@ -115,11 +115,23 @@ def recipe_struct(types: list[str]) -> struct.Struct:
     return struct.Struct(">" + "".join(FORMATS[t] for t in types))
 
 
-def pack_values(types: list[str], values: list) -> bytes:
-    flat = []
-    for t, v in zip(types, values, strict=True):
-        flat.extend(v if FORMATS[t][0].isdigit() else [v])
-    return recipe_struct(types).pack(*flat)
+def data_package_writer(recipe_id: int, types: list[str]):
+    """A function from a recipe's values (vectors as sequences) to its data package, its layout
+    set up once: an emulator writes each client's recipe 125 times a second."""
+    layout = recipe_struct(types)
+    head = HEADER.pack(HEADER.size + 1 + layout.size, DATA_PACKAGE) + bytes([recipe_id])
+    vector = [FORMATS[t][0].isdigit() for t in types]
+
+    def write(values) -> bytes:
+        flat = []
+        for v, is_vector in zip(values, vector, strict=True):
+            if is_vector:
+                flat.extend(v)
+            else:
+                flat.append(v)
+        return head + layout.pack(*flat)
+
+    return write
 
 
 def unpack_values(types: list[str], data: bytes) -> list:

@@ -57,7 +57,7 @@ class _RTDESession(socketserver.BaseRequestHandler):
     def setup(self):
         self.lab: EmulatedController = self.server.lab
         self.ctl = self.lab.controller
-        self.outputs: list[_OutputRecipe] = []
+        self.outputs: list[tuple] = []  # (variable readers, cycles per package, package writer)
         self.inputs: dict[int, tuple[list[str], list[str]]] = {}
         self.started = False
         self.send_lock = threading.Lock()
@@ -115,7 +115,8 @@ class _RTDESession(socketserver.BaseRequestHandler):
         types = [w.OUTPUTS.get(n, "NOT_FOUND") for n in names]
         ok = names and "NOT_FOUND" not in types and 0 < hz <= MAX_HZ
         if ok:
-            self.outputs.append(_OutputRecipe(self.ctl, len(self.outputs) + 1, names, types, max(1, round(MAX_HZ / hz))))
+            self.outputs.append(([self.ctl.output_reader(n) for n in names], max(1, round(MAX_HZ / hz)),
+                                 w.data_package_writer(len(self.outputs) + 1, types)))
         self.ctl.log("rtde outputs", variables=len(names), hz=hz, accepted=bool(ok))
         self.send(w.encode(w.SETUP_OUTPUTS, bytes([len(self.outputs) if ok else 0]) + ",".join(types).encode()))
 
@@ -149,27 +150,9 @@ class _RTDESession(socketserver.BaseRequestHandler):
         """This cycle's data packages for this client (one per recipe due), or None."""
         if not self.started:
             return None
-        out = b"".join(r.package() for r in self.outputs if cycle % r.every == 0)
+        out = b"".join(write([read() for read in readers]) for readers, every, write in self.outputs
+                       if cycle % every == 0)
         return out or None
-
-
-class _OutputRecipe:
-    """One output recipe of a client: its variables' readers and its package layout, set up once."""
-
-    def __init__(self, ctl: URController, rid: int, names: list[str], types: list[str], every: int):
-        self.names, self.types, self.every = names, types, every
-        self._readers = [(ctl.output_reader(n), w.FORMATS[t][0].isdigit()) for n, t in zip(names, types)]
-        self._struct = w.recipe_struct(types)
-        self._head = w.HEADER.pack(w.HEADER.size + 1 + self._struct.size, w.DATA_PACKAGE) + bytes([rid])
-
-    def package(self) -> bytes:
-        flat = []
-        for read, vector in self._readers:
-            if vector:
-                flat.extend(read())
-            else:
-                flat.append(read())
-        return self._head + self._struct.pack(*flat)
 
 
 # The CB3 dashboard's replies, as ur_rtde's DashboardClient and our driver read them.
