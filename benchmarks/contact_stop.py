@@ -83,14 +83,15 @@ def _stopl_arrivals(emu, since: float) -> list[float]:
     return [t for t, cmd in emu.call("arrivals", since=since)["arrivals"] if cmd == STOPL]
 
 
-def latency(trials: int, rate_hz: float, seed: int, client: str = "child") -> tuple[list[float], int]:
+def latency(trials: int, rate_hz: float, seed: int, client: str = "child") -> tuple[list[float], list[str]]:
+    """Each caught press's latency (s), and for each missed one what went missing."""
     rng = random.Random(seed)
     press = Press()
     emu = ArduinoEmulator(press.counts, rate_hz=rate_hz, on_write=press.on_write)
     robot = ControllerProcess(ADDRESS, tcp_offset_m=0.2)
     arm = _arm(client, ADDRESS)
     fsr = ArduinoFSR(emu.port)
-    out, missed = [], 0
+    out, missed = [], []
     try:
         arm.connect()
         fsr.connect()
@@ -106,8 +107,11 @@ def latency(trials: int, rate_hz: float, seed: int, client: str = "child") -> tu
             event, _, _ = ex._monitored(tcp_pose_for(0.5, y1, 0.1, 0.0), 0.05, vertical=False)
             timer.join()
             stops = _stopl_arrivals(robot, t_sweep)
-            if event is None or not stops or press.first_written is None:
-                missed += 1
+            why = [w for w, bad in (("no pressed line written after the press", press.first_written is None),
+                                   ("the executor saw no contact", event is None),
+                                   ("no stopL reached the controller", not stops)) if bad]
+            if why:
+                missed.append(f"press {k + 1}, {press.pressed_at - t_sweep:.2f} s into its sweep: {', '.join(why)}")
                 continue
             out.append(stops[0] - press.first_written)
     finally:
@@ -196,7 +200,9 @@ def main(argv=None) -> int:
     lat, missed = latency(args.trials, args.rate, args.seed, args.client)
     ms = np.array(lat) * 1000
     print(f"contact stop through ur_rtde ({args.client} client), {args.trials} presses at {args.rate:.0f} "
-          f"samples/s: missed {missed}")
+          f"samples/s: missed {len(missed)}")
+    for line in missed:
+        print(f"  missed {line}")
     if len(ms):
         med, p99 = float(np.median(ms)), float(np.percentile(ms, 99))
         print(f"  first over-threshold line written -> stopL: median {med:.2f} ms, p99 {p99:.2f} ms, "
@@ -204,7 +210,7 @@ def main(argv=None) -> int:
         speed_ok = med <= 10 and p99 <= 20
         print(f"  latency targets {'met' if speed_ok else 'MISSED'}")
         ok &= speed_ok or not args.check_speed
-    ok &= missed == 0
+    ok &= not missed
     gaps = reader_gaps(args.client, args.gap_runs)
     print(f"FSR reader's longest gap during each ur_rtde call ({args.client} client; stall limit "
           f"{DEFAULT_STALL_S * 1000:.0f} ms; median and max of {args.gap_runs} runs):")
