@@ -99,7 +99,7 @@ class TwinWorld:
         m = self.sim.model
         self.body = m.body(obj.name).id
         self._jnt = m.joint(obj.name)
-        object_geoms = np.flatnonzero(m.geom_bodyid == self.body)
+        self.object_geoms = object_geoms = np.flatnonzero(m.geom_bodyid == self.body)  # the object's own geoms
         if r.object is not None:
             self._apply_object(r.object, object_geoms)
         self.arm = TwinArm(self.sim, force_limit_n=self.cfg.force_limit_n)

@@ -180,7 +180,7 @@ class URController:
         """A callable that reads output variable ``name`` as ``output`` does. A client's recipe is
         read every cycle (ur_rtde's receive recipe has 57 variables, at 125 Hz), and most of its
         variables never change here: those are read once, when the recipe is set up (the receive
-        recipe's package took 178 us to build, 126 us so)."""
+        recipe's package took 178 us to build, 119 us so)."""
         if name in _CHANGING or name.startswith(("output_int_register_", "output_double_register_", "input_")):
             return lambda: self.output(name)
         value = self.output(name)

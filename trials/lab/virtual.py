@@ -60,7 +60,6 @@ class VirtualLab:
         self._rng = np.random.default_rng([seed, 77])
         self._free = (0.0, 0.0, 0.0)
         self._captures = 0
-        self._object_geoms = np.flatnonzero(self.world.sim.model.geom_bodyid == self.world.body)
         self.heights: list[float] = []
         self.world.sim.every(0.05, lambda: self.heights.append(self.world.evaluator.object_height()))
         self.server = _Server((self.address, LAB_PORT), _Session, self)
@@ -117,12 +116,11 @@ class VirtualLab:
         if not 0 <= camera < len(cams):
             raise InputError(f"camera {camera}: the virtual lab has cameras 0..{len(cams) - 1}")
         cam = cams[camera]
-        geom, dist = self.lab.do(cam.cast)
-        pose = self.lab.do(self.world.evaluator.object_pose)
+        (geom, dist), pose = self.lab.do(lambda: (cam.cast(), self.world.evaluator.object_pose()))  # one instant
         regions = {r.name: r for r in twin_part_regions(self.obj, pose, self.world.sim.cfg.table_z)}
         if part not in regions:
             raise InputError(f"part {part!r}: the {self.object_name} has {', '.join(regions)}")
-        mine = np.flatnonzero(np.isin(geom, self._object_geoms) & (dist > 0))
+        mine = np.flatnonzero(np.isin(geom, self.world.object_geoms) & (dist > 0))
         points = cam.T[:3, 3] + cam.rays[mine] * dist[mine, None]
         pixels = mine[regions[part].contains(points)]
         if not len(pixels):
