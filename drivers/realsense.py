@@ -13,9 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from .interfaces import Camera, DeviceError, NothingToOpen, RGBDFrame
+from .realsense_playback import RecordingPlayer, same_view
 
-PLAYBACK_QUEUE = 8  # frames a recording's player reads ahead; it then waits for the reader
-STOPPED_GRACE_S = 1.0  # how long a stopped player's last frames may take to reach the queue
 _playing: Path | None = None  # the recording open now, if any
 
 LIBUSB_HINT = "libusb-1.0 (Debian/Ubuntu: sudo apt install libusb-1.0-0; Fedora: sudo dnf install libusb1)"
@@ -49,8 +48,10 @@ class RealSenseCamera(Camera):
     ``recording``: play a librealsense recording (``.db3``; older SDKs wrote ``.bag``) instead
     of a live camera, pair by pair, as fast as it is read; its registration comes from
     ``T_world_camera`` or, if that is None, from the ``<recording>.json`` that
-    ``write_recording`` leaves beside it. One recording plays at a time: two players open at
-    once stopped each other for good once one had read its queue full (librealsense 2.59)."""
+    ``write_recording`` leaves beside it. Recordings play in a child process
+    (``drivers.realsense_playback``: librealsense's playback crashes now and then as it closes),
+    one at a time: two players open at once stopped each other for good once one had read its
+    queue full (librealsense 2.59)."""
 
     def __init__(self, serial: str | None = None, *, width: int = 640, height: int = 480, fps: int = 30,
                  T_world_camera=None, timeout_s: float = 2.0, recording: str | None = None):
@@ -60,17 +61,15 @@ class RealSenseCamera(Camera):
                      f"RealSense {serial}" if serial else "RealSense")
         self.T_world_camera = None if T_world_camera is None else np.asarray(T_world_camera, float)
         self.timeout_s = timeout_s
-        self._pipe = self._align = None
-        self._sensors = self._queue = self._player = self._join = None
-        self._pending: dict = {}
+        self._pipe = self._align = self._player = None
         self.K: np.ndarray | None = None
         self.depth_scale: float | None = None
 
     def connect(self) -> None:
-        rs = load_pyrealsense2()
         if self.recording is not None:
-            self._open_recording(rs)
+            self._open_recording()
             return
+        rs = load_pyrealsense2()
         cfg = rs.config()
         found = [d.get_info(rs.camera_info.serial_number) for d in rs.context().query_devices()]
         if not found:
@@ -90,11 +89,7 @@ class RealSenseCamera(Camera):
                           profile.get_stream(rs.stream.color))
         self._pipe = pipe
 
-    def _open_recording(self, rs) -> None:
-        """Every frame of the file, in order, as a file should replay. The pipeline is not used
-        for playback: with two recordings open it handed out nothing from one of them in 3 of
-        20 tries (librealsense 2.59). Here the player is set not to run in real time before any
-        sensor starts, its frames go to a queue, and depth and colour are paired by timestamp."""
+    def _open_recording(self) -> None:
         global _playing
         if not self.recording.is_file():
             raise DeviceError(f"{self.name}: no such file")
@@ -103,35 +98,9 @@ class RealSenseCamera(Camera):
                               "played at once, so play them one after the other")
         if self.T_world_camera is None:
             self.T_world_camera = _sidecar_registration(self.recording)
-        try:
-            dev = rs.context().load_device(str(self.recording))
-        except RuntimeError as e:
-            raise DeviceError(f"{self.name}: cannot play it ({e})") from e
-        player = dev.as_playback()
-        player.set_real_time(False)
-        wanted, sensors = {}, []
-        for sensor in dev.query_sensors():
-            profiles = [p for p in sensor.get_stream_profiles() if p.stream_type() in (rs.stream.depth, rs.stream.color)]
-            if profiles:
-                sensor.open(profiles)
-                sensors.append(sensor)
-                wanted.update({p.stream_type(): p for p in profiles})
-        missing = [n for n, k in (("depth", rs.stream.depth), ("colour", rs.stream.color)) if k not in wanted]
-        if missing:
-            for sensor in sensors:
-                sensor.close()
-            raise DeviceError(f"{self.name}: the recording holds no {' or '.join(missing)} stream")
-        self._queue = rs.frame_queue(PLAYBACK_QUEUE, keep_frames=True)
-        # The player runs from the first sensor's start: paused until every sensor listens, or a
-        # busy machine loses the frames it dispatches to a sensor not yet started.
-        player.pause()
-        for sensor in sensors:
-            sensor.start(self._queue)
-        player.resume()
-        self._set_streams(rs, dev, wanted[rs.stream.depth], wanted[rs.stream.color])
-        self._player, self._sensors, self._pending = player, sensors, {}
-        self._join = _Joiner(rs)
-        _playing = self.recording
+        player = RecordingPlayer(self.recording, self.name, self.timeout_s)
+        self.K, self.depth_scale = player.open()
+        self._player, _playing = player, self.recording
 
     def _set_streams(self, rs, device, depth_profile, color_profile) -> None:
         self.depth_scale = float(device.first_depth_sensor().get_depth_scale())
@@ -140,106 +109,37 @@ class RealSenseCamera(Camera):
         self.K = np.array([[i.fx, 0.0, i.ppx], [0.0, i.fy, i.ppy], [0.0, 0.0, 1.0]])
         # Depth recorded already aligned (same intrinsics, identity extrinsics) is used as it is:
         # rs.align would still smear each depth edge by a pixel.
-        self._align = None if _same_view(ds, cs) else rs.align(rs.stream.color)
+        self._align = None if same_view(ds, cs) else rs.align(rs.stream.color)
 
     @property
     def connected(self) -> bool:
-        return self._pipe is not None or self._sensors is not None
+        return self._pipe is not None or self._player is not None
 
     def close(self) -> None:
         global _playing
         if self._pipe is not None:
             self._pipe.stop()
             self._pipe = None
-        if self._sensors is not None:
-            # The frames this side holds go first (those paired, joined or queued): freed after
-            # their sensors, they are released into a closed device. pyrealsense2 2.59.1
-            # segfaulted in this close twice in ten full suite runs under load; not reproduced
-            # in about 700 captures on their own, so this order is a precaution, not a proven fix.
-            self._pending, self._join = {}, None
-            while self._queue.poll_for_frame():
-                pass
-            for sensor in self._sensors:
-                sensor.stop()
-            for sensor in self._sensors:
-                sensor.close()
-            self._sensors = self._queue = self._player = None
-            _playing = None
+        if self._player is not None:
+            self._player.close()
+            self._player = _playing = None
 
     def capture(self) -> RGBDFrame:
         self._require_connected()
         if self.T_world_camera is None:
             raise DeviceError(f"{self.name}: no camera-to-robot registration (run `dagrd calibrate camera` and "
                               "name the calibration in lab.toml)")
-        frames = self._next_frames()
-        aligned = frames if self._align is None else self._align.process(frames)
-        color = np.asanyarray(aligned.get_color_frame().get_data()).copy()
-        depth = np.asanyarray(aligned.get_depth_frame().get_data()).astype(np.float32) * np.float32(self.depth_scale)
-        return RGBDFrame(color, depth, self.K.copy(), self.T_world_camera.copy(), time.monotonic())
-
-
-    def _next_frames(self):
-        if self.recording is None:
+        if self._player is not None:
+            color, depth = self._player.next_frames()
+        else:
             ok, frames = self._pipe.try_wait_for_frames(int(self.timeout_s * 1000))
             if not ok:
                 raise DeviceError(f"{self.name}: no frames within {self.timeout_s} s")
-            return frames
-        return self._join(*self._next_pair())
-
-    def _next_pair(self):
-        """The next depth and colour frames taken within half a frame period of each other;
-        a frame with no such partner is skipped."""
-        rs = load_pyrealsense2()
-        kinds = {rs.stream.depth: "depth", rs.stream.color: "color"}
-        deadline = time.monotonic() + self.timeout_s
-        while True:
-            ok, f = self._queue.try_wait_for_frame(100)
-            if not ok and self._player.current_status() == rs.playback_status.stopped:
-                # The player stops once it has read the file; its last frames can still be on their
-                # way to the queue (seen on a busy machine: a one-frame recording lost its frame).
-                ok, f = self._queue.try_wait_for_frame(int(STOPPED_GRACE_S * 1000))
-                if not ok:
-                    raise DeviceError(f"{self.name}: the recording holds no more frames")
-            if not ok:
-                if time.monotonic() > deadline:
-                    raise DeviceError(f"{self.name}: the recording holds no more frames")
-                continue
-            deadline = time.monotonic() + self.timeout_s
-            self._pending[kinds[f.get_profile().stream_type()]] = f
-            if len(self._pending) < 2:
-                continue
-            d, c = self._pending["depth"], self._pending["color"]
-            fps = d.get_profile().fps() or 30
-            if abs(d.get_timestamp() - c.get_timestamp()) <= 500.0 / fps:
-                self._pending = {}
-                return d, c
-            del self._pending["depth" if d.get_timestamp() < c.get_timestamp() else "color"]
-
-
-class _Joiner:
-    """A depth and a colour frame as one frameset, the form rs.align takes."""
-
-    def __init__(self, rs):
-        self._pair = ()
-        self._out = rs.frame_queue(1, keep_frames=True)
-        self._block = rs.processing_block(lambda f, src: src.frame_ready(src.allocate_composite_frame(self._pair)))
-        self._block.start(self._out)
-
-    def __call__(self, depth, color):
-        self._pair = (depth, color)
-        self._block.invoke(depth)
-        ok, joined = self._out.try_wait_for_frame(1000)
-        self._pair = ()
-        if not ok:
-            raise DeviceError("RealSense: could not join a depth and a colour frame")
-        return joined.as_frameset()
-
-
-def _same_view(depth_profile, color_profile) -> bool:
-    a, b = depth_profile.get_intrinsics(), color_profile.get_intrinsics()
-    ext = depth_profile.get_extrinsics_to(color_profile)
-    same_k = (a.width, a.height, a.fx, a.fy, a.ppx, a.ppy) == (b.width, b.height, b.fx, b.fy, b.ppx, b.ppy)
-    return same_k and np.allclose(ext.rotation, np.eye(3).ravel()) and np.allclose(ext.translation, 0.0)
+            aligned = frames if self._align is None else self._align.process(frames)
+            color = np.asanyarray(aligned.get_color_frame().get_data()).copy()
+            depth = (np.asanyarray(aligned.get_depth_frame().get_data()).astype(np.float32)
+                     * np.float32(self.depth_scale))
+        return RGBDFrame(color, depth, self.K.copy(), self.T_world_camera.copy(), time.monotonic())
 
 
 def _sidecar_registration(recording: Path) -> np.ndarray:

@@ -23,11 +23,11 @@ import os
 import signal
 import socket
 import subprocess
-import sys
 import threading
 import time
 from multiprocessing.connection import Connection
 
+from .child_process import exit_cause, spawn
 from .interfaces import Arm, ConnectionLost, DeviceError, NotConnectedError, SafetyState
 from .priority import set_timer_slack
 from .ur5 import UR5, UR5Limits
@@ -108,12 +108,6 @@ def _serve(fd: int) -> None:
             conn.send((seq, "err", e))
 
 
-def _package_root() -> str:
-    """Where ``drivers`` is importable from, ahead of whatever PYTHONPATH the parent had."""
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    return os.pathsep.join([root, *filter(None, [os.environ.get("PYTHONPATH")])])
-
-
 class IsolatedUR5(Arm):
     """``UR5`` (same arguments, less ``factories``) whose ur_rtde lives in a child process."""
 
@@ -170,11 +164,7 @@ class IsolatedUR5(Arm):
         return value
 
     def _exit_cause(self) -> str:
-        try:
-            code = self._proc.wait(1.0)
-        except subprocess.TimeoutExpired:
-            return "its pipe closed"
-        return f"killed by {signal.Signals(-code).name}" if code < 0 else f"exited with {code}"
+        return exit_cause(self._proc)
 
     def _lost(self, name: str, why: str):
         self._dead = f"the ur_rtde client process died during {name} ({why}); {self._dashboard_stop()}"
@@ -198,12 +188,7 @@ class IsolatedUR5(Arm):
     def connect(self) -> None:
         """Start the child (a fresh interpreter: nothing of this process runs again in it) and
         connect its UR5."""
-        mine, theirs = socket.socketpair()
-        fd = theirs.detach()
-        self._proc = subprocess.Popen([sys.executable, "-c", f"from drivers.ur5_isolated import _serve; _serve({fd})"],
-                                      pass_fds=[fd], env={**os.environ, "PYTHONPATH": _package_root()})
-        os.close(fd)
-        self._conn = Connection(mine.detach())
+        self._proc, self._conn = spawn("drivers.ur5_isolated", "_serve")
         self._dead = None
         try:
             self._conn.send((self.host, self._kwargs))

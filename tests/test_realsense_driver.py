@@ -1,13 +1,18 @@
 """The RealSense driver's lazy import and its errors (no camera is attached in CI)."""
 
 import builtins
+import os
+import signal
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from drivers.interfaces import DeviceError, NotConnectedError, RGBDFrame
+from drivers import realsense_playback
 from drivers.realsense import RealSenseCamera, load_pyrealsense2, write_recording
+from drivers.realsense_playback import Playback, player_pid
 
 
 def test_without_a_camera_connect_says_none_was_found():
@@ -115,6 +120,43 @@ def test_recordings_play_one_at_a_time_each_from_its_first_frame(tmp_path):
                 assert np.array_equal(cam.capture().color, _frame(k).color)
 
 
+def test_a_recording_carries_on_in_a_fresh_player_when_its_player_process_dies(tmp_path, capfd):
+    """librealsense's playback segfaults now and then as it closes (in 1 of about 10 suite runs
+    under load): the player runs in a child, and a fresh one takes the recording up at the next
+    pair, once; a second death is an error that names the recording. This process lives on."""
+    _rs_or_skip()
+    frames = [_frame(k) for k in range(4)]
+    path = write_recording(tmp_path / "lab.db3", frames)
+    with RealSenseCamera(recording=str(path)) as cam:
+        assert np.array_equal(cam.capture().color, frames[0].color)
+        os.kill(player_pid(), signal.SIGSEGV)
+        assert np.array_equal(cam.capture().color, frames[1].color)
+        assert "killed by SIGSEGV); a fresh one takes the recording up at pair 2" in capfd.readouterr().err
+        assert np.array_equal(cam.capture().color, frames[2].color)
+        os.kill(player_pid(), signal.SIGSEGV)
+        with pytest.raises(DeviceError, match=r"recording .*lab.db3: the player process died again during next "
+                                              r"\(killed by SIGSEGV\)"):
+            cam.capture()
+    with RealSenseCamera(recording=str(path)) as cam:  # the next recording gets a fresh player
+        assert np.array_equal(cam.capture().color, frames[0].color)
+        os.kill(player_pid(), signal.SIGSEGV)
+    assert "died during close (killed by SIGSEGV); nothing was lost" in capfd.readouterr().err
+
+
+def test_a_hung_player_process_is_killed_and_the_recording_goes_on(tmp_path, monkeypatch, capfd):
+    _rs_or_skip()
+    monkeypatch.setattr(realsense_playback, "HANG_MARGIN_S", 0.5)
+    frames = [_frame(k) for k in range(2)]
+    path = write_recording(tmp_path / "lab.db3", frames)
+    with RealSenseCamera(recording=str(path), timeout_s=0.5) as cam:
+        cam.capture()
+        hung = player_pid()
+        os.kill(hung, signal.SIGSTOP)
+        assert np.array_equal(cam.capture().color, frames[1].color)
+        assert player_pid() != hung
+    assert "no answer within 2 s (hung)" in capfd.readouterr().err
+
+
 def test_dagrd_capture_replays_a_recorded_capture(tmp_path, capsys):
     _rs_or_skip()
     import json
@@ -168,10 +210,10 @@ def test_a_stopped_player_still_hands_over_the_frames_on_their_way():
         def current_status(self):
             return rs.playback_status.stopped
 
-    cam = RealSenseCamera(recording="late.db3")
-    cam._queue = LateQueue([Frame(rs.stream.depth, 0.0), Frame(rs.stream.color, 1.0)])
-    cam._player, cam._pending = StoppedPlayer(), {}
-    depth, color = cam._next_pair()
+    player = Playback(Path("late.db3"), "RealSense recording late.db3", 2.0)
+    player._queue = LateQueue([Frame(rs.stream.depth, 0.0), Frame(rs.stream.color, 1.0)])
+    player._player, player._pending = StoppedPlayer(), {}
+    depth, color = player._next_pair()
     assert (depth.kind, color.kind) == (rs.stream.depth, rs.stream.color)
     with pytest.raises(DeviceError, match="holds no more frames"):  # and once they are all taken, it says so
-        cam._next_pair()
+        player._next_pair()
