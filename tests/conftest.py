@@ -37,11 +37,12 @@ def oracle_for(name: str, truth, report: str = "exact") -> GeometricOracle:
 
 
 def pytest_xdist_auto_num_workers(config):
-    """One worker more than this process may use cores (``-n auto``): about half of the suite's
+    """Two workers more than this process may use cores (``-n auto``): about 40 % of the suite's
     test time waits on wall clocks (the virtual labs' boards boot, their arms move at 4x real
-    time, streams run at their rates), and a third worker on two cores fills what that leaves
-    idle (pytest 318 s with two workers, 256 s with three; a busy core beside it: 316 s)."""
-    return len(os.sched_getaffinity(0)) + 1
+    time, streams run at their rates, ur_rtde sleeps in its constructors), which the extra
+    workers fill. On two cores, one quiet afternoon, warm: 228.6 s with three workers, 208.7 s
+    with four, 203.5 s with five (earlier: 318 s with two, 256 s with three)."""
+    return len(os.sched_getaffinity(0)) + 2
 
 
 @pytest.fixture(params=sorted(SHAPES))
