@@ -121,8 +121,10 @@ class RealSenseCamera(Camera):
             self._pipe.stop()
             self._pipe = None
         if self._player is not None:
-            self._player.close()
-            self._player = _playing = None
+            try:
+                self._player.close()
+            finally:  # a close that failed still lets the next recording open
+                self._player = _playing = None
 
     def capture(self) -> RGBDFrame:
         self._require_connected()

@@ -209,6 +209,7 @@ class _Child:
     def __init__(self):
         self.pid = os.getpid()  # whose child it is: a forked copy of this process starts its own
         self.proc, self.conn = spawn("drivers.realsense_playback", "_serve")
+        self.ended = False
 
     def call(self, name: str, args: tuple, limit_s: float):
         try:
@@ -231,6 +232,7 @@ class _Child:
         return value
 
     def end(self) -> None:
+        self.ended = True
         self.conn.close()
         try:
             self.proc.wait(1.0)
@@ -253,9 +255,9 @@ def _call(name: str, args: tuple, limit_s: float):
             _child = _Child()
         try:
             return _child.call(name, args, limit_s)
-        except PlayerDied:
-            _child = None
-            raise
+        finally:
+            if _child.ended:  # died, hung or given up on (Ctrl-C): the next call starts a fresh one
+                _child = None
 
 
 def player_pid() -> int | None:

@@ -157,6 +157,32 @@ def test_a_hung_player_process_is_killed_and_the_recording_goes_on(tmp_path, mon
     assert "no answer within 2 s (hung)" in capfd.readouterr().err
 
 
+def test_a_ctrl_c_while_a_capture_waits_leaves_no_answer_behind_for_the_next_call(tmp_path, capfd):
+    """Given up on mid-call, the player is ended and forgotten: its late answer cannot be read
+    as the next call's, and neither the close nor the next recording reports a death."""
+    _rs_or_skip()
+    import threading
+
+    frames = [_frame(k) for k in range(2)]
+    path = write_recording(tmp_path / "lab.db3", frames)
+    cam = RealSenseCamera(recording=str(path))
+    cam.connect()
+    waiting = player_pid()
+    os.kill(waiting, signal.SIGSTOP)  # the capture below waits on it
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT)).start()
+        with pytest.raises(KeyboardInterrupt):
+            cam.capture()
+    finally:
+        signal.signal(signal.SIGINT, before)
+        cam.close()
+    assert player_pid() is None
+    with RealSenseCamera(recording=str(path)) as again:  # a fresh player from the start, not a restart
+        assert np.array_equal(again.capture().color, frames[0].color) and player_pid() != waiting
+    assert "player process" not in capfd.readouterr().err  # nothing died: it was ended on purpose
+
+
 def test_dagrd_capture_replays_a_recorded_capture(tmp_path, capsys):
     _rs_or_skip()
     import json
