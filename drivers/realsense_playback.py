@@ -194,9 +194,13 @@ def _serve(fd: int) -> None:
             elif name == "close" and player is not None:
                 player.close()
                 player = None
-            conn.send(("ok", value))
+            reply = ("ok", value)
         except Exception as e:
-            conn.send(("err", e))
+            reply = ("err", e)
+        try:
+            conn.send(reply)
+        except OSError:  # the parent gave up on this call (Ctrl-C, SIGTERM) or is gone: nothing to say
+            os._exit(0)
 
 
 # ----- the parent: one child for every recording of this process ------------------------------

@@ -183,6 +183,21 @@ def test_a_ctrl_c_while_a_capture_waits_leaves_no_answer_behind_for_the_next_cal
     assert "player process" not in capfd.readouterr().err  # nothing died: it was ended on purpose
 
 
+def test_a_player_whose_parent_gave_up_on_its_answer_ends_without_a_word(tmp_path, capfd):
+    """The trial's SIGTERM or Ctrl-C ends the call it waited on and closes the pipe while the
+    player may still be answering: the player must end quietly, not print its broken pipe
+    into the operator's terminal (seen in a stress run)."""
+    _rs_or_skip()
+    from drivers.child_process import spawn
+
+    path = write_recording(tmp_path / "lab.db3", [_frame(0)])
+    proc, conn = spawn("drivers.realsense_playback", "_serve")
+    conn.send(("open", (str(path), "RealSense recording lab.db3", 2.0)))
+    conn.close()  # given up on before the answer came
+    assert proc.wait(30) == 0
+    assert "Traceback" not in capfd.readouterr().err
+
+
 def test_dagrd_capture_replays_a_recorded_capture(tmp_path, capsys):
     _rs_or_skip()
     import json
