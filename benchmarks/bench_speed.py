@@ -6,8 +6,15 @@ revision (a git worktree) in the same invocation, and the line adds the ratio an
 episodes' outcomes differ; ``--engines local,ray`` runs the current code on each engine and adds
 whether their records agree (timings aside).
 
+The floor (skip it with ``--no-floor``): the same set once more on one worker in one process,
+every ``mujoco.mj_*`` function and ``mujoco.Renderer``'s calls timed, for the current code and
+each baseline. It prints the worker's time, the time inside MuJoCo's own calls, their ratio (the
+Python around the physics; 1.0 would be none) and the median capture time per job (both
+cameras, segmentation, grounding and proposals: the record's ``capture.seconds``). The timing
+wrappers cost about 0.3 us a call, about 1 % of the worker's time, counted on the worker's side.
+
     python benchmarks/bench_speed.py [--episodes 2] [--workers 2] [--repeats 1] [--baseline REV ...]
-                                     [--engines local,ray] [--keep DIR]
+                                     [--engines local,ray] [--keep DIR] [--no-floor]
 """
 
 from __future__ import annotations
@@ -40,6 +47,52 @@ run_bench(list(OBJECT_NAMES), {methods}, episodes, 0, workers, out, progress=Fal
           **({{"engine": engine}} if engine != "local" else {{}}))
 print(time.perf_counter() - t0)
 """
+
+
+FLOOR_CHILD = """
+import json, sys, time
+from pathlib import Path
+import mujoco
+inside = [0.0]
+def timed(f):
+    def call(*a, **k):
+        t = time.perf_counter()
+        try:
+            return f(*a, **k)
+        finally:
+            inside[0] += time.perf_counter() - t
+    return call
+for name in dir(mujoco):
+    if name.startswith("mj_") and callable(getattr(mujoco, name)):
+        setattr(mujoco, name, timed(getattr(mujoco, name)))
+for name in ("update_scene", "render"):
+    setattr(mujoco.Renderer, name, timed(getattr(mujoco.Renderer, name)))
+from sim_twin.objects import OBJECT_NAMES
+from trials.episodes.bench import run_bench
+out, episodes = Path(sys.argv[1]), int(sys.argv[2])
+t0 = time.perf_counter()
+run_bench(list(OBJECT_NAMES), {methods}, episodes, 0, 1, out, progress=False)
+worker = time.perf_counter() - t0
+recs = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+captures = {{(r["object"], r["episode"]): r["capture"]["seconds"] for r in recs if r.get("capture")}}
+print(json.dumps({{"worker_s": worker, "mujoco_s": inside[0], "captures_s": sorted(captures.values())}}))
+"""
+
+
+def run_floor(tree: Path, episodes: int) -> dict:
+    """The set on one worker in one process with MuJoCo's calls timed (see the module's doc)."""
+    with tempfile.TemporaryDirectory(prefix="bench-floor-") as tmp:
+        code = FLOOR_CHILD.format(methods=list(METHODS))
+        r = subprocess.run([sys.executable, "-c", code, str(Path(tmp) / "run"), str(episodes)], cwd=tree,
+                           capture_output=True, text=True)
+        if r.returncode != 0:
+            raise SystemExit(f"bench_speed: the floor run failed in {tree}:\n{r.stderr[-2000:]}")
+        return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def floor_text(f: dict) -> str:
+    return (f"worker {f['worker_s']:.1f} s / inside MuJoCo {f['mujoco_s']:.1f} s = overhead ratio "
+            f"{f['worker_s'] / f['mujoco_s']:.2f}, capture {statistics.median(f['captures_s']):.3f} s per job (median)")
 
 
 def run_set(tree: Path, episodes: int, workers: int, engine: str = "local") -> tuple[float, list[dict]]:
@@ -82,6 +135,7 @@ def main() -> int:
     ap.add_argument("--engines", default="local",
                     help="engines to run the current code on, the first the reference (default: local)")
     ap.add_argument("--keep", type=Path, metavar="DIR", help="write every run's records to DIR/NAME.jsonl (default: not kept)")
+    ap.add_argument("--no-floor", action="store_true", help="skip the one-worker run with MuJoCo's calls timed")
     args = ap.parse_args()
     engines = [e.strip() for e in args.engines.split(",") if e.strip()]
     if not engines or any(e not in ENGINES for e in engines):
@@ -107,6 +161,12 @@ def main() -> int:
                 results.setdefault(name, []).append((wall, recs))
                 print(f"  {name}: {n} episodes in {wall:.1f} s ({time.perf_counter() - t0:.1f} s with start-up)",
                       file=sys.stderr)
+        floors = {}
+        if not args.no_floor:
+            for name, tree, engine in runs:
+                if engine == "local":
+                    floors[name] = run_floor(tree, args.episodes)
+                    print(f"  {name} floor: {floor_text(floors[name])}", file=sys.stderr)
     finally:
         for tree in worktrees:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)], capture_output=True)
@@ -123,6 +183,8 @@ def main() -> int:
     wall, minutes, medians, cur = summary["current"]
     line = (f"bench_speed: projected full bench {minutes:.1f} min on {args.workers} workers ({FULL} episodes, from "
             f"{n} in {wall:.1f} s); median s per episode: {medians}")
+    if "current" in floors:
+        line += f"; floor: {floor_text(floors['current'])}"
     for rev in args.baseline:
         b_wall, b_min, _, base = summary[rev]
         differ = sorted(k for k in base if k not in cur or outcome_key(base[k]) != outcome_key(cur[k]))
@@ -130,6 +192,8 @@ def main() -> int:
         line += (f"; baseline {rev} {b_min:.1f} min, speed-up x{b_wall / wall:.2f}, outcomes differ in "
                  f"{len(differ)}/{len(base)} episodes" + (f" (first: {':'.join(map(str, differ[0]))})" if differ else "")
                  + f", executed grasps moved in {len(moved)}")
+        if rev in floors:
+            line += f" (its floor: {floor_text(floors[rev])})"
     for e in engines[1:]:
         e_wall, e_min, _, other = summary[f"current-{e}"]
         same = sum(1 for k in cur if k in other and without_timings(cur[k]) == without_timings(other[k]))
