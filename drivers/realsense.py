@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .interfaces import Camera, DeviceError, NothingToOpen, RGBDFrame
-from .realsense_playback import RecordingPlayer, same_view
+from .realsense_playback import RecordingPlayer, frame_arrays, stream_setup
 
 _playing: Path | None = None  # the recording open now, if any
 
@@ -85,8 +85,8 @@ class RealSenseCamera(Camera):
             profile = pipe.start(cfg)
         except RuntimeError as e:
             raise DeviceError(f"{self.name}: cannot start {self.width}x{self.height}@{self.fps} streams ({e})") from e
-        self._set_streams(rs, profile.get_device(), profile.get_stream(rs.stream.depth),
-                          profile.get_stream(rs.stream.color))
+        depth, color = profile.get_stream(rs.stream.depth), profile.get_stream(rs.stream.color)
+        self.K, self.depth_scale, self._align = stream_setup(rs, profile.get_device(), depth, color)
         self._pipe = pipe
 
     def _open_recording(self) -> None:
@@ -101,15 +101,6 @@ class RealSenseCamera(Camera):
         player = RecordingPlayer(self.recording, self.name, self.timeout_s)
         self.K, self.depth_scale = player.open()
         self._player, _playing = player, self.recording
-
-    def _set_streams(self, rs, device, depth_profile, color_profile) -> None:
-        self.depth_scale = float(device.first_depth_sensor().get_depth_scale())
-        cs, ds = color_profile.as_video_stream_profile(), depth_profile.as_video_stream_profile()
-        i = cs.get_intrinsics()
-        self.K = np.array([[i.fx, 0.0, i.ppx], [0.0, i.fy, i.ppy], [0.0, 0.0, 1.0]])
-        # Depth recorded already aligned (same intrinsics, identity extrinsics) is used as it is:
-        # rs.align would still smear each depth edge by a pixel.
-        self._align = None if same_view(ds, cs) else rs.align(rs.stream.color)
 
     @property
     def connected(self) -> bool:
@@ -137,10 +128,7 @@ class RealSenseCamera(Camera):
             ok, frames = self._pipe.try_wait_for_frames(int(self.timeout_s * 1000))
             if not ok:
                 raise DeviceError(f"{self.name}: no frames within {self.timeout_s} s")
-            aligned = frames if self._align is None else self._align.process(frames)
-            color = np.asanyarray(aligned.get_color_frame().get_data()).copy()
-            depth = (np.asanyarray(aligned.get_depth_frame().get_data()).astype(np.float32)
-                     * np.float32(self.depth_scale))
+            color, depth = frame_arrays(frames, self._align, self.depth_scale)
         return RGBDFrame(color, depth, self.K.copy(), self.T_world_camera.copy(), time.monotonic())
 
 

@@ -41,6 +41,25 @@ def same_view(depth_profile, color_profile) -> bool:
     return same_k and np.allclose(ext.rotation, np.eye(3).ravel()) and np.allclose(ext.translation, 0.0)
 
 
+def stream_setup(rs, device, depth_profile, color_profile):
+    """A camera's colour intrinsics (3x3), depth scale (m per unit) and the aligner its depth
+    needs: None where the depth is already aligned (rs.align would still smear each depth edge
+    by a pixel)."""
+    cs, ds = color_profile.as_video_stream_profile(), depth_profile.as_video_stream_profile()
+    i = cs.get_intrinsics()
+    K = np.array([[i.fx, 0.0, i.ppx], [0.0, i.fy, i.ppy], [0.0, 0.0, 1.0]])
+    align = None if same_view(ds, cs) else rs.align(rs.stream.color)
+    return K, float(device.first_depth_sensor().get_depth_scale()), align
+
+
+def frame_arrays(frames, align, depth_scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """A frameset as colour (HxWx3 uint8) and depth in m aligned to it (HxW float32)."""
+    aligned = frames if align is None else align.process(frames)
+    color = np.asanyarray(aligned.get_color_frame().get_data()).copy()
+    depth = np.asanyarray(aligned.get_depth_frame().get_data()).astype(np.float32) * np.float32(depth_scale)
+    return color, depth
+
+
 # ----- the child: librealsense's player ------------------------------------------------------
 
 class Playback:
@@ -85,24 +104,14 @@ class Playback:
         for sensor in sensors:
             sensor.start(self._queue)
         player.resume()
-        self.depth_scale = float(dev.first_depth_sensor().get_depth_scale())
-        cs = wanted[rs.stream.color].as_video_stream_profile()
-        ds = wanted[rs.stream.depth].as_video_stream_profile()
-        i = cs.get_intrinsics()
-        # Depth recorded already aligned is used as it is: rs.align would still smear each
-        # depth edge by a pixel.
-        self._align = None if same_view(ds, cs) else rs.align(rs.stream.color)
+        K, self.depth_scale, self._align = stream_setup(rs, dev, wanted[rs.stream.depth], wanted[rs.stream.color])
         self._player, self._sensors, self._pending = player, sensors, {}
         self._join = _Joiner(rs)
-        return [[i.fx, 0.0, i.ppx], [0.0, i.fy, i.ppy], [0.0, 0.0, 1.0]], self.depth_scale
+        return K.tolist(), self.depth_scale
 
     def next_frames(self) -> tuple[np.ndarray, np.ndarray]:
         """The next pair as colour (HxWx3 uint8) and depth in m aligned to it (HxW float32)."""
-        frames = self._join(*self._next_pair())
-        aligned = frames if self._align is None else self._align.process(frames)
-        color = np.asanyarray(aligned.get_color_frame().get_data()).copy()
-        depth = np.asanyarray(aligned.get_depth_frame().get_data()).astype(np.float32) * np.float32(self.depth_scale)
-        return color, depth
+        return frame_arrays(self._join(*self._next_pair()), self._align, self.depth_scale)
 
     def _next_pair(self):
         """The next depth and colour frames taken within half a frame period of each other;
