@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from .interfaces import FSRSample, Wrench
 
 
@@ -85,3 +87,65 @@ class ContactDetector:
         if self._fz_on and v < self.thresholds.fz_release_n:
             self._fz_on = False
         return None
+
+    # ----- runs of samples at once ---------------------------------------------------------
+    # What update_fsr / update_wrench do over a run of samples, for a caller that has them as
+    # arrays (the twin's coasted stretches: hundreds of samples a stretch, where a call per
+    # sample is most of the time): the same states, the same event, found with numpy.
+
+    def update_fsr_run(self, counts: np.ndarray, times) -> tuple[int | None, ContactEvent | None]:
+        """Feed FSR samples ``counts (n, channels)`` taken at ``times`` (host clock) until one
+        raises an event: returns its index and the event, or (None, None) with all fed."""
+        if self._fsr_base is None:
+            raise RuntimeError("contact detector: tare() the FSR channels before feeding samples")
+        counts = np.asarray(counts)
+        if counts.ndim != 2 or counts.shape[1] != len(self._fsr_base):
+            raise ValueError(f"FSR run: shape {counts.shape}, tared with {len(self._fsr_base)} channels")
+        v = counts - np.asarray(self._fsr_base)
+        th = self.thresholds
+        first = [_first_rise(v[:, k], self._fsr_on[k], th.fsr_trigger_counts, th.fsr_release_counts)
+                 for k in range(v.shape[1])]
+        i = min((f for f in first if f is not None), default=None)
+        end = len(v) if i is None else i + 1
+        for k in range(v.shape[1]):
+            self._fsr_on[k] = _state_after(v[:end, k], self._fsr_on[k], th.fsr_trigger_counts, th.fsr_release_counts)
+        if i is None:
+            return None, None
+        k = first.index(i)  # the lowest channel rising there, as update_fsr reports it
+        return i, ContactEvent(float(times[i]), f"fsr{k}", "lateral", float(v[i, k]))
+
+    def update_wrench_run(self, force: np.ndarray, times) -> tuple[int | None, ContactEvent | None]:
+        """``update_fsr_run`` for wrench samples' forces ``(n, 3)``."""
+        if self._fz_base is None:
+            raise RuntimeError("contact detector: tare() the wrench before feeding samples")
+        v = np.abs(np.asarray(force)[:, 2] - self._fz_base)
+        th = self.thresholds
+        i = _first_rise(v, self._fz_on, th.fz_trigger_n, th.fz_release_n)
+        end = len(v) if i is None else i + 1
+        self._fz_on = _state_after(v[:end], self._fz_on, th.fz_trigger_n, th.fz_release_n)
+        if i is None:
+            return None, None
+        return i, ContactEvent(float(times[i]), "ft", "vertical", float(v[i]))
+
+
+def _first_rise(v: np.ndarray, on: bool, trigger: float, release: float) -> int | None:
+    """Index of the first rising edge of one channel's hysteresis, starting ``on`` or off."""
+    start = 0
+    if on:  # a rise needs a release first
+        rel = np.flatnonzero(v < release)
+        if len(rel) == 0:
+            return None
+        start = int(rel[0]) + 1
+    up = np.flatnonzero(v[start:] >= trigger)
+    return start + int(up[0]) if len(up) else None
+
+
+def _state_after(v: np.ndarray, on: bool, trigger: float, release: float) -> bool:
+    """One channel's on/off state after the samples ``v``: set by the last sample that crossed
+    a threshold the way that changes it."""
+    high, low = v >= trigger, v < release
+    last_high = int(np.flatnonzero(high)[-1]) if high.any() else -1
+    last_low = int(np.flatnonzero(low)[-1]) if low.any() else -1
+    if last_high == last_low == -1:
+        return on
+    return last_high > last_low

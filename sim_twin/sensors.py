@@ -68,6 +68,39 @@ class Transport:
         return math.ceil(t / self.batch_s - 1e-9) * self.batch_s if self.batch_s > 0 else t
 
 
+class _NoiseBlock:
+    """Noise drawn a block at a time (a stream sampled every step would otherwise pay numpy's
+    per-call cost for each sample) and handed out from the block's last row back: one row at a
+    time (``next``, a list) or a run of rows at once (``ahead``, an array, of which a coasted
+    stretch then ``consume``s what it used), so a sample's noise does not depend on how it was
+    asked for."""
+
+    def __init__(self, draw):
+        self._draw = draw
+        self._arr: np.ndarray | None = None
+        self._rows: list[list[float]] = []
+
+    def next(self) -> list[float]:
+        if not self._rows:
+            self._refill()
+        return self._rows.pop()
+
+    def ahead(self, n: int) -> np.ndarray:
+        """The next rows, in the order ``next`` gives them: ``n`` or what the block has left
+        (at least one), without taking them."""
+        if not self._rows:
+            self._refill()
+        left = len(self._rows)
+        return self._arr[max(left - n, 0):left][::-1]
+
+    def consume(self, n: int) -> None:
+        del self._rows[len(self._rows) - n:]
+
+    def _refill(self) -> None:
+        self._arr = self._draw()
+        self._rows = self._arr.tolist()
+
+
 class _Stream(SampleStream, Tapped, ABC):
     """Without a transport the twin samples on demand: a read advances to the next sample
     time. With one, samples are taken at their times and queued until delivered, so a read
@@ -115,6 +148,10 @@ class _Stream(SampleStream, Tapped, ABC):
         """A function giving the sample at a time while nothing touches the gripper and the
         tool does not turn, for a coasted stretch (``read_until``)."""
 
+    @abstractmethod
+    def _at_rest_run(self) -> "_RestRun":
+        """``_at_rest`` for a run of sample times at once (``_hand_over``)."""
+
     def read_until(self, stop, timeout_s: float = 0.1):
         """As ``SampleStream.read_until``; in a monitored move's stretch that the arm proves
         clear of everything (``TwinArm.monitor_window``) the samples are made as the steps
@@ -124,7 +161,7 @@ class _Stream(SampleStream, Tapped, ABC):
         while True:
             t_end = mover.monitor_window() if mover is not None else None
             if t_end is not None:
-                last, stopped = self._hand_over(self._at_rest(), stop, t_end)
+                last, stopped = self._hand_over(stop, t_end)
                 if last is not None:
                     mover.coast_monitored(last)
                     if stopped is not None:
@@ -134,29 +171,63 @@ class _Stream(SampleStream, Tapped, ABC):
             if sample is None or stop(sample):
                 return sample
 
-    def _hand_over(self, take, stop, t_end: float):
-        """The samples up to ``t_end`` at the times ``read`` would take them (``_wait_sample``
-        over the twin's steps, accumulated as the steps accumulate time), each tapped and
-        handed to ``stop`` until it returns True. Returns the last one's time (None if none
-        fell before t_end) and the sample ``stop`` accepted, if any."""
-        dt, t, nxt, period = self.sim.model.opt.timestep, self.sim.t, self._next, self.period
-        last = None
-        while True:
+    def _times(self, t: float, nxt: float, t_end: float, n: int) -> tuple[list[float], list[float]]:
+        """Up to ``n`` sample times after ``t`` and not past ``t_end``, where ``read`` would take
+        them (``_wait_sample`` over the twin's steps, accumulated as the steps accumulate
+        time), each with the stream's next sample time after it."""
+        dt, period = self.sim.model.opt.timestep, self.period
+        times, nexts = [], []
+        while len(times) < n:
             if nxt < t:
                 nxt = t + period * 1e-6
             end, tn = t + max(nxt - t, 0.0) - 1e-12, t
             while tn < end:
                 tn += dt
             if tn > t_end + 1e-12:
-                return last, None
+                break
             t, nxt = tn, nxt + period
-            self._next = nxt
-            sample = take(t)
+            times.append(t)
+            nexts.append(nxt)
+        return times, nexts
+
+    def _hand_over(self, stop, t_end: float):
+        """The samples up to ``t_end`` at the times ``read`` would take them, each tapped and
+        handed to ``stop`` until it returns True. Returns the last one's time (None if none
+        fell before t_end) and the sample ``stop`` accepted, if any. A ``stop`` with a ``run``
+        (the executor's) is handed them a run at a time, as arrays (``_at_rest_run``): the
+        same samples, of which only the one that stops is made."""
+        run = getattr(stop, "run", None)
+        if run is not None and not self._taps:
+            return self._hand_over_runs(run, t_end)
+        take = self._at_rest()
+        last = None
+        while True:
+            times, nexts = self._times(self.sim.t if last is None else last, self._next, t_end, 1)
+            if not times:
+                return last, None
+            last, self._next = times[0], nexts[0]
+            sample = take(last)
             if self._taps:
                 self._tap(sample)
-            last = t
             if stop(sample):
                 return last, sample
+
+    def _hand_over_runs(self, run, t_end: float):
+        make = self._at_rest_run()
+        last = None
+        while True:
+            n = len(make.noise.ahead(RUN_SAMPLES))
+            times, nexts = self._times(self.sim.t if last is None else last, self._next, t_end, n)
+            if not times:
+                return last, None
+            values, sample = make(times)
+            i = run(values, times, sample)
+            stopped = None if i is None else sample(i)
+            used = len(times) if i is None else i + 1
+            make.consume(used)
+            last, self._next = times[used - 1], nexts[used - 1]
+            if stopped is not None:
+                return last, stopped
 
     def _sample(self):
         s = self._take()
@@ -184,6 +255,38 @@ class _Stream(SampleStream, Tapped, ABC):
                 self._next += self.period
 
 
+RUN_SAMPLES = 512  # samples made at once in a coasted stretch: at most a noise block
+
+
+@dataclass
+class _RestRun:
+    """At-rest samples for a run of times: ``make(times)`` gives what the detector reads, as
+    an array with a row per sample, and a function that makes the i-th sample; ``consume``
+    then says how many were used (their noise and sequence numbers are taken, the rest's are
+    left for the next samples)."""
+
+    noise: _NoiseBlock
+    values: object  # (times, noise rows) -> the detector's array
+    sample: object  # (times, values, noise rows, i) -> the i-th sample
+    used: object = None  # n -> None: what else the stream advances per sample used
+
+    def __call__(self, times: list[float]):
+        rows = self.noise.ahead(len(times))
+        values = self.values(times, rows)
+        made: dict = {}
+
+        def sample(i: int):  # one object per sample, made before consume() moves the stream on
+            if i not in made:
+                made[i] = self.sample(times, values, rows, i)
+            return made[i]
+        return values, sample
+
+    def consume(self, n: int) -> None:
+        self.noise.consume(n)
+        if self.used is not None:
+            self.used(n)
+
+
 class TwinFSR(_Stream):
     """Two FSR channels (finger a, finger b) at 500 samples/s, like the Arduino stream."""
 
@@ -208,7 +311,7 @@ class TwinFSR(_Stream):
         self._sign = (1.0, -1.0)
         self._seq = 0
         self._f6 = np.zeros(6)
-        self._noise_block: list[list[float]] = []
+        self._noise_block = _NoiseBlock(lambda: self.rng.normal(0, self._noise_std, (512, 2)))
 
     def pad_contacts(self) -> list[tuple[float, np.ndarray | None]]:
         """Per pad: total normal force on its outer face and the force-weighted contact point."""
@@ -238,10 +341,8 @@ class TwinFSR(_Stream):
         return out
 
     def _noise(self) -> list[float]:
-        """Two channels' noise, drawn a block at a time (this runs at 500 Hz)."""
-        if not self._noise_block:
-            self._noise_block = self.rng.normal(0, self._noise_std, (512, 2)).tolist()
-        return self._noise_block.pop()
+        """Two channels' noise (this runs at 500 Hz)."""
+        return self._noise_block.next()
 
     def counts_now(self) -> tuple[int, ...]:
         """The counts the pads give in the current state (noise included), without advancing time."""
@@ -280,13 +381,28 @@ class TwinFSR(_Stream):
 
     def _at_rest_counts(self, noise) -> tuple[int, ...]:
         rest = self.response.rest_counts
-        return tuple(min(max(int(round(rest + n)), 0), 1023) for n in noise)
+        a, b = noise  # two channels, spelled out: this runs for every sample of a coasted stretch
+        return min(max(round(rest + a), 0), 1023), min(max(round(rest + b), 0), 1023)
 
     def _at_rest(self):
         def take(t: float) -> FSRSample:  # counts_now() in free space
             self._seq += 1
             return FSRSample(self._seq, t, t, self._at_rest_counts(self._noise()))
         return take
+
+    def _at_rest_run(self) -> _RestRun:
+        rest = self.response.rest_counts
+
+        def counts(times, rows):  # _at_rest_counts, a row per sample (rint rounds half to even, as round)
+            return np.clip(np.rint(rest + rows), 0, 1023).astype(np.int64)
+
+        def sample(times, values, rows, i):
+            return FSRSample(self._seq + i + 1, times[i], times[i], tuple(values[i].tolist()))
+
+        def used(n):
+            self._seq += n
+
+        return _RestRun(self._noise_block, counts, sample, used)
 
     def read(self, timeout_s: float = 0.1) -> FSRSample | None:
         if self.transport is not None:
@@ -320,6 +436,7 @@ class TwinWrench(_Stream):
         self.inertia = inertia
         self._track: deque = deque(maxlen=3)  # (t, sensor position) at the last samples
         self._t0 = sim.t
+        self._z_block = _NoiseBlock(lambda: self.rng.standard_normal((256, 6))[::-1])
 
     def read_at_rest_as(self, force, torque) -> None:
         """Set the bias so that the reading now (the hand at rest) averages ``force``, ``torque``:
@@ -346,14 +463,25 @@ class TwinWrench(_Stream):
         return self._reading(self.sim.sensordata(), self.sim.t)
 
     def _reading(self, s: np.ndarray, at: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        # Plain floats and a block of standard normals, as the FSR's noise (this runs at 100 Hz
+        # and for every sample of a coasted stretch): the same values, in the same order, as
+        # numpy's normal(0, std, 3) twice per sample.
         n = self.noise
-        drift = np.asarray(n.drift_force) * (at - self._t0)
-        f = s[self._f:self._f + 3] + n.bias_force + drift + self.rng.normal(0, n.force_std, 3)
+        z = self._z_block.next()
+        fs, ts = self._stds()
+        dt = at - self._t0
+        fa, ta = self._f, self._t
+        f = [float(s[fa + i]) + n.bias_force[i] + n.drift_force[i] * dt + (0.0 + fs[i] * z[i]) for i in range(3)]
         if self.inertia:
             self.sim.sync()
-            f = f + self._inertial_force()
-        t = s[self._t:self._t + 3] + n.bias_torque + self.rng.normal(0, n.torque_std, 3)
-        return tuple(map(float, f)), tuple(map(float, t))
+            f = [a + b for a, b in zip(f, self._inertial_force().tolist())]
+        t = tuple(float(s[ta + i]) + n.bias_torque[i] + (0.0 + ts[i] * z[3 + i]) for i in range(3))
+        return tuple(f), t
+
+    def _stds(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        fs, ts = self.noise.force_std, self.noise.torque_std
+        return ((fs,) * 3 if isinstance(fs, (int, float)) else tuple(fs),
+                (ts,) * 3 if isinstance(ts, (int, float)) else tuple(ts))
 
     def _take(self) -> Wrench:
         return Wrench(self.sim.t, *self.wrench_now())
@@ -366,6 +494,25 @@ class TwinWrench(_Stream):
         the tool, and a monitored move does not turn it."""
         static = self.sim.sensordata().copy()
         return lambda t: Wrench(t, *self._reading(static, t))
+
+    def _at_rest_run(self) -> _RestRun:
+        """``_reading`` of the static pose, a row per sample: the same floating-point
+        operations in the same order, on arrays."""
+        s, n = self.sim.sensordata(), self.noise
+        f0 = s[self._f:self._f + 3] + np.asarray(n.bias_force)
+        t0 = s[self._t:self._t + 3] + np.asarray(n.bias_torque)
+        fs, ts = (np.asarray(x) for x in self._stds())
+        drift = np.asarray(n.drift_force)
+
+        def forces(times, rows):
+            dt = np.asarray(times) - self._t0
+            return f0 + drift * dt[:, None] + (0.0 + fs * rows[:, :3])
+
+        def sample(times, values, rows, i):
+            torque = t0 + (0.0 + ts * rows[i, 3:])
+            return Wrench(times[i], tuple(values[i].tolist()), tuple(torque.tolist()))
+
+        return _RestRun(self._z_block, forces, sample)
 
     def read(self, timeout_s: float = 0.1) -> Wrench | None:
         if self.transport is not None:

@@ -87,6 +87,9 @@ class TwinSim:
         # How many contacts involve the gripper, counted by MuJoCo in its step: zero on most steps,
         # where nothing more need be looked at (reading MjData's contacts costs tens of microseconds).
         self._gripper_contacts = int(self.model.sensor("gripper_contacts").adr[0])
+        # A view of that count that stays valid (MjData keeps its buffers): the binding's
+        # attribute lookups cost as much as the rest of a step's bookkeeping.
+        self._contact_count = self.data.sensordata[self._gripper_contacts:self._gripper_contacts + 1]
         self._init_free_space()
 
     def _is_descendant(self, body: int, ancestor: int) -> bool:
@@ -162,13 +165,14 @@ class TwinSim:
                 return
             if self._free_step():
                 return
-        mujoco.mj_step(self.model, self.data)
+        mujoco.mj_step(self.model, d)
         self._sensors_stale = False
         self.physics_steps += 1
-        if d.ncon:
+        if self._contact_count[0]:
             self._force_sum += self.gripper_contact_force()
         self._force_steps += 1
-        if self.cfg.kinematic_free_space:
+        # Here the twin is not in free space; _may_go_free looks again once per controller period.
+        if d.time >= self._next_try and self.cfg.kinematic_free_space:
             self._free = self._may_go_free()
 
     # ----- kinematic steps in free space ------------------------------------------------------
@@ -229,11 +233,9 @@ class TwinSim:
         return self.data.xpos[b].copy(), self.data.xmat[b].reshape(3, 3).copy()
 
     def _may_go_free(self) -> bool:
-        """Tried once per controller period while simulating; the gripper's motion over the
-        last period is the allowance for the next kinematic update."""
+        """Tried once per controller period while simulating (step() checks the time); the
+        gripper's motion over the last period is the allowance for the next kinematic update."""
         d = self.data
-        if d.time < self._next_try:
-            return False
         self._next_try = d.time + self._update_dt
         other_ctrl = d.ctrl[6:].tolist()
         steady, self._prev_other_ctrl = other_ctrl == self._prev_other_ctrl, other_ctrl
@@ -451,7 +453,7 @@ class TwinSim:
     def gripper_contact_force(self) -> float:
         """Largest contact normal force between the gripper and anything else (N)."""
         d = self.data
-        if d.ncon == 0 or not d.sensordata[self._gripper_contacts]:
+        if not self._contact_count[0] or d.ncon == 0:
             return 0.0
         # A plain loop: a dozen contacts, and numpy's per-call cost is most of this otherwise.
         c, mine, efc, best = d.contact, self._is_gripper_list, d.efc_force, 0.0

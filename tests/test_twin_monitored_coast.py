@@ -27,9 +27,11 @@ def _rig(objects=((BOX, (0.55, 0.0, 0.0)),)):
     return sim, arm, fsr, ft
 
 
-def _monitor(sim, arm, stream, update, target, speed, coast=True):
+def _monitor(sim, arm, stream, update, target, speed, coast=True, update_run=None):
     """The executor's monitored loop: every sample to the detector while the arm moves;
-    ``coast`` False: the steps, sample by sample (as a viewer runs it)."""
+    ``coast`` False: the steps, sample by sample (as a viewer runs it). ``update_run``: the
+    stop also takes runs of samples, as the executor's does (``seen`` then has the samples
+    the stretches made: the one that stopped)."""
     seen, events = [], []
     sim.coast_moves = coast
 
@@ -40,6 +42,17 @@ def _monitor(sim, arm, stream, update, target, speed, coast=True):
             events.append(e)
             return True
         return not arm.is_moving()
+
+    def run(values, times, sample):
+        assert arm.is_moving()
+        i, e = update_run(values, times)
+        if e is not None:
+            seen.append(sample(i))
+            events.append(e)
+        return i
+
+    if update_run is not None:
+        stop.run = run
 
     arm.move_linear(target, speed, 0.5, wait=False)
     while arm.is_moving() and not events:
@@ -53,7 +66,7 @@ def _monitor(sim, arm, stream, update, target, speed, coast=True):
     return seen, events, at, q
 
 
-def _sweep(coast: bool, thresholds=None, y_end=0.05):
+def _sweep(coast: bool, thresholds=None, y_end=0.05, runs=False):
     """Finger b leads along +y, 15 mm above the table, towards the box's -y face (y = -0.025)."""
     sim, arm, fsr, _ = _rig()
     arm.move_linear(top_down(0.55, -0.25, 0.015, math.pi / 2), 0.25, 1.0)
@@ -61,13 +74,14 @@ def _sweep(coast: bool, thresholds=None, y_end=0.05):
     det.tare(fsr=fsr.read())
     coasts = sim.coasts
     seen, events, at, q = _monitor(sim, arm, fsr, det.update_fsr, top_down(0.55, y_end, 0.015, math.pi / 2), 0.05,
-                                   coast)
-    return sim, seen, events, at, q, sim.coasts - coasts
+                                   coast, det.update_fsr_run if runs else None)
+    after = [fsr.read() for _ in range(3)]
+    return sim, seen, events, at, q, sim.coasts - coasts, after
 
 
 def test_a_sweep_coasts_to_the_object_and_touches_it_where_the_steps_do():
-    sim_c, seen_c, ev_c, at_c, q_c, n_c = _sweep(True)
-    sim_s, seen_s, ev_s, at_s, q_s, n_s = _sweep(False)
+    sim_c, seen_c, ev_c, at_c, q_c, n_c, _ = _sweep(True)
+    sim_s, seen_s, ev_s, at_s, q_s, n_s, _ = _sweep(False)
     assert n_c >= 1 and n_s == 0
     assert ev_c and ev_s and ev_c[0].source == ev_s[0].source
     # Every sample the detector saw is the stepped twin's: sequence, time and counts.
@@ -100,14 +114,31 @@ def test_a_detector_that_fires_in_a_stretch_stops_the_arm_at_that_sample(trigger
     servo lag has settled (11 counts fires 1.9 s into the sweep), stepped there where it has
     not (9 counts: 50 ms in)."""
     low = ContactThresholds(fsr_trigger_counts=trigger, fsr_release_counts=4.0)
-    _, seen_c, ev_c, at_c, q_c, n_c = _sweep(True, low)
-    _, seen_s, ev_s, at_s, q_s, _ = _sweep(False, low)
+    _, seen_c, ev_c, at_c, q_c, n_c, _ = _sweep(True, low)
+    _, seen_s, ev_s, at_s, q_s, _, _ = _sweep(False, low)
     assert (n_c == 1) == coasted and ev_c and ev_s
     assert [(s.seq, s.counts) for s in seen_c] == [(s.seq, s.counts) for s in seen_s]
     assert at_c[1] < -0.1  # far from the box: the noise fired it
     assert np.abs(at_c[:3] - at_s[:3]).max() < 2e-5 and np.abs(q_c - q_s).max() < 1e-4
     if not coasted:
         assert np.array_equal(at_c, at_s)  # the steps themselves
+
+
+@pytest.mark.parametrize("trigger", [None, 11.0])
+def test_a_stop_that_takes_runs_of_samples_gets_what_one_sample_at_a_time_gets(trigger):
+    """The executor's stop judges a coasted stretch's samples as arrays (``stop.run``): the same
+    event at the same sample (sequence, time, counts), the arm where it stops, and the stream
+    after it (noise and sequence numbers) as with a call per sample; 11 counts fires on noise
+    inside a stretch, so the run's unused samples are given back."""
+    low = None if trigger is None else ContactThresholds(fsr_trigger_counts=trigger, fsr_release_counts=4.0)
+    _, seen_r, ev_r, at_r, q_r, n_r, after_r = _sweep(True, low, runs=True)
+    _, seen_1, ev_1, at_1, q_1, n_1, after_1 = _sweep(True, low)
+    assert n_r == n_1 >= 1 and ev_r == ev_1 and len(ev_r) == 1
+    assert len(seen_r) < len(seen_1) / 10  # the stretches made only the samples that stopped
+    s_r, s_1 = seen_r[-1], seen_1[-1]
+    assert (s_r.seq, s_r.t_host_s, s_r.counts) == (s_1.seq, s_1.t_host_s, s_1.counts)
+    assert np.array_equal(at_r, at_1) and np.array_equal(q_r, q_1)
+    assert [(s.seq, s.t_host_s, s.counts) for s in after_r] == [(s.seq, s.t_host_s, s.counts) for s in after_1]
 
 
 def test_a_guarded_descent_coasts_onto_the_box_and_stops_where_the_steps_do():
@@ -120,7 +151,15 @@ def test_a_guarded_descent_coasts_onto_the_box_and_stops_where_the_steps_do():
         coasts = sim.coasts
         seen, events, at, _ = _monitor(sim, arm, ft, det.update_wrench, top_down(0.55, 0.0, 0.0, 0.0), 0.03, coast)
         tops.append((seen, events, at, sim.coasts - coasts))
+    # The executor's stop, with runs of samples in the stretches: the same descent.
+    sim, arm, _, ft = _rig()
+    arm.move_linear(top_down(0.55, 0.0, 0.2, 0.0), 0.25, 1.0)
+    det = ContactDetector()
+    det.tare(wrench=ft.read())
+    seen_r, ev_r, at_r, _ = _monitor(sim, arm, ft, det.update_wrench, top_down(0.55, 0.0, 0.0, 0.0), 0.03, True,
+                                     det.update_wrench_run)
     (seen_c, ev_c, at_c, n_c), (seen_s, ev_s, at_s, n_s) = tops
+    assert ev_r == ev_c and np.array_equal(at_r, at_c) and seen_r[-1] == seen_c[-1]
     assert n_c >= 1 and n_s == 0 and ev_c and ev_s
     assert [w.t for w in seen_c] == [w.t for w in seen_s]
     # The stretch's readings are the static one of where it starts: the moving hand's velocity

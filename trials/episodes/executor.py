@@ -132,6 +132,22 @@ class DeviceExecutor:
                 return True
             return not self.arm.is_moving()
 
+        update_run = self.detector.update_wrench_run if vertical else self.detector.update_fsr_run
+
+        def run(values, times, sample) -> int | None:
+            """stop() over a run of samples the twin hands over at once (its coasted stretches:
+            ``values`` what the detector reads, a row per sample; ``sample(i)`` makes one): the
+            index of the one that stops, or None."""
+            if not self.arm.is_moving():  # the first sample stops, as stop() has it
+                stop(sample(0))
+                return 0
+            i, event = update_run(values, times)
+            if event is not None:
+                events.append((event, sample(i)))
+            return i
+
+        stop.run = run
+
         event, at, exact = None, None, None
         try:
             while self.arm.is_moving() and not events:
