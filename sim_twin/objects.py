@@ -20,6 +20,8 @@ from scipy.spatial.transform import Rotation
 
 from drivers.errors import InputError
 
+from .asset_cache import cached_pieces, pieces_key
+
 PART_KINDS = ("box", "cylinder", "mesh")
 MESH_SUFFIXES = (".stl", ".obj", ".ply")
 
@@ -144,7 +146,13 @@ def _torus_part() -> Part:
 
 
 def _decompose(mesh: trimesh.Trimesh, label: str, max_hulls: int = 16) -> tuple:
-    """Convex pieces for collision (V-HACD through trimesh; vhacdx is a dependency)."""
+    """Convex pieces for collision (V-HACD through trimesh; vhacdx is a dependency), kept
+    between runs (``asset_cache``)."""
+    key = pieces_key(mesh.vertices, mesh.faces, max_hulls=max_hulls, resolution=40000)
+    return cached_pieces(key, lambda: _vhacd(mesh, label, max_hulls))
+
+
+def _vhacd(mesh: trimesh.Trimesh, label: str, max_hulls: int) -> tuple:
     try:
         parts = trimesh.decomposition.convex_decomposition(mesh, maxConvexHulls=max_hulls, resolution=40000)
     except Exception as e:  # the backend is missing or failed on this mesh
@@ -168,7 +176,8 @@ RED, GREY, DARK, YELLOW = (0.8, 0.2, 0.2, 1), (0.6, 0.6, 0.62, 1), (0.15, 0.15, 
 
 @functools.cache
 def _torus() -> TwinObject:
-    """Built only when asked for: its convex decomposition takes about a second."""
+    """Built only when asked for: its convex decomposition takes about a second (once: it is
+    kept between runs)."""
     return TwinObject("torus", (_torus_part(),), 0.12, "grasp the torus by the ring",
                       KnownGrasp(0.048, 0.0, 0.008, 0.0, 0.07), yaw_symmetry=0)
 
