@@ -399,11 +399,11 @@ class TwinArm(Arm):
             mujoco.mj_kinematics(m, d)
             mujoco.mju_mat2Quat(cur_q, xmat)
             mujoco.mju_subQuat(rot_err, q, cur_q)
-            err[:3] = p - xpos
+            np.subtract(p, xpos, out=err[:3])
             # mju_subQuat gives the rotation in the current frame; the Jacobian wants it in the world's
             mujoco.mju_rotVecQuat(self._werr, rot_err, cur_q)
             err[3:] = self._werr
-            err_norm = math.sqrt(float(err @ err))
+            err_norm = math.sqrt(err @ err)
             if err_norm < 1e-7:
                 break
             j = self._jac[:, :6]
@@ -417,7 +417,9 @@ class TwinArm(Arm):
             else:
                 self._jac_age += 1
             mujoco.mju_cholSolve(x, a, err)
-            self._q_cmd = np.minimum(np.maximum(self._q_cmd + j.T @ x, self._q_lo), self._q_hi)
+            q_new = self._q_cmd + j.T @ x
+            np.maximum(q_new, self._q_lo, out=q_new)
+            self._q_cmd = np.minimum(q_new, self._q_hi, out=q_new)
         return err_norm
 
     def _tick(self) -> None:
