@@ -263,7 +263,7 @@ class TwinArm(Arm):
     def monitor_window(self) -> float | None:
         """The latest time a monitored move (a sweep, a guarded descent: not waited for, its
         sensor read sample by sample) may coast to from now, for a stream that can hand over
-        the samples on the way (``_Stream.read_until``): within the move's constant-speed
+        the samples on the way (``TwinStream.read_until``): within the move's constant-speed
         stretch, once the servo lag has settled after the ramp, and only as far as
         ``TwinSim.clear_fraction`` proves the path clear (so nothing is touched on the way and
         every sample is the sensor's at rest). None where it may not."""

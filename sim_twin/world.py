@@ -15,7 +15,8 @@ from .gripper import TwinGripper
 from .objects import TwinObject
 from .realism import Draw, ObjectDraw
 from .scene import SceneConfig
-from .sensors import FSRResponse, PadModel, Transport, TwinFSR, TwinWrench, WrenchNoise
+from .sensors import FSRResponse, PadModel, TwinFSR, TwinWrench, WrenchNoise
+from .streams import Transport
 from .sim import TwinSim
 
 

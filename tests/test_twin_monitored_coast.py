@@ -170,7 +170,7 @@ def test_a_guarded_descent_coasts_onto_the_box_and_stops_where_the_steps_do():
 
 def test_nothing_coasts_where_the_stream_cannot_make_its_samples():
     """A transport queue (the lab's latency) or the hand's inertia: the stretch is stepped."""
-    from sim_twin.sensors import Transport
+    from sim_twin.streams import Transport
 
     sim, arm, fsr, _ = _rig(objects=())
     lagged = TwinFSR(sim, transport=Transport(0.004, 0.016))
