@@ -162,6 +162,7 @@ class TwinArm(Arm):
         # as the arithmetic at 125 Hz.
         self._ik_views = (self._ik.qpos[:6], self._ik.site_xmat[self._tcp], self._ik.site_xpos[self._tcp])
         self._q_cmd = sim.data.qpos[:6].copy()
+        self._ctrl = sim.data.ctrl[:6]  # a kept view: written every tick
         self._jac = np.zeros((6, sim.model.nv))
         self._damping = 1e-6 * np.eye(6)
         self._q_lo, self._q_hi = sim.model.jnt_range[:6, 0].copy(), sim.model.jnt_range[:6, 1].copy()
@@ -449,4 +450,4 @@ class TwinArm(Arm):
                                "singularity on the way)")
             else:
                 self._settle = (p, q, left - 1)
-        self.sim.data.ctrl[:6] = self._q_cmd
+        self._ctrl[:] = self._q_cmd

@@ -90,6 +90,9 @@ class TwinSim:
         # A view of that count that stays valid (MjData keeps its buffers): the binding's
         # attribute lookups cost as much as the rest of a step's bookkeeping.
         self._contact_count = self.data.sensordata[self._gripper_contacts:self._gripper_contacts + 1]
+        d = self.data  # the same for the state the free-space steps read and write every period
+        self._qpos_arm, self._qvel_arm, self._ctrl_arm = d.qpos[:6], d.qvel[:6], d.ctrl[:6]
+        self._qpos_other, self._qvel_other, self._ctrl_other = d.qpos[6:], d.qvel[6:], d.ctrl[6:]
         self._init_free_space()
 
     def _is_descendant(self, body: int, ancestor: int) -> bool:
@@ -113,6 +116,8 @@ class TwinSim:
         self.kinematic_steps = self.physics_steps = self.coasts = 0
         self.coast_moves = True  # a viewer turns this off: it would see the arm jump
         self._gripper_body = m.body("gripper").id
+        self._gripper_xpos = self.data.xpos[self._gripper_body]
+        self._gripper_xmat = self.data.xmat[self._gripper_body].reshape(3, 3)
         self._free = False
         self._prev_pose = self._prev_other_ctrl = None
         self._next_try = self._next_due = self._next_clear_try = -math.inf
@@ -229,22 +234,21 @@ class TwinSim:
         return math.sqrt(float(dx @ dx)) + angle * self._grip_reach
 
     def _gripper_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        b = self._gripper_body
-        return self.data.xpos[b].copy(), self.data.xmat[b].reshape(3, 3).copy()
+        return self._gripper_xpos.copy(), self._gripper_xmat.copy()
 
     def _may_go_free(self) -> bool:
         """Tried once per controller period while simulating (step() checks the time); the
         gripper's motion over the last period is the allowance for the next kinematic update."""
         d = self.data
         self._next_try = d.time + self._update_dt
-        other_ctrl = d.ctrl[6:].tolist()
+        other_ctrl = self._ctrl_other.tolist()
         steady, self._prev_other_ctrl = other_ctrl == self._prev_other_ctrl, other_ctrl
         prev, self._prev_pose = self._prev_pose, self._gripper_pose()
         if not steady or prev is None:
             return False
-        if d.sensordata[self._gripper_contacts]:
+        if self._contact_count[0]:
             return False
-        if np.abs(d.qvel[6:]).max(initial=0.0) > REST_SPEED or d.time < self._next_clear_try:
+        if np.abs(self._qvel_other).max(initial=0.0) > REST_SPEED or d.time < self._next_clear_try:
             return False
         self._fix_gripper_boxes()
         self._obstacles = self._geom_boxes(self._obstacle_geoms)
@@ -257,8 +261,8 @@ class TwinSim:
             self._next_clear_try = d.time + (2 ** (self._clear_fails - 1) - 1) * self._update_dt
             return False
         self._clear_fails = 0
-        self._frozen = (d.qpos[6:].tolist(), other_ctrl)
-        self._u, self._u_t, self._pose = d.ctrl[:6].copy(), d.time, self._prev_pose
+        self._frozen = (self._qpos_other.tolist(), other_ctrl)
+        self._u, self._u_t, self._pose = self._ctrl_arm.copy(), d.time, self._prev_pose
         self._next_update, self._dt = d.time + self._update_dt, self.model.opt.timestep
         return True
 
@@ -267,11 +271,11 @@ class TwinSim:
         a target between controller ticks); False, out of free space with the state brought up
         to date, where this step must be simulated instead."""
         d = self.data
-        if (d.qpos[6:].tolist(), d.ctrl[6:].tolist()) != self._frozen:  # something else moved
+        if (self._qpos_other.tolist(), self._ctrl_other.tolist()) != self._frozen:  # something else moved
             self._leave()
             return False
         self._follow()
-        self._u = d.ctrl[:6].copy()
+        self._u = self._ctrl_arm.copy()
         prev, self._pose = self._pose, self._gripper_pose()
         if not self._still_clear(prev, self._pose):
             self._leave()
@@ -284,10 +288,10 @@ class TwinSim:
         """The arm joints' first-order response to the target held since the last update."""
         d = self.data
         k = math.exp(-(d.time - self._u_t) / self._servo_tau)
-        q = self._u + (d.qpos[:6] - self._u) * k
-        d.qpos[:6] = q
-        d.qvel[:6] = (self._u - q) / self._servo_tau
-        d.qvel[6:] = 0.0
+        q = self._u + (self._qpos_arm - self._u) * k
+        self._qpos_arm[:] = q
+        self._qvel_arm[:] = (self._u - q) / self._servo_tau
+        self._qvel_other[:] = 0.0
         self._u_t = d.time
         self._next_update = d.time + self._update_dt
         mujoco.mj_kinematics(self.model, d)

@@ -29,9 +29,12 @@ HOLD_SETTLE_S = 0.5  # longest wait for a moving grip to settle when judging a h
 FULLY_CLOSED_M = 0.003  # fingers closed this far have nothing between them
 
 
+_TOOL_DOWN = Rotation.from_matrix(np.diag([1.0, -1.0, -1.0]))  # built once: it is most of a pose's cost
+
+
 def tcp_pose_for(x: float, y: float, z: float, closing_yaw: float) -> list[float]:
     """Top-down TCP pose (fingertip centre) whose closing axis (tool y) has world yaw ``closing_yaw``."""
-    r = Rotation.from_euler("z", closing_yaw + math.pi / 2) * Rotation.from_matrix(np.diag([1.0, -1.0, -1.0]))
+    r = Rotation.from_euler("z", closing_yaw + math.pi / 2) * _TOOL_DOWN
     return [x, y, z, *r.as_rotvec()]
 
 
