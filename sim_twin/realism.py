@@ -1,7 +1,8 @@
 """Realism profiles: what the lab's world does that the nominal twin leaves out, drawn per
 episode from the ranges in a TOML file (``profiles/lab.toml`` is the built-in ``lab``).
 
-A draw is seeded by (seed, episode), so every method meets the same world, and each factor draws
+A draw is seeded by its key (a trial's seed, object and episode), so every method meets the
+same world and every object and episode its own, and each factor draws
 from its own stream, so a profile restricted to some factors (the sensitivity table) draws those
 exactly as the whole profile does. The draw acts only through the twin's devices and physics
 (``TwinWorld`` applies it): the planner never sees it; the episode's record keeps it under
@@ -225,27 +226,28 @@ def _u(rng: np.random.Generator, v) -> float:
     return float(rng.uniform(v[0], v[1])) if isinstance(v, list) else float(v)
 
 
-def _stream(seed: int, episode: int, factor: str) -> np.random.Generator:
-    return np.random.default_rng([seed, episode, 17, FACTORS.index(factor)])
+def _stream(key: tuple[int, ...], factor: str) -> np.random.Generator:
+    return np.random.default_rng([*key, 17, FACTORS.index(factor)])
 
 
-def draw(profile: Profile, seed: int, episode: int, *, cameras: int = 2, pads: int = 2) -> Draw:
+def draw(profile: Profile, *key: int, cameras: int = 2, pads: int = 2) -> Draw:
+    """The episode's world under ``profile``, from the integers ``key`` that name the episode."""
     f = profile.factors
     out: dict = {"profile": profile.name, "factors": tuple(k for k in FACTORS if k in f)}
     if "object" in f:
-        t, r = f["object"], _stream(seed, episode, "object")
+        t, r = f["object"], _stream(key, "object")
         mat = t["materials"][int(r.integers(len(t["materials"])))]
         out["object"] = ObjectDraw(mat, _u(r, t["mass_factor"]), _u(r, t["pad_friction"][mat]),
                                    _u(r, t["table_friction"][mat]))
     if "shape" in f:
-        t, r = f["shape"], _stream(seed, episode, "shape")
+        t, r = f["shape"], _stream(key, "shape")
         amp, lam = _u(r, t["scan_error_m"]), _u(r, t["scan_wavelength_m"])
         dirs = r.normal(size=(4, 3))
         dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
         waves = tuple((*(2 * math.pi / lam * d), float(r.uniform(0, 2 * math.pi))) for d in dirs)
         out["shape"] = ShapeDraw(amp, lam, _u(r, t["edge_rounding_m"]), tuple(tuple(map(float, w)) for w in waves))
     if "camera" in f:
-        t, r = f["camera"], _stream(seed, episode, "camera")
+        t, r = f["camera"], _stream(key, "camera")
         cams = []
         for _ in range(cameras):
             # the profile gives the error's size (RMS): per axis that is size / sqrt(3)
@@ -257,21 +259,21 @@ def draw(profile: Profile, seed: int, episode: int, *, cameras: int = 2, pads: i
                                    _u(r, t["flying_pixel_probability"]), int(r.integers(2**31))))
         out["cameras"] = tuple(cams)
     if "fsr" in f:
-        t, r = f["fsr"], _stream(seed, episode, "fsr")
+        t, r = f["fsr"], _stream(key, "fsr")
         out["fsr"] = tuple(PadDraw(*(_u(r, t[k]) for k in ("scale_factor", "rest_counts", "noise_counts",
                                                              "drift_counts_per_s", "relax_s"))) for _ in range(pads))
     if "ft" in f:
-        t, r = f["ft"], _stream(seed, episode, "ft")
+        t, r = f["ft"], _stream(key, "ft")
         out["ft"] = FTDraw(tuple(map(float, r.normal(0, _u(r, t["bias_force_n"]), 3))),
                            tuple(map(float, r.normal(0, _u(r, t["bias_torque_nm"]), 3))),
                            tuple(_u(r, t["drift_force_n_per_s"]) for _ in range(3)),
                            _u(r, t["noise_force_n"]), _u(r, t["noise_torque_nm"]))
     if "gripper" in f:
-        t, r = f["gripper"], _stream(seed, episode, "gripper")
+        t, r = f["gripper"], _stream(key, "gripper")
         out["gripper"] = GripperDraw(tuple(map(float, t["speed_range_m_s"])), tuple(map(float, t["force_range_n"])),
                                      _u(r, t["force_gain"]))
     if "latency" in f:
-        t, r = f["latency"], _stream(seed, episode, "latency")
+        t, r = f["latency"], _stream(key, "latency")
         out["latency"] = LatencyDraw(*(_u(r, t[k]) for k in ("fsr_batch_s", "ft_batch_s", "fsr_delay_s", "ft_delay_s")))
     if "inertia" in f:
         out["inertia"] = bool(f["inertia"]["enabled"])

@@ -29,7 +29,7 @@ def test_the_real_code_path_runs_episodes_against_emulated_devices(tmp_path):
                             progress=False, echo=lambda *a: None, view=view).records
     assert [r["episode"] for r in records] == [0, 1], [(r["episode"], r["outcome"], r["abort_reason"]) for r in records]
     assert all(r["outcome"] in ("task_success", "lift_only", "failure") for r in records), records[-1].get("abort_reason")
-    assert records[0]["lift_success"]  # seed 0's first perturbation is small: the nominal grasp holds
+    assert records[0]["lift_success"]  # the hammer at seed 0, episode 0: recovered and lifted
     assert records[1]["probes"] >= 1 and any(s["kind"] == "probe" for s in records[1]["steps"])
     # The cameras measured each perturbation (the twin moved the object as the operator was told)
     # and the task was judged against that measurement, the operator's placement beside it.
@@ -55,7 +55,9 @@ def test_the_real_code_path_runs_episodes_against_emulated_devices(tmp_path):
     recorded = sum(r["recording"]["samples"]["fsr"] for r in records)
     assert rows["/signals/fsr/ch0"] == rows["/signals/fsr/ch1"] >= 0.98 * recorded
     assert len({rows[f"/signals/wrench/{c}"] for c in ("fx", "fy", "fz", "mx", "my", "mz")}) == 1
-    assert rows["/belief/particles"] >= 1 and rows["/probes/1"] == (2 if rows["/probes/2"] else 1)  # its label off later
+    # An episode's first probe is logged, and again with its label off once a second one comes.
+    first = sum(1 + (r["probes"] >= 2) for r in records if r["probes"] >= 1)
+    assert rows["/belief/particles"] >= 1 and rows["/probes/1"] == first
 
 
 def rate(t) -> float:

@@ -156,14 +156,19 @@ def test_trial_viewer_without_a_display_says_so(tmp_path, monkeypatch, capsys):
 
 
 def test_report_draws_one_episode_on_request(tmp_path, capsys):
+    """An episode that probed (its final belief drawn) and one whose nominal grasp held (no
+    belief: its record's final_belief is None)."""
     out = tmp_path / "run"
-    run_trial(TrialSpec("cube", "da-grd-pi", 1, 3), out, progress=False, echo=lambda s: None)
-    rec = read_log(out)[0]
-    assert main(["report", str(out), "--episode", "cube:da-grd-pi:0"]) == 0
-    png = out / "episode-cube-da-grd-pi-0.png"
-    assert png.exists() and png.stat().st_size > 5000
-    if rec["probes"]:
-        assert len(rec["final_belief"]["poses"]) == 256
+    run_trial(TrialSpec("cube", "da-grd-pi", 2, 3), out, progress=False, echo=lambda s: None)
+    recs = read_log(out)
+    assert sorted(bool(r["probes"]) for r in recs) == [False, True]  # seed 3: episode 0 held, 1 probed
+    for rec in recs:
+        assert main(["report", str(out), "--episode", f"cube:da-grd-pi:{rec['episode']}"]) == 0
+        png = out / f"episode-cube-da-grd-pi-{rec['episode']}.png"
+        assert png.exists() and png.stat().st_size > 5000
+        assert (rec["final_belief"] is None) == (not rec["probes"])
+        if rec["probes"]:
+            assert len(rec["final_belief"]["poses"]) == 256
     assert main(["report", str(out), "--episode", "cube:da-grd-pi:7"]) == 2
     assert "no logged episode" in capsys.readouterr().err
 

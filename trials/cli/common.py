@@ -112,7 +112,7 @@ def add_twin_options(p) -> None:
     g = p.add_argument_group("the twin's world (--backend sim)")
     g.add_argument("--realism", default="nominal", metavar="PROFILE",
                    help="nominal (exact shapes, clean sensors) or lab (the lab's frictions, masses, scan and camera "
-                        "errors, FSR and FT imperfections, latency), drawn per (seed, episode); default: nominal")
+                        "errors, FSR and FT imperfections, latency), drawn per (seed, object, episode); default: nominal")
     g.add_argument("--realism-file", metavar="TOML", help="a lab's own profile, in the form of sim_twin/profiles/lab.toml")
     g.add_argument("--realism-factors", metavar="LIST",
                    help="only these factors of the profile, comma-separated: object, shape, camera, fsr, ft, "

@@ -103,7 +103,8 @@ def capture_memory(spec, episode: int, cameras, grounder, instruction: str, work
     if shared:
         memory, summary, meta = captures[key]
     else:
-        cap = capture(cameras, instruction, grounder, workspace=workspace, seed=spec.seed, table_z=table_z)
+        cap = capture(cameras, instruction, grounder, workspace=workspace, seed=spec.episode_seed(episode),
+                      table_z=table_z)
         memory, summary = cap.memory, {**cap.summary(), "part_boxes": list(spec.part_boxes)}
         if getattr(grounder, "last_boxes", None):  # a detector's boxes per camera, with their scores
             summary["grounder_boxes"] = list(grounder.last_boxes)

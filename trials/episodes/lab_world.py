@@ -72,7 +72,7 @@ class LabEpisodeWorld:
         """The cameras' measurement, before anything moves."""
         try:
             self._measured = measure_perturbation(self.cameras, memory, self.limits.workspace[:4],
-                                                  1000 * self.spec.seed + rec.episode)
+                                                  self.spec.episode_seed(rec.episode))
         except (ValueError, DeviceError) as e:
             self._measured = {"failed": str(e)}
         rec.perturbation_measured = self._measured

@@ -42,9 +42,10 @@ def step_observer(trace: BeliefTrace, view=None):
 
 
 def drawn_perturbation(spec: TrialSpec, episode: int) -> tuple[float, float, float]:
-    """The episode's perturbation, the same for every method and backend of a (seed, episode)."""
+    """The episode's perturbation, the same for every method and backend of a (seed, object,
+    episode)."""
     if spec.perturbation == "random":
-        return sample_perturbation(np.random.default_rng([spec.seed, episode, 3]))
+        return sample_perturbation(np.random.default_rng([*spec.draw_key(episode), 3]))
     return (0.0, 0.0, 0.0)
 
 
@@ -108,7 +109,7 @@ def _run(spec, episode, world, memory_dir, captures, stream) -> EpisodeRecord:
                            object_height=memory.height, sample_clock=getattr(world, "sample_clock", None))
     ex = world.executor(inner)
     policy = make_policy(spec.method, planner_config(spec, world.limits, memory),
-                         np.random.default_rng([spec.seed, episode, 5]))
+                         np.random.default_rng([*spec.draw_key(episode), 5]))
     ev, taps = _open_view(stream, world, memory)
     trace = BeliefTrace(world.now, world.timeline)
     try:

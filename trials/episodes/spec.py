@@ -6,8 +6,11 @@ from __future__ import annotations
 
 import functools
 import re
+import zlib
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+
+import numpy as np
 
 from dagrd.config import PlannerConfig
 from dagrd.grounding import ImageBoxPart, PartNameGrounder, match_part
@@ -47,6 +50,20 @@ class TrialSpec:
     def run_key(self) -> dict:
         """What must match for a resumed run to be the same run."""
         return {k: v for k, v in asdict(self).items() if k != "episodes"}
+
+    def draw_key(self, episode: int) -> tuple[int, int, int]:
+        """What seeds an episode's draws (its perturbation, realism, sensor and camera noise,
+        the capture's samples): the seed, the object and the episode. Every (object, episode)
+        is drawn on its own, and only the methods share it (that is the pairing): seeded by
+        (seed, episode) alone, every object of an episode index met the same perturbation, and
+        pooled intervals that count them as independent were too narrow."""
+        name = self.object or Path(self.mesh or "").stem
+        return self.seed, zlib.crc32(name.encode()), episode
+
+    def episode_seed(self, episode: int) -> int:
+        """``draw_key`` as one integer, for the streams seeded by an int (the twin's sensors
+        and cameras take it and the next few)."""
+        return int(np.random.SeedSequence(self.draw_key(episode)).generate_state(1)[0])
 
     def capture_key(self, episode: int) -> tuple:
         """What an episode's capture depends on (not the method, nor what happens after it)."""

@@ -60,7 +60,7 @@ def calibrated(directory: str) -> tuple[TwinConfig, ContactThresholds, dict]:
 def episode_world(spec, episode: int) -> tuple[TwinConfig, Draw, ContactThresholds | None, dict | None]:
     """The twin config, the realism draw, the contact thresholds (None: the defaults) and the
     calibration used, for ``spec``'s episode."""
-    r = draw(profile(spec.realism, spec.realism_file, tuple(spec.realism_factors)), spec.seed, episode)
+    r = draw(profile(spec.realism, spec.realism_file, tuple(spec.realism_factors)), *spec.draw_key(episode))
     if spec.calibration is None:
         return TwinConfig(), r, None, None
     cfg, th, used = calibrated(spec.calibration)

@@ -54,7 +54,7 @@ class TwinEpisodeWorld:
         self.spec, self.episode, self.captures = spec, episode, captures
         self.object = twin_object(spec)
         cfg, self.realism, thresholds, self.calibration = episode_world(spec, episode)
-        self.twin = TwinWorld(self.object, NOMINAL, cfg, seed=1000 * spec.seed + episode, realism=self.realism)
+        self.twin = TwinWorld(self.object, NOMINAL, cfg, seed=spec.episode_seed(episode), realism=self.realism)
         self.window = attach_viewer(self.twin.sim) if viewer else None
         for dev in self.twin.devices():
             dev.connect()
@@ -96,7 +96,7 @@ class TwinEpisodeWorld:
         if self.realism.cameras is not None or self.realism.shape is not None:
             def bias():
                 b = measure_perturbation(self.twin.truthful_cameras(), memory, self.limits.workspace[:4],
-                                         1000 * spec.seed + self.episode)
+                                         spec.episode_seed(self.episode))
                 if scored_fold(self.object.yaw_symmetry) == 0:  # every turn looks the same: not measurable
                     b["dyaw_rad"] = 0.0
                 return b
@@ -111,7 +111,7 @@ class TwinEpisodeWorld:
         """The lab's measurement, run beside the truth to know its error."""
         def measured():
             try:
-                m = measure_perturbation(self.cameras, memory, self.limits.workspace[:4], 1000 * self.spec.seed + self.episode)
+                m = measure_perturbation(self.cameras, memory, self.limits.workspace[:4], self.spec.episode_seed(self.episode))
             except ValueError as e:
                 return {"failed": str(e)}
             p = rec.perturbation

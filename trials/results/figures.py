@@ -106,7 +106,7 @@ def episode_figure(out: Path, object_name: str, method: str, episode: int, *, st
         true = to_world_frame(np.asarray(rec["true_pose"])[None], pts)[0]
         ax.scatter(true[:, 0], true[:, 1], s=3, c="tab:red", label="object, true pose (evaluator)")
     norm = None
-    if "final_belief" in rec:
+    if rec.get("final_belief"):  # None where the nominal grasp held and no belief was made
         poses = np.asarray(rec["final_belief"]["poses"])
         w = np.asarray(rec["final_belief"]["weights"])
         norm = Normalize(0, max(float(w.max()), 1e-12))
