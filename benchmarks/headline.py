@@ -2,8 +2,8 @@
 (strict TCS first), per-object strict TCS, the ablation against DA-GRD-PI on the same
 episodes, and the cameras' registration error per object.
 
-    dagrd bench --methods all,ablation ... --seed 7 --out runs/headline-seed7
-    python benchmarks/headline.py runs/headline-seed7 [--episodes K] [--write docs/results.md]
+    dagrd bench --methods all,ablation ... --seed 23 --out runs/headline-seed23
+    python benchmarks/headline.py runs/headline-seed23 [--episodes K] [--write docs/results.md]
 
 ``--episodes K`` keeps episodes 0..K-1 only, so that a run stopped part-way is reported on the
 episodes every object and method finished. ``--write PAGE`` puts the tables into the docs page
