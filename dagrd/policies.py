@@ -44,9 +44,12 @@ class Policy(ABC):
     name: str = ""
     recovers: bool = True  # False: the episode ends with the nominal attempt
     overrides: Mapping = MappingProxyType({})  # a variant's settings over its configuration (read-only)
+    support_yaw_cap: float | None = None  # the paper's variants keep its +-45 deg support whatever the trial's
 
     def __init__(self, cfg: PlannerConfig | None = None, rng: np.random.Generator | None = None):
         self.cfg = (cfg or PlannerConfig()).with_overrides(**self.overrides)
+        if self.support_yaw_cap is not None and self.cfg.belief.support_yaw > self.support_yaw_cap:
+            self.cfg = self.cfg.with_overrides(belief={"support_yaw": self.support_yaw_cap})
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self.memory: VisualMemory | None = None
         self.probes_done = 0
@@ -347,19 +350,24 @@ def _merge(parts: list[dict]) -> dict:
 PAPER = _merge([o for _, o in ADDITIONS.values()])
 
 
-def _variant(base: type[Policy], name: str, overrides: dict, doc: str) -> type[Policy]:
+def _variant(base: type[Policy], name: str, overrides: dict, doc: str, **attrs) -> type[Policy]:
     """A policy class of its own per variant, named after it (da-grd-pi-no-stall -> DAGRDNoStall)."""
     suffix = name.split("-", 3)[-1] if name.count("-") >= 3 else name
     cls_name = base.__name__ + "".join(w.capitalize() for w in suffix.split("-"))
     return type(cls_name, (base,), {"name": name, "overrides": MappingProxyType(overrides), "__doc__": doc,
-                                    "__module__": __name__, "__qualname__": cls_name})
+                                    "__module__": __name__, "__qualname__": cls_name, **attrs})
+
+
+PAPER_SUPPORT_YAW = math.radians(45.0)  # the paper's support in yaw (its +-50 mm is any trial's least)
 
 
 _WITHOUT = "; ".join(what for what, _ in ADDITIONS.values())
 VARIANTS = [
     _variant(DAGRD, "da-grd-pi-paper", PAPER, f"DA-GRD-PI as the paper writes it: without the {len(ADDITIONS)} "
-             f"additions of ours ({_WITHOUT})."),
-    _variant(DAGRDPoseSensitive, "da-grd-ps-paper", PAPER, "DA-GRD-PS as the paper writes it (see da-grd-pi-paper)."),
+             f"additions of ours ({_WITHOUT}), and within its +-45 deg support in yaw.",
+             support_yaw_cap=PAPER_SUPPORT_YAW),
+    _variant(DAGRDPoseSensitive, "da-grd-ps-paper", PAPER, "DA-GRD-PS as the paper writes it (see da-grd-pi-paper).",
+             support_yaw_cap=PAPER_SUPPORT_YAW),
     *(_variant(DAGRD, f"da-grd-pi-{key}", o, f"DA-GRD-PI with {what}.") for key, (what, o) in ADDITIONS.items()),
 ]
 ABLATION = ("da-grd-pi", *(f"da-grd-pi-{key}" for key in ADDITIONS), "da-grd-pi-paper")

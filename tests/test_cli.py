@@ -209,7 +209,7 @@ def test_the_bench_perturbation_help_names_only_its_choices():
 
     bench = next(p for p in _parsers(build_parser()) if p.prog.endswith(" bench"))
     action = next(a for a in bench._actions if a.dest == "perturbation")
-    assert action.choices == ("random", "none") and "free" not in action.help
+    assert action.choices == ("random", "wide", "none") and "free" not in action.help and "any yaw" in action.help
 
 
 def test_resume_says_what_it_skipped_and_what_it_runs_again(tmp_path, capsys):

@@ -77,9 +77,11 @@ def parse_episode(text: str) -> tuple[str, str, int]:
         raise InputError(f"--episode: {text!r} is not OBJECT:METHOD:EPISODE") from None
 
 
-def add_run_options(p, perturbations=("random", "none")) -> None:
+def add_run_options(p, perturbations=("random", "wide", "none")) -> None:
     p.add_argument("--seed", type=int, default=0, help="seeds the perturbations, the twin's noise and the planner")
     helps = {"random": "random: drawn from the seed, shown to the operator (real) or applied hidden (twin)",
+             "wide": "wide: as random, beyond the paper's support: up to +-80 mm per axis (kept within reach) "
+                     "and any yaw, the belief's support with it",
              "none": "none: the object is not moved",
              "free": "free: the operator moves the object and enters the measured displacement afterwards "
                      "(real/emulated)"}

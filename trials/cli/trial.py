@@ -123,6 +123,6 @@ def add_parser(sub) -> None:
                                                               "(needs a display)")
     add_view_options(trial, "stream each episode to a rerun viewer: belief, probes, contacts, grasps, sensor "
                             "signals (spawns one, or uses the one running)")
-    add_run_options(trial, perturbations=("random", "none", "free"))
+    add_run_options(trial, perturbations=("random", "wide", "none", "free"))
     add_twin_options(trial)
     trial.set_defaults(func=run_trial_command)

@@ -11,6 +11,7 @@ from pathlib import Path
 from drivers.interfaces import DeviceError
 
 from trials.episodes.measure import measure_perturbation
+from trials.episodes.spec import DRAWN
 from trials.results.evaluate import REGISTRATION_MAX_RESIDUAL, score_episode
 from trials.results.recording import SensorRecorder
 
@@ -61,7 +62,7 @@ class LabEpisodeWorld:
 
     def perturb(self, d, memory, rec) -> None:
         mode = self.spec.perturbation
-        if mode == "random":
+        if mode in DRAWN:
             self.operator.perturb(d, memory.origin_xy)
         elif mode == "free":
             self.operator.free_perturbation()
@@ -72,7 +73,7 @@ class LabEpisodeWorld:
         """The cameras' measurement, before anything moves."""
         try:
             self._measured = measure_perturbation(self.cameras, memory, self.limits.workspace[:4],
-                                                  self.spec.episode_seed(rec.episode))
+                                                  self.spec.episode_seed(rec.episode), about_yaw=self._d[2])
         except (ValueError, DeviceError) as e:
             self._measured = {"failed": str(e)}
         rec.perturbation_measured = self._measured
@@ -100,7 +101,7 @@ class LabEpisodeWorld:
         extra = {"judged_against": "cameras" if by_camera else "operator"}
         if result.lifted:  # the operator was asked: a virtual lab says how far it saw the object rise
             extra["lift_rise_m"] = getattr(self.operator, "last_rise_m", None)
-        if by_camera and self.spec.perturbation == "random":  # the operator's placement, scored beside
+        if by_camera and self.spec.perturbation in DRAWN:  # the operator's placement, scored beside
             stated = memory.task_grasp.in_world(true_pose(memory, d), memory.table_z)
             extra["task_success_stated"] = score_episode(result.final_grasp, stated, lift=lift, axis_xy=o,
                                                          fold=1)["task_success"]

@@ -13,6 +13,7 @@ A world provides: ``backend``, ``timeline`` and ``now()`` (the trace's clock), `
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 
@@ -26,7 +27,7 @@ from sim_twin.world import sample_perturbation
 
 from trials.episodes.capture import capture_memory
 from trials.episodes.executor import DeviceExecutor
-from trials.episodes.spec import TrialSpec, planner_config
+from trials.episodes.spec import WIDE_XY, WIDE_YAW, TrialSpec, planner_config
 from trials.results.evaluate import score_episode
 from trials.results.record import EpisodeRecord
 from trials.results.trace import BeliefTrace, episode_stem, trace_path
@@ -46,7 +47,22 @@ def drawn_perturbation(spec: TrialSpec, episode: int) -> tuple[float, float, flo
     episode)."""
     if spec.perturbation == "random":
         return sample_perturbation(np.random.default_rng([*spec.draw_key(episode), 3]))
+    if spec.perturbation == "wide":
+        return sample_perturbation(np.random.default_rng([*spec.draw_key(episode), 3]), WIDE_XY, WIDE_YAW)
     return (0.0, 0.0, 0.0)
+
+
+def within_reach(d, cfg, memory) -> tuple[float, float, float]:
+    """A wide perturbation's translation shortened (in twentieths) until the moved object, its
+    remembered radius about O, lies inside the planner's workspace and within the arm's reach
+    (``cfg.candidates``): a person moving an object keeps it on the table in front of the robot."""
+    (x0, x1, y0, y1), reach = cfg.candidates.workspace, cfg.candidates.reach or math.inf
+    o, r = np.asarray(memory.origin_xy, float), memory.geometry.radius
+    for t in np.linspace(1.0, 0.0, 21):
+        x, y = o + t * np.asarray(d[:2], float)
+        if x0 + r <= x <= x1 - r and y0 + r <= y <= y1 - r and math.hypot(x, y) + r <= reach:
+            return float(t * d[0]), float(t * d[1]), float(d[2])
+    return 0.0, 0.0, float(d[2])
 
 
 def run_episode(spec: TrialSpec, episode: int, world, *, memory_dir: Path | None = None, captures: dict | None = None,
@@ -101,7 +117,10 @@ def _run(spec, episode, world, memory_dir, captures, stream) -> EpisodeRecord:
         world.finish(rec)
         rec.wall_s = round(time.perf_counter() - t0, 3)
         return rec
-    world.perturb(drawn_perturbation(spec, episode), memory, rec)
+    d = drawn_perturbation(spec, episode)
+    if spec.perturbation == "wide":
+        d = within_reach(d, planner_config(spec, world.limits, memory), memory)
+    world.perturb(d, memory, rec)
     if spec.perturbation != "none":  # the cameras' measurement, beside the truth; the planner never sees it
         world.measure(memory, rec)
     inner = DeviceExecutor(world.arm, world.gripper, world.fsr, world.wrench, world.detector, finger=memory.finger,

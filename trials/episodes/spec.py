@@ -5,6 +5,7 @@ its grounder, the planner's limits)."""
 from __future__ import annotations
 
 import functools
+import math
 import re
 import zlib
 from dataclasses import asdict, dataclass, replace
@@ -23,7 +24,12 @@ from trials.episodes.twin_setup import calibrated, profile
 from trials.limits import MotionLimits
 
 NOMINAL = (0.5, 0.0, 0.0)  # the object's nominal pose in the twin (x, y, yaw)
-PERTURBATIONS = ("random", "none", "free")
+PERTURBATIONS = ("random", "wide", "none", "free")
+DRAWN = ("random", "wide")  # perturbations drawn from the seed (the others: none, or the operator's)
+# --perturbation wide: beyond the paper's support (+-50 mm per axis, +-45 deg), as a person moves
+# an object: up to +-80 mm per axis, kept within reach, and any yaw; the belief's support with it.
+WIDE_XY = 0.08
+WIDE_YAW = math.pi
 
 
 @dataclass(frozen=True)
@@ -135,7 +141,10 @@ def planner_config(spec: TrialSpec, limits: MotionLimits, memory=None) -> Planne
     if memory is not None:
         cand["reach"] = limits.reach_radius(transit_height(limits, memory.table_z, memory.height),
                                             memory.finger.flange_to_tip) - margin
-    return PlannerConfig().with_overrides(belief={"contact_model": spec.contact_model}, candidates=cand)
+    belief = {"contact_model": spec.contact_model}
+    if spec.perturbation == "wide":
+        belief.update(support_xy=WIDE_XY, support_yaw=WIDE_YAW)
+    return PlannerConfig().with_overrides(belief=belief, candidates=cand)
 
 
 @functools.lru_cache(maxsize=2)
@@ -185,7 +194,7 @@ def validate(spec: TrialSpec, *, any_label: bool = False) -> None:
                          f"(any label on --backend real), or give --object-mesh"
                          f"{lab_object_hint(spec.object, Path('objects'), mesh=True)}")
     if spec.perturbation not in PERTURBATIONS:
-        raise InputError(f"--perturbation: {spec.perturbation!r} is not random, none or free")
+        raise InputError(f"--perturbation: {spec.perturbation!r} is not one of {', '.join(PERTURBATIONS)}")
     if spec.episodes < 1:
         raise InputError("--episodes: must be at least 1")
     obj = twin_object(spec)

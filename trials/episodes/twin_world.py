@@ -111,7 +111,8 @@ class TwinEpisodeWorld:
         """The lab's measurement, run beside the truth to know its error."""
         def measured():
             try:
-                m = measure_perturbation(self.cameras, memory, self.limits.workspace[:4], self.spec.episode_seed(self.episode))
+                m = measure_perturbation(self.cameras, memory, self.limits.workspace[:4], self.spec.episode_seed(self.episode),
+                                         about_yaw=rec.perturbation["dyaw_rad"])
             except ValueError as e:
                 return {"failed": str(e)}
             p = rec.perturbation
