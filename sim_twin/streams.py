@@ -120,7 +120,8 @@ class TwinStream(SampleStream, Tapped, ABC):
         """As ``SampleStream.read_until``; in a monitored move's stretch that the arm proves
         clear of everything (``TwinArm.monitor_window``) the samples are made as the steps
         would make them (the same times, sequence numbers and noise), handed to ``stop`` one
-        by one, and the twin then coasts to the last one handed over (``coast_monitored``)."""
+        by one or a run at a time (``_hand_over``), and the twin then coasts to the last one
+        handed over (``coast_monitored``)."""
         mover = self.sim.mover if self._coastable() else None
         while True:
             t_end = mover.monitor_window() if mover is not None else None
@@ -177,6 +178,7 @@ class TwinStream(SampleStream, Tapped, ABC):
                 return last, sample
 
     def _hand_over_runs(self, run, t_end: float):
+        """``_hand_over`` for a stop's ``run``: at most a noise block's worth of samples a run."""
         make = self._at_rest_run()
         last = None
         while True:
