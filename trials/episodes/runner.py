@@ -117,9 +117,10 @@ def _run(spec, episode, world, memory_dir, captures, stream) -> EpisodeRecord:
         world.finish(rec)
         rec.wall_s = round(time.perf_counter() - t0, 3)
         return rec
+    cfg = planner_config(spec, world.limits, memory)
     d = drawn_perturbation(spec, episode)
     if spec.perturbation == "wide":
-        d = within_reach(d, planner_config(spec, world.limits, memory), memory)
+        d = within_reach(d, cfg, memory)
     world.perturb(d, memory, rec)
     if spec.perturbation != "none":  # the cameras' measurement, beside the truth; the planner never sees it
         world.measure(memory, rec)
@@ -127,8 +128,7 @@ def _run(spec, episode, world, memory_dir, captures, stream) -> EpisodeRecord:
                            table_z=world.table_z, limits=world.limits, contact_position=spec.contact_position,
                            object_height=memory.height, sample_clock=getattr(world, "sample_clock", None))
     ex = world.executor(inner)
-    policy = make_policy(spec.method, planner_config(spec, world.limits, memory),
-                         np.random.default_rng([*spec.draw_key(episode), 5]))
+    policy = make_policy(spec.method, cfg, np.random.default_rng([*spec.draw_key(episode), 5]))
     ev, taps = _open_view(stream, world, memory)
     trace = BeliefTrace(world.now, world.timeline)
     try:
