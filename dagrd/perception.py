@@ -76,6 +76,18 @@ def largest_cluster(pts: np.ndarray, radius: float, z_scale: float = 1.0,
     return np.flatnonzero(labels == np.bincount(labels).argmax())
 
 
+def sparse_points(pts: np.ndarray, radius: np.ndarray, min_neighbours: int) -> np.ndarray:
+    """Which points have fewer than ``min_neighbours`` others within their ``radius`` (one per
+    point): a depth camera's flying pixels. Where a ray grazes a silhouette its depth lands
+    anywhere between the object and what lies behind; those points trail away from the object
+    along the rays, each at its own depth, so they lie alone, while a surface point has a
+    neighbour at every pixel's footprint around it (within 2.5 footprints a one-pixel sliver has
+    four, its end pixels two)."""
+    if len(pts) == 0:
+        return np.zeros(0, bool)
+    return cKDTree(pts).query_ball_point(pts, radius, return_length=True) - 1 < min_neighbours
+
+
 def image_links(frame_index: np.ndarray, pixels: np.ndarray, depth: np.ndarray, shapes, max_step: float) -> np.ndarray:
     """Pairs of points that are neighbouring pixels of one camera with depths less than
     ``max_step`` apart: the object continues across its silhouette even where the 3-D gap is
@@ -159,7 +171,8 @@ class Segmentation:
 
 def segment_object(frames, workspace: tuple[float, float, float, float], rng: np.random.Generator, *,
                    min_height: float = 0.004, cluster_radius: float = 0.008, z_scale: float = 0.25,
-                   image_step: float = 0.1, voxel: float = 0.0015) -> Segmentation:
+                   image_step: float = 0.1, voxel: float = 0.0015, lone_footprints: float = 2.5,
+                   lone_neighbours: int = 3) -> Segmentation:
     """Fuse the frames, drop the table, keep the largest cluster above it inside ``workspace``
     ``(xmin, xmax, ymin, ymax)``.
 
@@ -170,6 +183,11 @@ def segment_object(frames, workspace: tuple[float, float, float, float], rng: np
     (depths within ``image_step``) are joined too: a part seen only beside the rest, across a
     gap no camera sees (a handle behind a mug), stays with it. An object standing less than
     ``image_step`` behind another in a camera's view would join it: place one object at a time.
+
+    Above the table, a point with fewer than ``lone_neighbours`` others within ``lone_footprints``
+    of its pixel's footprint (depth / focal length) is a flying pixel and is dropped: under the lab
+    profile's edge artefacts 50-230 of them per capture lay 3-100 mm off the object and joined it,
+    and alone they cost 23 points of strict task success on seed 0 (74 -> 51 %).
     """
     pts, src, pix, dep = [], [], [], []
     for k, f in enumerate(frames):
@@ -187,6 +205,10 @@ def segment_object(frames, workspace: tuple[float, float, float, float], rng: np
     x0, x1, y0, y1 = workspace
     keep = (table.height(pts) > min_height) & (pts[:, 0] >= x0) & (pts[:, 0] <= x1) & (pts[:, 1] >= y0) & (pts[:, 1] <= y1)
     pts, src, pix, dep = pts[keep], src[keep], pix[keep], dep[keep]
+    if lone_neighbours > 0:  # flying pixels: fewer than lone_neighbours within lone_footprints pixels' width
+        focal = np.array([float(np.asarray(f.K, float)[0, 0]) for f in frames])
+        keep = ~sparse_points(pts, lone_footprints * dep / focal[src], lone_neighbours)
+        pts, src, pix, dep = pts[keep], src[keep], pix[keep], dep[keep]
     if len(pts) == 0:
         raise ValueError(f"segmentation: nothing stands on the table inside the workspace {workspace}")
     # Cluster on a thinned copy (both cameras overlap), then keep every point of that cluster.

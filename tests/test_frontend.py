@@ -7,7 +7,10 @@ import numpy as np
 import pytest
 
 from dagrd.grounding import ImageBoxPart, PartNameGrounder, match_part
-from dagrd.perception import fit_table_plane, largest_cluster, segment_object
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from dagrd.perception import fit_table_plane, largest_cluster, segment_object, sparse_points
 from sim_twin.objects import OBJECT_NAMES, get_object
 from sim_twin.world import TwinWorld
 from trials.episodes.capture import capture, twin_grounder, twin_part_regions
@@ -87,6 +90,27 @@ def test_table_plane_and_largest_cluster_on_synthetic_depth():
     assert len(seg.points) == 100 and np.allclose(seg.points[:, 2], 0.05)
     with pytest.raises(ValueError, match="nothing stands on the table"):
         segment_object([_synthetic_frame(np.full((48, 64), 1.0))], (-1, 1, -1, 1), np.random.default_rng(0))
+
+
+@settings(max_examples=40, deadline=None)
+@given(pitch=st.floats(0.001, 0.005), rows=st.integers(1, 12), tilt=st.floats(0.0, 1.2),
+       lone=st.integers(0, 6), seed=st.integers(0, 2**16))
+def test_sparse_points_are_the_lone_ones_and_never_a_surface_or_a_sliver(pitch, rows, tilt, lone, seed):
+    """A grid of pixel footprints, tilted up to 69 degrees, keeps every point (one row, a
+    one-pixel sliver, all but its two end pixels); points farther than 3 footprints from
+    everything are flagged, each of them."""
+    rng = np.random.default_rng(seed)
+    u, v = np.meshgrid(np.arange(20), np.arange(rows))
+    grid = np.column_stack((u.ravel() * pitch, v.ravel() * pitch * math.cos(tilt), v.ravel() * pitch * math.sin(tilt)))
+    far = []
+    while len(far) < lone:
+        p = rng.uniform(-0.1, 0.1, 3)
+        if all(np.linalg.norm(np.vstack((grid, *far)) - p, axis=1) > 3 * pitch):
+            far.append(p[None])
+    pts = np.vstack((grid, *far))
+    flagged = sparse_points(pts, np.full(len(pts), 2.5 * pitch), 3)
+    ends = [0, len(grid) - 1] if rows == 1 else []
+    assert not np.delete(flagged[:len(grid)], ends).any() and flagged[len(grid):].all()
 
 
 def test_ransac_ignores_an_object_and_finds_a_tilted_table():

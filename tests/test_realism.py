@@ -195,6 +195,26 @@ def test_lab_camera_errors_leave_the_segmented_object_clean():
         assert 2500 < len(seg.points) < 5000 and np.percentile(h, 1) > 0.003, ep
 
 
+def test_flying_pixels_are_dropped_from_the_segmented_object():
+    """Edge pixels given a depth between the object and the table behind it: with the filter, at
+    most a few segmented points lie more than 10 mm from the truthful capture's cloud; without
+    it, dozens do (53-127 on these captures)."""
+    from scipy.spatial import cKDTree
+    ws = MotionLimits().workspace[:4]
+    d = draw(LAB.only(["camera"]), 0, 0)
+    flying = dataclasses.replace(d, cameras=tuple(dataclasses.replace(
+        c, registration=(0.0,) * 6, depth_noise_at_0_8_m=0.0, hole_fraction=0.0, edge_hole_probability=0.0,
+        flying_pixel_probability=0.4) for c in d.cameras))
+    for obj in ("airplane", "stapler"):
+        w = world(flying, obj)
+        frames = [c.capture() for c in w.cameras]
+        truth = segment_object([c.capture() for c in w.truthful_cameras()], ws, np.random.default_rng(0)).points
+        off = {n: int((cKDTree(truth).query(segment_object(frames, ws, np.random.default_rng(0),
+                                                           lone_neighbours=n).points)[0] > 0.01).sum())
+               for n in (3, 0)}
+        assert off[3] <= 3 and off[0] > 30, (obj, off)
+
+
 # ----- the draw reaches the planner only through the devices ---------------------------------
 def test_the_draw_reaches_the_planner_only_through_the_devices(monkeypatch):
     seen = {}

@@ -190,10 +190,13 @@ def test_ur_rtde_runtime_errors_become_device_errors(robot):
 
 
 def test_a_receive_drop_reconnects_only_receive_and_the_kicker_keeps_kicking(robot):
-    robot.call_delay_s["reconnect"] = 0.8  # a slow reconnect: four watchdog periods at 5 Hz
-    arm = connect(watchdog_hz=5.0)
+    # A slow reconnect: four watchdog periods at 2 Hz. At 5 Hz (0.8 s, 200 ms periods) a suite
+    # run on the loaded 2-core machine tripped the watchdog with the kicker not blocked at all:
+    # its thread waited past the 150 ms margin for a core (a suite run of 2026-12-24).
+    robot.call_delay_s["reconnect"] = 2.0
+    arm = connect(watchdog_hz=2.0)
     starts = robot.script_starts
-    arm.move_linear(DOWN, 0.1, 1.0, wait=False)
+    arm.move_linear(DOWN, 0.08, 1.0, wait=False)  # 2.5 s: the move outlasts the reconnect
     time.sleep(0.1)
     robot.drop_link("RTDEReceiveInterface")
     while arm.is_moving():
