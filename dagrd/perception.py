@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
+from scipy.ndimage import gaussian_filter, maximum_filter
 from scipy.spatial import cKDTree
 
 
@@ -88,6 +89,105 @@ def sparse_points(pts: np.ndarray, radius: np.ndarray, min_neighbours: int) -> n
     return cKDTree(pts).query_ball_point(pts, radius, return_length=True) - 1 < min_neighbours
 
 
+def surface_normals(pts: np.ndarray, k: int = 12) -> np.ndarray:
+    """Unit normals of a point cloud, from the plane through each point's ``k`` nearest neighbours."""
+    if len(pts) < 3:
+        return np.zeros((len(pts), 3))
+    _, idx = cKDTree(pts).query(pts, min(k, len(pts)))
+    nb = pts[idx] - pts[idx].mean(axis=1, keepdims=True)
+    _, vec = np.linalg.eigh(np.einsum("nki,nkj->nij", nb, nb))
+    return vec[:, :, 0]
+
+
+def tops(pts: np.ndarray, cell: float = 0.0015, drop: float = 0.003) -> np.ndarray:
+    """Which points are on a top: within ``drop`` of the highest point over their ``cell`` and
+    its eight neighbours. Judged on both cameras' points together, a camera's own side face is
+    never a top (its points lie below the edge above them) and the tops' edges are the same for
+    both cameras; judged by each camera's normals alone, a camera lost the edge where its own
+    side face meets the top (a 2.4 mm bias across a box)."""
+    ij = np.floor(pts[:, :2] / cell).astype(np.int64)
+    ij -= ij.min(axis=0) - 1
+    grid = np.full(tuple(ij.max(axis=0) + 2), -np.inf)
+    np.maximum.at(grid, (ij[:, 0], ij[:, 1]), pts[:, 2])
+    return pts[:, 2] >= maximum_filter(grid, size=3)[ij[:, 0], ij[:, 1]] - drop
+
+
+def _footprint_shift(mine: np.ndarray, other: np.ndarray, *, cell: float = 0.0005, blur: float = 0.0015,
+                     span: float = 0.012) -> np.ndarray:
+    """The table-plane shift that best lays one upward-facing patch set on the other: the peak of
+    the cross-correlation of their blurred footprints on the table (``cell`` grid, within
+    ``span``), refined to a fraction of a cell by a parabola through the peak and its neighbours.
+    A point counts once wherever the cameras saw it densely (a footprint is capped at 1)."""
+    lo = np.minimum(mine.min(0), other.min(0))[:2] - span
+    hi = np.maximum(mine.max(0), other.max(0))[:2] + span
+    shape = tuple(np.ceil((hi - lo) / cell).astype(int) + 1)
+
+    def footprint(p):  # each point spread over its four nearest cells, so the grid keeps sub-cell positions
+        g = np.zeros(shape)
+        u = (p[:, :2] - lo) / cell
+        ij = np.floor(u).astype(int)
+        f = u - ij
+        for di in (0, 1):
+            for dj in (0, 1):
+                np.add.at(g, (ij[:, 0] + di, ij[:, 1] + dj), np.abs(1 - di - f[:, 0]) * np.abs(1 - dj - f[:, 1]))
+        return gaussian_filter(np.minimum(g, 1.0), blur / cell)
+
+    f = np.fft.fftshift(np.fft.irfft2(np.fft.rfft2(footprint(other)) * np.conj(np.fft.rfft2(footprint(mine))), s=shape))
+    n, c = int(span / cell), np.array(shape) // 2
+    win = f[c[0] - n:c[0] + n + 1, c[1] - n:c[1] + n + 1]
+    i, j = np.unravel_index(int(win.argmax()), win.shape)
+    out = np.array([i, j], float)
+    for axis, k in ((0, i), (1, j)):
+        if 0 < k < win.shape[axis] - 1:
+            y0, y1, y2 = (win[k - 1, j], win[k, j], win[k + 1, j]) if axis == 0 else (win[i, k - 1], win[i, k], win[i, k + 1])
+            den = y0 - 2 * y1 + y2
+            out[axis] += 0.5 * (y0 - y2) / den if den < 0 else 0.0
+    return (out - n) * cell
+
+
+def camera_offset(mine: np.ndarray, other: np.ndarray, *, reach: float = 0.006, iters: int = 12,
+                  min_pairs: int = 50, agree: float = 0.8, passes: int = 3) -> np.ndarray:
+    """The table-plane shift (x, y) that lays camera ``mine``'s points on camera ``other``'s where
+    both see the same surface. Two cameras from one side of the table share the tops and the
+    faces turned towards them and no face across the line between them (a face towards one camera
+    is turned away from the other), so the tops' footprints fix the shift first (``_footprint_shift``),
+    then point-to-plane ICP on the shared faces refines it: pairs of nearest points closer than
+    ``reach`` whose normals agree to ``agree``, in the directions those faces fix (the others keep
+    the tops' value). Zero when either camera has fewer than ``min_pairs`` points or pairs."""
+    if len(mine) < min_pairs or len(other) < min_pairs:
+        return np.zeros(2)
+    n_mine, n_other = surface_normals(mine), surface_normals(other)
+    t = np.zeros(2)
+    for _ in range(passes):  # each pass judges the tops on the clouds as the last one laid them
+        moved = mine + np.r_[t, 0.0]
+        up = tops(np.vstack((moved, other)))
+        up_mine, up_other = up[:len(mine)], up[len(mine):]
+        if up_mine.sum() < min_pairs or up_other.sum() < min_pairs:
+            return np.zeros(2)
+        step = _footprint_shift(moved[up_mine], other[up_other])
+        t = t + step
+        if np.linalg.norm(step) < 2e-4:
+            break
+    tree = cKDTree(other)
+    for _ in range(iters):
+        moved = mine + np.r_[t, 0.0]
+        dist, j = tree.query(moved, distance_upper_bound=reach)
+        ok = np.isfinite(dist)
+        ok[ok] &= np.abs(np.einsum("ij,ij->i", n_mine[ok], n_other[j[ok]])) >= agree
+        if ok.sum() < min_pairs:
+            break
+        n = n_other[j[ok]]
+        res = np.einsum("ij,ij->i", n, other[j[ok]] - moved[ok])  # along the normal, to the other surface
+        a = n[:, :2]
+        w, v = np.linalg.eigh(a.T @ a)
+        fixed = w > 0.02 * len(a)  # directions the shared faces fix: a mean squared normal of 2 % along them
+        step = v[:, fixed] @ ((v[:, fixed].T @ (a.T @ res)) / w[fixed])
+        t = t + step
+        if np.linalg.norm(step) < 1e-5:
+            break
+    return t
+
+
 def image_links(frame_index: np.ndarray, pixels: np.ndarray, depth: np.ndarray, shapes, max_step: float) -> np.ndarray:
     """Pairs of points that are neighbouring pixels of one camera with depths less than
     ``max_step`` apart: the object continues across its silhouette even where the 3-D gap is
@@ -159,6 +259,27 @@ def align_to_table(pts: np.ndarray, src: np.ndarray, origins: np.ndarray, rng: n
     return out, ref, spread
 
 
+def align_cameras(pts: np.ndarray, src: np.ndarray, cameras: int, max_shift: float) -> np.ndarray:
+    """Each camera's points shifted along the table so that the cameras agree where they see the
+    same surface (``camera_offset`` onto camera 0, then all moved by the mean, which keeps the
+    fused cloud where the cameras put it on average). The table plane fixes a registration
+    error's tilt and height; this fixes the rest that matters, the cameras' disagreement along
+    the table (3-10 mm between them under the lab profile's 2 mm / 0.5 deg), which otherwise
+    remembers the object wider or narrower than it is. A shift over ``max_shift`` is not
+    applied (no registration error that large is plausible: a mismatch)."""
+    if cameras < 2:
+        return pts
+    shifts = np.zeros((cameras, 2))
+    ref = pts[src == 0]
+    for k in range(1, cameras):
+        t = camera_offset(pts[src == k], ref)
+        shifts[k] = t if np.linalg.norm(t) <= max_shift else 0.0
+    shifts -= shifts.mean(axis=0)
+    out = pts.copy()
+    out[:, :2] += shifts[src]
+    return out
+
+
 @dataclass
 class Segmentation:
     """The object's points (world) and, per point, which frame and pixel it came from."""
@@ -172,7 +293,7 @@ class Segmentation:
 def segment_object(frames, workspace: tuple[float, float, float, float], rng: np.random.Generator, *,
                    min_height: float = 0.004, cluster_radius: float = 0.008, z_scale: float = 0.25,
                    image_step: float = 0.1, voxel: float = 0.0015, lone_footprints: float = 2.5,
-                   lone_neighbours: int = 3) -> Segmentation:
+                   lone_neighbours: int = 3, max_shift: float = 0.012) -> Segmentation:
     """Fuse the frames, drop the table, keep the largest cluster above it inside ``workspace``
     ``(xmin, xmax, ymin, ymax)``.
 
@@ -187,7 +308,8 @@ def segment_object(frames, workspace: tuple[float, float, float, float], rng: np
     Above the table, a point with fewer than ``lone_neighbours`` others within ``lone_footprints``
     of its pixel's footprint (depth / focal length) is a flying pixel and is dropped: under the lab
     profile's edge artefacts 50-230 of them per capture lay 3-100 mm off the object and joined it,
-    and alone they cost 23 points of strict task success on seed 0 (74 -> 51 %).
+    and alone they cost 23 points of strict task success on seed 0 (74 -> 51 %). Then the
+    cameras are laid on each other along the table (``align_cameras``).
     """
     pts, src, pix, dep = [], [], [], []
     for k, f in enumerate(frames):
@@ -209,6 +331,7 @@ def segment_object(frames, workspace: tuple[float, float, float, float], rng: np
         focal = np.array([float(np.asarray(f.K, float)[0, 0]) for f in frames])
         keep = ~sparse_points(pts, lone_footprints * dep / focal[src], lone_neighbours)
         pts, src, pix, dep = pts[keep], src[keep], pix[keep], dep[keep]
+    pts = align_cameras(pts, src, len(frames), max_shift)
     if len(pts) == 0:
         raise ValueError(f"segmentation: nothing stands on the table inside the workspace {workspace}")
     # Cluster on a thinned copy (both cameras overlap), then keep every point of that cluster.

@@ -3,7 +3,8 @@ another (point-to-point ICP on 3-D nearest neighbours, heights keeping levels ap
 evaluator measures a perturbation with it (and, in the twin, where the capture placed the
 object). Fusing two cameras with it (one camera's object points laid on the other's) was tried
 for the lab realism's registration errors and left the fused cloud no closer to the true
-surface (RMS 2.41 mm against 2.40 mm over 30 captures), so the cameras are not fused by it."""
+surface (RMS 2.41 mm against 2.40 mm over 30 captures), so the cameras are not fused by it
+(``dagrd.perception.align_cameras`` lays them on each other by their tops and shared faces)."""
 
 from __future__ import annotations
 

@@ -10,7 +10,7 @@ from dagrd.grounding import ImageBoxPart, PartNameGrounder, match_part
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dagrd.perception import fit_table_plane, largest_cluster, segment_object, sparse_points
+from dagrd.perception import camera_offset, fit_table_plane, largest_cluster, segment_object, sparse_points
 from sim_twin.objects import OBJECT_NAMES, get_object
 from sim_twin.world import TwinWorld
 from trials.episodes.capture import capture, twin_grounder, twin_part_regions
@@ -111,6 +111,41 @@ def test_sparse_points_are_the_lone_ones_and_never_a_surface_or_a_sliver(pitch, 
     flagged = sparse_points(pts, np.full(len(pts), 2.5 * pitch), 3)
     ends = [0, len(grid) - 1] if rows == 1 else []
     assert not np.delete(flagged[:len(grid)], ends).any() and flagged[len(grid):].all()
+
+
+def _box_faces(lo, hi, pitch, faces, phase=0.0):
+    """Points on the named faces of an axis-aligned box (top, +x, +y, -y), one per ``pitch``,
+    the grid starting ``phase`` in from the corner."""
+    out = []
+    g = lambda a, b: np.arange(a + phase, b + 1e-9, pitch)
+    for f in faces:
+        if f == "top":
+            x, y = np.meshgrid(g(lo[0], hi[0]), g(lo[1], hi[1]))
+            out.append(np.column_stack((x.ravel(), y.ravel(), np.full(x.size, hi[2]))))
+        elif f == "+x":
+            y, z = np.meshgrid(g(lo[1], hi[1]), g(lo[2], hi[2]))
+            out.append(np.column_stack((np.full(y.size, hi[0]), y.ravel(), z.ravel())))
+        else:
+            x, z = np.meshgrid(g(lo[0], hi[0]), g(lo[2], hi[2]))
+            out.append(np.column_stack((x.ravel(), np.full(x.size, hi[1] if f == "+y" else lo[1]), z.ravel())))
+    return np.vstack(out)
+
+
+@settings(max_examples=25, deadline=None)
+@given(dx=st.floats(-0.008, 0.008), dy=st.floats(-0.008, 0.008), noise=st.floats(0.0, 0.0005), seed=st.integers(0, 2**16))
+def test_camera_offset_finds_the_shift_between_two_cameras_that_share_only_the_top_and_front(dx, dy, noise, seed):
+    """Two cameras from the +x side: both see the top and the +x face, one the +y face, the other
+    the -y face. The shift along the table between their clouds is found to 2 mm, along y too,
+    which no shared face but the tops' outline fixes. (The rest: the row of a side face at the
+    top's height reaches the true edge, where the other camera's last row on the top falls up to
+    a pixel short; on these boxes y comes out 1.7 mm off at no shift.)"""
+    rng = np.random.default_rng(seed)
+    lo, hi = np.array([0.45, -0.03, 0.0]), np.array([0.53, 0.04, 0.05])
+    left = _box_faces(lo, hi, 0.0024, ("top", "+x", "+y"))
+    right = _box_faces(lo, hi, 0.0024, ("top", "+x", "-y"), phase=0.0011) + np.array([dx, dy, 0.0])
+    left, right = (p + rng.normal(0, noise, p.shape) for p in (left, right))
+    t = camera_offset(right, left)
+    assert np.hypot(t[0] + dx, t[1] + dy) < 0.002, (t, dx, dy)
 
 
 def test_ransac_ignores_an_object_and_finds_a_tilted_table():

@@ -215,6 +215,33 @@ def test_flying_pixels_are_dropped_from_the_segmented_object():
         assert off[3] <= 3 and off[0] > 30, (obj, off)
 
 
+def test_the_cameras_are_laid_on_each_other_along_the_table():
+    """Registration errors alone (2 mm / 0.5 deg): each camera's segmented points registered onto
+    the truthful capture's cloud say where that camera put the object; after the alignment the
+    two cameras disagree by less than half what they did without it (max_shift=0), and by under
+    1.5 mm each (on 2026-12-24: 0.9-4.3 mm without it, 0.1-0.6 mm with it)."""
+    from dagrd.registration import register_se2
+    ws = MotionLimits().workspace[:4]
+    gap = {0.0: [], 0.012: []}
+    for obj, ep in (("hammer", 0), ("stapler", 1), ("game-controller", 2), ("train", 3)):
+        d = draw(LAB.only(["camera"]), 0, ep)
+        reg = dataclasses.replace(d, cameras=tuple(dataclasses.replace(
+            c, depth_noise_at_0_8_m=0.0, hole_fraction=0.0, edge_hole_probability=0.0,
+            flying_pixel_probability=0.0) for c in d.cameras))
+        w = world(reg, obj)
+        frames = [c.capture() for c in w.cameras]
+        truth = segment_object([c.capture() for c in w.truthful_cameras()], ws, np.random.default_rng(0)).points
+        for max_shift in gap:
+            seg = segment_object(frames, ws, np.random.default_rng(0), max_shift=max_shift)
+            at = []
+            for k in (0, 1):
+                mine = seg.points[seg.frame_index == k]
+                r = register_se2(mine, truth, mine[:, :2].mean(axis=0), yaw_starts=(0.0,))
+                at.append(np.array([r["dx_m"], r["dy_m"]]))
+            gap[max_shift].append(float(np.linalg.norm(at[0] - at[1])))
+    assert np.mean(gap[0.012]) < 0.5 * np.mean(gap[0.0]) and max(gap[0.012]) < 0.0015, gap
+
+
 # ----- the draw reaches the planner only through the devices ---------------------------------
 def test_the_draw_reaches_the_planner_only_through_the_devices(monkeypatch):
     seen = {}
