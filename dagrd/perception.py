@@ -156,7 +156,6 @@ def camera_offset(mine: np.ndarray, other: np.ndarray, *, reach: float = 0.006, 
     the tops' value). Zero when either camera has fewer than ``min_pairs`` points or pairs."""
     if len(mine) < min_pairs or len(other) < min_pairs:
         return np.zeros(2)
-    n_mine, n_other = surface_normals(mine), surface_normals(other)
     t = np.zeros(2)
     for _ in range(passes):  # each pass judges the tops on the clouds as the last one laid them
         moved = mine + np.r_[t, 0.0]
@@ -168,6 +167,7 @@ def camera_offset(mine: np.ndarray, other: np.ndarray, *, reach: float = 0.006, 
         t = t + step
         if np.linalg.norm(step) < 2e-4:
             break
+    n_mine, n_other = surface_normals(mine), surface_normals(other)
     tree = cKDTree(other)
     for _ in range(iters):
         moved = mine + np.r_[t, 0.0]
@@ -267,7 +267,7 @@ def align_cameras(pts: np.ndarray, src: np.ndarray, cameras: int, max_shift: flo
     the table (3-10 mm between them under the lab profile's 2 mm / 0.5 deg), which otherwise
     remembers the object wider or narrower than it is. A shift over ``max_shift`` is not
     applied (no registration error that large is plausible: a mismatch)."""
-    if cameras < 2:
+    if cameras < 2 or max_shift <= 0:
         return pts
     shifts = np.zeros((cameras, 2))
     ref = pts[src == 0]
