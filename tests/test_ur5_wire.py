@@ -3,11 +3,14 @@ wire (RTDE, dashboard, script port), which runs in a process of its own: every v
 the driver handles, shown through the real client."""
 
 import math
+import os
 import re
+import signal
 import time
 
 import pytest
 
+from conftest import controller_said
 from drivers.emulated.rtde_wire import OUTPUTS
 from drivers.emulated.ur_controller import FAULT, PLAYING, RECOVERY, REDUCED, SAFEGUARD_STOP, VIOLATION, URController
 from drivers.emulated.ur_process import ControllerProcess
@@ -25,6 +28,7 @@ pytestmark = pytest.mark.timeout(60)
 def robot(loopback):
     with ControllerProcess(loopback, unlock_delay_s=0.3, tcp_offset_m=TCP_OFFSET) as emu:
         yield emu
+        print(controller_said(emu.address))  # shown with a failed test's output
 
 
 _OPEN: list[UR5] = []
@@ -178,6 +182,55 @@ def test_the_watchdog_stops_the_arm_when_the_host_stops_kicking(robot):
     st = robot.wait_for(lambda s: s["runtime_state"] == 1, 2.0, "the watchdog's stop")
     (trip,) = robot.events("watchdog")
     assert 0.2 <= trip["gap_s"] <= 0.2 + 0.1 and not st["moving"]  # the emulator checks once a cycle, late when starved
+
+
+def test_a_pause_of_the_emulators_process_is_not_held_against_the_client(robot):
+    """A real controller never pauses; the emulator's process can (a loaded machine, a garbage
+    collection). Stopped for four watchdog periods while the client goes on kicking, it runs no
+    cycles and so counts no controller time: the script still runs afterwards (the kicks waited
+    in the socket), and the pause is in the emulator's log."""
+    arm = connect(robot, watchdog_hz=5.0)
+    time.sleep(0.3)
+    os.kill(robot.proc.pid, signal.SIGSTOP)
+    try:
+        time.sleep(0.8)
+    finally:
+        os.kill(robot.proc.pid, signal.SIGCONT)
+    time.sleep(0.5)
+    assert not robot.events("watchdog") and robot.state()["runtime_state"] == PLAYING
+    assert max(e["behind_s"] for e in robot.events("emulator paused")) >= 0.7
+    arm.move_linear(UP, 0.25, 1.0)  # and the arm still moves
+    arm.close()
+
+
+def test_the_watchdog_counts_controller_cycles_so_the_emulators_own_pause_trips_nothing():
+    """The race a loaded machine plays in the emulator's process: after a pause of it, the
+    cycle may run before the kicks that waited in the socket are read. On the controller's clock
+    (its cycles) no time passed during the pause, so nothing trips; cycles run without a kick
+    trip it after 1/f s of cycles."""
+    t = [0.0]
+    ctl = URController(clock=lambda: t[0], script_start_s=0.0)
+
+    def run(seconds: float) -> None:
+        for _ in range(round(seconds / ctl.period)):
+            t[0] += ctl.period
+            ctl.cycle()
+
+    ctl.upload("def rtde_control():\n  reg_offset_int = 0\n")
+    run(0.016)
+    ctl.set_inputs({"input_double_register_0": 5.0, "input_int_register_0": 35})  # setWatchdog(5 Hz)
+    run(0.016)
+    ctl.set_inputs({"input_int_register_0": 0})
+    run(0.016)
+    assert ctl.script.watchdog == ("input_int_register_0", 5.0)
+    t[0] += 1.0  # the emulator's process stood still for a second
+    run(ctl.period)  # its cycle comes first
+    ctl.set_inputs({"input_int_register_0": 0})  # then the kick that waited
+    run(0.1)
+    assert ctl.runtime_state == PLAYING and not [e for e in ctl.events if e.what == "watchdog"]
+    run(0.3)  # no more kicks
+    (trip,) = [e for e in ctl.events if e.what == "watchdog"]
+    assert ctl.runtime_state != PLAYING and 0.2 < trip.detail["gap_s"] <= 0.2 + 1.5 * ctl.period
 
 
 def test_every_script_start_gets_the_watchdog_again(robot):

@@ -17,7 +17,10 @@ of ur_rtde 1.6 runs it, one loop iteration per controller cycle (the loop ends i
   finished; an asynchronous stop is an operation of its own (and sets the stop type to linear),
   a synchronous one runs stopj until an asynchronous stop has set the type once;
 * setWatchdog (35) is ``rtde_set_watchdog("input_int_register_<offset>", f, "stop")``: when that
-  input is not updated for 1/f s the program stops and the arm brakes;
+  input is not updated for 1/f s the program stops and the arm brakes. The controller judges it
+  on its own clock, its cycles (a real one never pauses); a pause of the emulator's process (a
+  loaded machine, a garbage collection) runs no cycles, so it is not counted against the client,
+  whose kicks wait in the socket meanwhile;
 * teach mode (18 / 19) and stop script (255).
 
 A program that ends (stop script, a safety stop, the watchdog, the dashboard's stop, a killed
@@ -115,7 +118,8 @@ class URController:
         self.started = clock()
         self.cycles = 0  # control cycles run; the RTDE timestamp counts them, exactly a period apart
         self.inputs = {name: _zero(t) for name, t in INPUTS.items()}
-        self.input_updated = {name: self.started for name in INPUTS}
+        self.input_updated = {name: 0.0 for name in INPUTS}  # on the controller's clock (``cycle_time``)
+        self.input_arrived = {name: self.started for name in INPUTS}  # on ``clock``, for the event log
         self.int_out = [0] * 48
         self.double_out = [0.0] * 48
         self.runtime_state = STOPPED
@@ -140,14 +144,20 @@ class URController:
         reg = f"input_int_register_{self.script.offset if self.script else 0}"
         if values.get(reg, 0) and values[reg] != self.inputs[reg]:
             self.arrivals.append((now, values[reg]))
+        ct = self.cycle_time()
         for name, v in values.items():
             self.inputs[name] = v
-            self.input_updated[name] = now
+            self.input_updated[name] = ct
+            self.input_arrived[name] = now
+
+    def cycle_time(self) -> float:
+        """The controller's clock: its cycles run, a period each (the RTDE timestamp)."""
+        return self.cycles * self.period
 
     def output(self, name: str):
         """The value of an RTDE output variable now."""
         if name == "timestamp":
-            return self.cycles * self.period
+            return self.cycle_time()
         if name in ("actual_q", "target_q"):
             return self._sampled("q", self.plant.q)
         if name in ("actual_TCP_pose", "target_TCP_pose"):
@@ -269,11 +279,12 @@ class URController:
         if s.watchdog is None:
             return
         var, hz = s.watchdog
-        last = self.input_updated[var]
-        if now - last > 1.0 / hz:
+        gap = self.cycle_time() - self.input_updated[var]
+        if gap > 1.0 / hz:
+            last = self.input_arrived[var]
             self.log("watchdog", variable=var, min_hz=hz, last_update=last, stopped_at=now,
-                     gap_s=now - last)
-            self.end_program(f"RTDE watchdog: {var} not updated for {now - last:.3f} s")
+                     gap_s=gap, wall_gap_s=now - last)
+            self.end_program(f"RTDE watchdog: {var} not updated for {gap:.3f} s")
 
     def _write_async(self, s: _Script, value: int) -> None:
         s.wr_count = (s.wr_count + 1) % 128
@@ -362,7 +373,8 @@ class URController:
                 s.blocked_until_still = True
         elif cmd == SET_WATCHDOG:
             s.watchdog = (f"input_int_register_{s.offset}", self._reg(s, "double", 0))
-            self.input_updated[s.watchdog[0]] = self.clock()
+            self.input_updated[s.watchdog[0]] = self.cycle_time()
+            self.input_arrived[s.watchdog[0]] = self.clock()
             self.log("watchdog set", min_hz=s.watchdog[1])
         elif cmd == TEACH_MODE:
             self.teach = True

@@ -297,7 +297,10 @@ class EmulatedController:
             nxt += period
             delay = nxt - time.monotonic()
             if delay < -10 * period:
-                nxt = time.monotonic()  # far behind (a suspended process): start afresh, never burst
+                # far behind (a suspended process, a loaded machine): start afresh, never burst; the
+                # cycles not run are not controller time (the watchdog's clock)
+                ctl.log("emulator paused", behind_s=-delay)
+                nxt = time.monotonic()
             elif delay > 0:
                 self._quit.wait(delay)
 
