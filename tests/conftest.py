@@ -8,7 +8,9 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import functools
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -34,6 +36,31 @@ def random_truth(memory, rng: np.random.Generator) -> np.ndarray:
 def oracle_for(name: str, truth, report: str = "exact") -> GeometricOracle:
     m = memory_for(name)
     return GeometricOracle(SHAPES[name], truth, m.table_z, m.finger, contact_report=report)
+
+
+def controller_said(where) -> str:
+    """The emulated controller's own account of how its control scripts ended, for a lab test's
+    failure message: the watchdog's trips (the gap on its clock and on the wall's), program
+    starts and stops, safety modes, its own pauses. ``where``: a closed virtual lab's directory
+    (it left ``controller-events.jsonl``) or a running one's address."""
+    from trials.lab.virtual import CONTROLLER_EVENTS
+
+    kinds = ("watchdog", "program started", "program stopped", "safety mode", "emulator paused", "rtde client dropped")
+    try:
+        if isinstance(where, Path):
+            events = [json.loads(line) for line in (where / CONTROLLER_EVENTS).read_text().splitlines()]
+        else:
+            from drivers.emulated.ur_process import ControlChannel
+
+            channel = ControlChannel(where)
+            try:
+                events = channel.events()
+            finally:
+                channel.close()
+    except (OSError, RuntimeError, ValueError) as e:
+        return f"(no controller log: {e})"
+    said = [{k: round(v, 3) if isinstance(v, float) else v for k, v in e.items()} for e in events if e["what"] in kinds]
+    return "the controller logged: " + "; ".join(json.dumps(e) for e in said[-20:])
 
 
 def pytest_xdist_auto_num_workers(config):

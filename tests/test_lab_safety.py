@@ -13,6 +13,7 @@ import time
 
 import pytest
 
+from conftest import controller_said
 from drivers.emulated.ur_controller import PLAYING, STOPL
 from drivers.interfaces import ConnectionLost
 from trials.lab.virtual_backend import emulated_backend
@@ -82,7 +83,8 @@ def test_a_device_lost_or_faulted_mid_episode_aborts_it_safely(tmp_path, fault):
     records = run_lab_trial(spec, lab, tmp_path, operator, backend="emulated", devices=devices, grounder=grounder,
                             progress=False, echo=echo).records
     assert [r["outcome"] for r in records] == ["aborted"], [r.get("abort_reason") for r in records]
-    assert re.search(reason, records[-1]["abort_reason"]), records[-1]["abort_reason"]
+    assert re.search(reason, records[-1]["abort_reason"]), (records[-1]["abort_reason"],
+                                                            controller_said(tmp_path / "virtual-lab"))
     assert at_abort == [True]
     assert "--resume" in lines[-1]
     logged = [json.loads(x) for x in (tmp_path / "episodes.jsonl").read_text().splitlines()]
@@ -115,7 +117,8 @@ def test_ctrl_c_mid_episode_stops_the_arm_logs_it_and_resumes(tmp_path):
     lab, devices, operator, grounder = emulated_backend(spec, tmp_path)
     records = run_lab_trial(spec, lab, tmp_path, operator, backend="emulated", devices=devices, grounder=grounder,
                             progress=False, echo=lambda *a: None, resume=True).records
-    assert [r["episode"] for r in records] == [0] and records[0]["outcome"] != "aborted"
+    assert [r["episode"] for r in records] == [0] and records[0]["outcome"] != "aborted", \
+        (records[-1]["abort_reason"], controller_said(tmp_path / "virtual-lab"))
     assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == 2
 
 
@@ -181,7 +184,7 @@ def test_a_crash_of_the_arm_client_mid_move_is_logged_and_the_trial_resumes(tmp_
     records = run_lab_trial(spec, lab, tmp_path, operator, backend="emulated", devices=devices, grounder=grounder,
                             progress=False, echo=lambda *a: None, resume=True).records
     assert [(r["episode"], r["outcome"] == "aborted") for r in records] == [(0, True), (1, False)], \
-        [(r["episode"], r["outcome"], r["abort_reason"]) for r in records]
+        ([(r["episode"], r["outcome"], r["abort_reason"]) for r in records], controller_said(tmp_path / "virtual-lab"))
 
 
 def test_a_device_lost_as_the_recording_starts_aborts_the_episode_not_the_trial_code(tmp_path):

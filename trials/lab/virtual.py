@@ -14,7 +14,8 @@ on its wire, all coupled to the twin's physics, and a ``lab.toml`` that points a
   channel (TCP 30201, JSON lines).
 
 The trial process runs the real backend's code against it unchanged (``dagrd trial --backend
-real --config DIR/lab.toml``); ``--backend emulated`` starts one for its run.
+real --config DIR/lab.toml``); ``--backend emulated`` starts one for its run. When the lab
+closes, the controller's event log is left beside lab.toml (``controller-events.jsonl``).
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ from drivers.errors import InputError
 
 LAB_PORT, URCAP_GRIPPER_PORT = 30201, 63352
 FAULTS = ("fsr-silent", "ft300-silent", "gripper-fault", "fsr-port-gone")
+CONTROLLER_EVENTS = "controller-events.jsonl"  # beside lab.toml, written when the lab closes
 
 
 class VirtualLab:
@@ -163,10 +165,18 @@ class VirtualLab:
         return ops[op]()
 
     def close(self) -> None:
+        """Stop it all, and leave the controller's event log (script starts and ends, the
+        watchdog, stops, the emulator's own pauses) in ``controller-events.jsonl``: the one
+        account of why a control script ended that the driver's side cannot give."""
         self.server.shutdown()
         self.server.server_close()
         self.urcap.close()
         self.lab.close()
+        with self.lab.robot.controller.lock:
+            events = list(self.lab.robot.controller.events)
+        with open(self.directory / CONTROLLER_EVENTS, "w") as f:
+            for e in events:
+                f.write(json.dumps({"t": e.t, "what": e.what, **e.detail}, default=str) + "\n")
 
 
 class _Server(socketserver.ThreadingTCPServer):
