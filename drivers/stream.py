@@ -1,5 +1,7 @@
 """The time-stamped buffer a background reader thread fills and a consumer drains in order;
-when it is full the oldest sample goes and is counted, so nothing is dropped silently. A stream
+when it is full the oldest sample goes and is counted, so nothing is dropped silently: as an
+overrun once the consumer reads past it, as a discard if the consumer drops what is pending
+anyway (before a probe, whose tare must be current). A stream
 that delivers no valid sample for longer than its stall limit raises ``StreamStalled``: silence
 must never read as "no contact"."""
 
@@ -15,26 +17,33 @@ DEFAULT_STALL_S = 0.1
 
 
 class SampleBuffer:
+    """A bounded FIFO. A sample dropped for want of room while nobody reads (a long capture or
+    plan between probes, a loaded machine) is held against the next ``pop`` (an overrun: the
+    consumer lost it) or the next ``clear`` (a discard: it would have gone with the rest)."""
+
     def __init__(self, capacity: int = 4096, clock: Clock = SYSTEM_CLOCK):
         self._buf: collections.deque = collections.deque()
         self._cap = capacity
         self._cond = threading.Condition()
         self._clock = clock
-        self.overruns = 0
+        self.overruns = 0  # dropped samples a consumer then read past
+        self.dropped = 0  # dropped since the last pop or clear, not yet either
 
     def push(self, sample) -> None:
         with self._cond:
             if len(self._buf) >= self._cap:
                 self._buf.popleft()
-                self.overruns += 1
+                self.dropped += 1
             self._buf.append(sample)
             self._cond.notify()
 
     def clear(self) -> int:
-        """Drop every buffered sample; returns how many (the caller counts them)."""
+        """Drop every buffered sample; returns how many, with those dropped for want of room
+        since the last pop (the caller counts them as discards)."""
         with self._cond:
-            n = len(self._buf)
+            n = len(self._buf) + self.dropped
             self._buf.clear()
+            self.dropped = 0
             return n
 
     def pop(self, timeout_s: float):
@@ -42,7 +51,10 @@ class SampleBuffer:
         with self._cond:
             if not self._buf:
                 self._clock.wait_for(self._cond, lambda: bool(self._buf), timeout_s)
-            return self._buf.popleft() if self._buf else None
+            if not self._buf:
+                return None
+            self.overruns, self.dropped = self.overruns + self.dropped, 0
+            return self._buf.popleft()
 
 
 def serial_chunks(port):
@@ -127,6 +139,7 @@ class BufferedStream(SampleStream, Tapped):
 
     @property
     def overruns(self) -> int:
+        """Samples the consumer lost: dropped for want of room, then read past."""
         return self._buf.overruns
 
     def discard_pending(self) -> int:

@@ -61,7 +61,7 @@ class Line:
         self.clock.advance(0.2)
         while self.fsr.read(0.05) is not None:
             pass
-        self.fsr.lines_ok = self.fsr._buf.overruns = 0
+        self.fsr.lines_ok = self.fsr._buf.overruns = self.fsr._buf.dropped = 0
         return self
 
     def __exit__(self, *exc):
@@ -104,8 +104,24 @@ def test_overruns_are_counted_not_silent():
     with Line(buffer=10) as t:
         t.write(b"".join(format_line(k, k, (1, 2)) for k in range(25)))
         t.clock.advance(0.01)
-        assert t.fsr.lines_ok == 25 and t.fsr.overruns == 15
+        assert t.fsr.lines_ok == 25
         assert t.fsr.read(0.1).seq == 15  # the oldest kept
+        assert t.fsr.overruns == 15  # lost to the reader that read on past them
+
+
+def test_samples_dropped_before_a_discard_are_discards_not_overruns():
+    """Nobody reads between probes (a capture, a plan: 16 s on a loaded machine filled 4096
+    samples and 355 were counted as overruns); the probe drops what is pending anyway, so what
+    fell out for want of room is counted with the discarded, and the reader lost nothing."""
+    with Line(buffer=10) as t:
+        before = t.fsr.discarded
+        t.write(b"".join(format_line(k, k, (1, 2)) for k in range(25)))
+        t.clock.advance(0.01)
+        assert t.fsr.lines_ok == 25 and t.fsr.discard_pending() == 25
+        assert t.fsr.overruns == 0 and t.fsr.discarded == before + 25
+        t.write(format_line(25, 25, (1, 2)))
+        t.clock.advance(0.01)
+        assert t.fsr.read(0.1).seq == 25 and t.fsr.overruns == 0
 
 
 def test_missing_port_names_the_device():
