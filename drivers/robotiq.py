@@ -285,7 +285,8 @@ class RobotiqGripper(_Robotiq):
         self.port, self.slave_id, self.baudrate = port, slave_id, baudrate
         self.name = f"Robotiq gripper on {port}"
         self.request_timeout_s, self.retries = request_timeout_s, retries
-        self.failed_requests = 0  # requests that needed a retry (CRC errors, no reply)
+        self.requests = 0  # requests made (a retry is not another)
+        self.failed_requests = 0  # tries that needed a retry (CRC errors, no reply)
         self._client = None
 
     def connect(self) -> None:
@@ -316,6 +317,7 @@ class RobotiqGripper(_Robotiq):
         from pymodbus.exceptions import ModbusException
 
         last = None
+        self.requests += 1
         for _ in range(self.retries + 1):
             try:
                 r = call()
