@@ -61,6 +61,7 @@ class Belief:
         self.contacts: list[Contact] = []
         self.occupied: list[tuple[Probe, ...]] = []
         self.unexplained = 0  # contacts no hypothesis in the support could explain
+        self.relaxed = 0.0  # how much every evidence margin was widened (``relax_step``)
         self.poses = np.empty((0, 3))
         self.weights = np.empty(0)
         self.loglik = np.empty(0)  # each particle's contact log-likelihood (its unnormalised weight)
@@ -72,7 +73,11 @@ class Belief:
                 & (np.abs(wrap_angle(d[:, 2])) <= self.yaw_support + 1e-9))
 
     def _contact_radius(self, obs: ContactObservation) -> float:
-        return obs.radius_xy + self.cfg.eps_c
+        return obs.radius_xy + self.cfg.eps_c + self.relaxed
+
+    @property
+    def free_shrink(self) -> float:
+        return self.cfg.free_shrink + self.relaxed
 
     def _z_range(self, obs: ContactObservation):
         if self.cfg.contact_model == "xy":
@@ -93,7 +98,7 @@ class Belief:
         loglik = np.zeros(len(poses))
         if len(self.free) > nf and ok.any():
             idx = np.flatnonzero(ok)
-            hit, _ = self.model.hits(poses[idx], self.free[nf:], shrink=self.cfg.free_shrink)
+            hit, _ = self.model.hits(poses[idx], self.free[nf:], shrink=self.free_shrink)
             ok[idx[hit.any(axis=1)]] = False
         for c in self.contacts[nc:]:
             idx = np.flatnonzero(ok)
@@ -113,7 +118,7 @@ class Belief:
             idx = np.flatnonzero(ok)
             if idx.size == 0:
                 break
-            hit, _ = self.model.hits(poses[idx], list(probes), shrink=-self.cfg.free_shrink, dense=True)
+            hit, _ = self.model.hits(poses[idx], list(probes), shrink=-self.free_shrink, dense=True)
             ok[idx[~hit.any(axis=1)]] = False
         return ok, loglik
 
@@ -301,10 +306,9 @@ class Belief:
         ok = np.concatenate((ok_old, ok_new))
         loglik = np.concatenate((self.loglik + more, loglik_new))
         if not ok.any():
-            # Nothing near the current belief explains the contact: search the whole support.
-            pool = np.concatenate((self._uniform(8 * n),
-                                   self._successors(contact, 4 * self.cfg.successors_per_particle * n)))
-            ok, loglik = self.check(pool)
+            # Nothing near the current belief explains the contact: search the whole support,
+            # then with every margin widened, a step at a time.
+            pool, ok, loglik = self._search(contact)
         if not ok.any():
             # Still nothing: keep only the free space the probe swept, and say so.
             self.contacts.pop()
@@ -317,6 +321,22 @@ class Belief:
             return
         self._set(pool[ok], loglik[ok])
         self._refill()
+
+    def _search(self, contact: Contact):
+        """Poses anywhere in the support that explain the whole history and ``contact`` (its
+        successors proposed densely), widening the margins by ``relax_step`` (to ``relax_max``)
+        while none do; the widening stays if it found one."""
+        n, before = self.cfg.n_particles, self.relaxed
+        while True:
+            pool = np.concatenate((self.poses, self._uniform(8 * n),
+                                   self._successors(contact, 4 * self.cfg.successors_per_particle * n)))
+            ok, loglik = self.check(pool)
+            if ok.any() or self.cfg.relax_step <= 0 or self.relaxed >= self.cfg.relax_max - 1e-12:
+                break
+            self.relaxed = min(self.relaxed + self.cfg.relax_step, self.cfg.relax_max)
+        if not ok.any():
+            self.relaxed = before
+        return pool, ok, loglik
 
     def apply_grasp_outcome(self, grasp: Grasp, outcome: GraspOutcome, finger, approach_z: float):
         """Initialise from the nominal attempt (descent contact, closed on nothing, or dropped)."""

@@ -27,6 +27,12 @@ class BeliefConfig:
     slide: float = 0.003  # probe-induced push along the probe (m)
     pivot: float = math.radians(2.0)  # probe-induced pivot about the contact (rad)
     refill_rounds: int = 4  # proposal rounds to refill the particle set after rejections
+    # Not in the paper: a contact no pose in the support can explain with the whole history says
+    # the history is wrong somewhere (a remembered shape wider than the object, a touch that
+    # moved it): the margins of every piece of evidence (free_shrink, eps_c) are widened by
+    # relax_step, up to relax_max, until one pose explains it all; 0 keeps the contact set aside.
+    relax_step: float = 0.003
+    relax_max: float = 0.009
 
     def __post_init__(self):
         if self.contact_model not in CONTACT_MODELS:
@@ -105,6 +111,9 @@ class PlannerConfig:
     # Not in the paper: a committed grasp whose fingers land on the object (the descent's wrist
     # contact) is a vertical probe's hit, and DA-GRD plans on within its budget instead of ending.
     retry_landed_grasp: bool = True
+    # Not in the paper: once a descent has landed, a grasp is clear at a pose only if its fingers
+    # miss the remembered shape by the occupied evidence's margin (the belief's free_shrink).
+    landed_margin: bool = True
     ps_std_xy: float = 0.004  # PS stops when the belief's std is below these
     ps_std_yaw: float = math.radians(5.0)
 

@@ -106,7 +106,8 @@ class _SE2Policy(Policy):
         self.belief.update(probe, outcome)
 
     def belief_summary(self) -> dict | None:
-        return {**self.belief.summary().to_dict(), "unexplained_contacts": self.belief.unexplained}
+        return {**self.belief.summary().to_dict(), "unexplained_contacts": self.belief.unexplained,
+                "relaxed_m": self.belief.relaxed}
 
     def particles(self):
         return self.belief.poses, self.belief.weights
@@ -115,14 +116,17 @@ class _SE2Policy(Policy):
         return best_grasp(self.memory.grasp_poses(self.belief.poses), self.belief.weights, self.memory.task_grasp,
                           self.memory.table_z, self.cfg.coverage, clear=self._clear)
 
+    descent_margin = 0.0  # how far the fingers must miss the remembered shape for a clear descent
+
     def _clear(self, grasps: np.ndarray, poses: np.ndarray) -> np.ndarray:
         """``(A, N)``: the remembered shape at each pose leaves room for each grasp's descent,
         its fingertips sampled densely (a finger clipping a wing's edge by a few millimetres
-        stops the descent as surely as one landing on it; 2 mm larger fingertips were tried:
-        one point more lift, 0.4 more probes over 100 episodes)."""
+        stops the descent as surely as one landing on it; 2 mm larger fingertips everywhere
+        were tried: one point more lift, 0.4 more probes over 100 episodes), and by
+        ``descent_margin`` more."""
         z0 = self.memory.approach_z
         probes = [VerticalProbe(Grasp(*map(float, a)), z0) for a in grasps]
-        hit, _, _ = self.memory.model.descents(poses, probes, dense=True, patches=False)
+        hit, _, _ = self.memory.model.descents(poses, probes, shrink=-self.descent_margin, dense=True, patches=False)
         return ~hit.T
 
 
@@ -133,6 +137,7 @@ class DAGRD(_SE2Policy):
 
     def begin(self, memory: VisualMemory, nominal: GraspOutcome) -> None:
         super().begin(memory, nominal)
+        self.descent_margin = 0.0
         self.explored = np.zeros(memory.geometry.n_patches)
         self.history: list[Probe] = []
         self.at_xy = np.array([memory.stale_grasp.x, memory.stale_grasp.y])
@@ -177,7 +182,13 @@ class DAGRD(_SE2Policy):
         return Decision(probe=probes[k], coverage=choice.coverage, reason="best score", info=info)
 
     def observe(self, probe: Probe, outcome: ProbeOutcome) -> None:
+        """After a descent lands, grasps must clear the shape by the margin the landing's own
+        evidence allowed (``landed_margin``): the poses left to explain it put the remembered
+        shape within that margin of the fingers, and, judged without it, the same descent read
+        clear at them again and was repeated unchanged (9 landings in one lab episode)."""
         super().observe(probe, outcome)
+        if isinstance(probe, VerticalProbe) and outcome.hit and self.cfg.landed_margin:
+            self.descent_margin = self.belief.free_shrink
         self.history.append(probe)
         if outcome.hit and not self.belief.empty:
             self.explored = explored_update(self.belief.poses, self.belief.weights, self.memory, probe,
@@ -336,6 +347,10 @@ ADDITIONS: dict[str, tuple[str, dict]] = {
     "no-surehit": ("the sure-hit filter off: every descent is offered", {"candidates": {"max_vertical_hit": 1.0}}),
     "budget15": ("the paper's budget (15) for the 12-probe one", {"probe_budget": PAPER_BUDGET}),
     "no-retry": ("a committed grasp that lands on the object ends the episode", {"retry_landed_grasp": False}),
+    "no-landed-margin": ("after a landing, descents judged clear without the occupied evidence's margin",
+                         {"landed_margin": False}),
+    "no-relax": ("a contact nothing explains set aside, the evidence's margins never widened",
+                 {"belief": {"relax_step": 0.0}}),
 }
 
 

@@ -148,8 +148,37 @@ def test_a_contact_nothing_can_explain_is_dropped_and_counted():
     probe = HorizontalProbe((m.origin_xy[0] + 0.3, m.origin_xy[1] + 0.3), 0.0, 0.2, m.table_z + 0.01)
     far = ContactObservation(np.array([[m.origin_xy[0] + 0.4, m.origin_xy[1] + 0.3, 0.02]]), 0.0, 0.02, math.inf)
     b.update(probe, ProbeOutcome(True, 0.1, far))
-    assert b.unexplained == 1 and not b.contacts
+    assert b.unexplained == 1 and not b.contacts and b.relaxed == 0.0
     assert len(b.poses) == len(before)
+
+
+def test_a_contact_just_past_the_margins_is_explained_once_they_widen():
+    """A contact no pose explains with the whole history says the history's margins were too
+    tight (a remembered shape wider than the object: the lab's train lost its true pose so and
+    landed 7 times where nothing was). Reported 3 mm past what the box reaches inside the
+    support, it is explained once every margin is widened a step (and the widening stays, so
+    every particle agrees with the evidence as then judged); 10 mm past, it is set aside as
+    before and the margins go back."""
+    from dataclasses import replace
+
+    m = memory_for("box")
+    ox, oy = m.origin_xy
+    probe = HorizontalProbe((ox + 0.3, oy), math.pi, 0.25, m.table_z + 0.01)
+
+    def touched(reach_x, relax_step):
+        b = Belief(m.model, m.nominal_pose, replace(CFG.belief, relax_step=relax_step), np.random.default_rng(3))
+        b.initialise()
+        c = ContactObservation(np.array([[ox + reach_x, oy, 0.02]]), 0.0, 0.02, math.inf)
+        b.update(probe, ProbeOutcome(True, 0.3 - reach_x, c))
+        return b
+
+    tight = touched(0.103, 0.0)
+    assert tight.unexplained == 1 and not tight.contacts
+    b = touched(0.103, CFG.belief.relax_step)
+    assert b.unexplained == 0 and len(b.contacts) == 1 and b.relaxed == pytest.approx(CFG.belief.relax_step)
+    assert_all_particles_agree(b)
+    too_far = touched(0.115, CFG.belief.relax_step)
+    assert too_far.unexplained == 1 and not too_far.contacts and too_far.relaxed == 0.0
 
 
 def test_vertical_contact_accepts_either_fingertip():

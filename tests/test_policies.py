@@ -96,7 +96,8 @@ def test_unknown_method_is_a_clear_error():
         make_policy("pi")
     assert {"ag", "lgws", "lgws-a", "da-grd-pi", "da-grd-ps", "da-grd-pi-paper", "da-grd-ps-paper"} <= set(POLICIES)
     assert {m for m in POLICIES if m.startswith("da-grd-pi-") and m != "da-grd-pi-paper"} == \
-        {"da-grd-pi-no-stall", "da-grd-pi-no-gain", "da-grd-pi-no-surehit", "da-grd-pi-budget15", "da-grd-pi-no-retry"}
+        {"da-grd-pi-no-stall", "da-grd-pi-no-gain", "da-grd-pi-no-surehit", "da-grd-pi-budget15", "da-grd-pi-no-retry",
+         "da-grd-pi-no-landed-margin", "da-grd-pi-no-relax"}
 
 
 def test_pad_centre_contacts_still_recover_the_task_grasp():
@@ -198,3 +199,35 @@ def test_each_variant_is_a_class_of_its_own_with_read_only_settings():
         VARIANTS[0].overrides["stall_probes"] = 3  # a variant cannot change another's settings
     paper = next(v for v in VARIANTS if v.name == "da-grd-pi-paper")
     assert all(what in paper.__doc__ for what, _ in ADDITIONS.values())  # it drops every addition it says
+
+
+def test_after_a_landing_a_descent_must_miss_the_remembered_shape_by_the_evidences_margin():
+    """A landing keeps the poses whose remembered shape lies within the belief's free_shrink of
+    the fingers; judged without that margin, the same descent read clear at them and was
+    repeated unchanged (9 landings in one lab episode). After a landing a grasp whose finger
+    passes 1-2 mm beside the shape is not clear; without ``landed_margin`` it still is."""
+    from dagrd.probe_model import wrist_contact
+    from dagrd.types import Grasp, ProbeOutcome, VerticalProbe
+
+    memory = memory_for("box")
+    pose = memory.nominal_pose[None]
+    nominal = oracle_for("box", memory.nominal_pose).execute_grasp(memory.stale_grasp)
+    ox, oy = memory.origin_xy
+    z = memory.table_z + 0.01
+
+    def grasp(x):
+        return np.array([[x, oy, z, 0.0, 0.03]])
+
+    policy = make_policy("da-grd-pi", CFG, np.random.default_rng(0))
+    policy.begin(memory, nominal)
+    xs = np.arange(ox, ox + 0.2, 0.0005)
+    x = next(float(x) for x in xs if policy._clear(grasp(x), pose)[0, 0])  # the nearest clear descent
+    x += 0.001
+    assert policy._clear(grasp(x), pose)[0, 0]
+    for method, clear_after in (("da-grd-pi", False), ("da-grd-pi-no-landed-margin", True)):
+        policy = make_policy(method, CFG, np.random.default_rng(0))
+        policy.begin(memory, nominal)
+        g = Grasp(ox, oy, z, 0.0, 0.03)
+        landing = ProbeOutcome(True, 0.05, wrist_contact((g.x, g.y), g.yaw, g.width, z + 0.02, memory.finger), source="ft")
+        policy.observe(VerticalProbe(g, z + memory.finger.approach_height, "landed grasp"), landing)
+        assert policy._clear(grasp(x), pose)[0, 0] == clear_after, method
