@@ -17,18 +17,15 @@ of ur_rtde 1.6 runs it, one loop iteration per controller cycle (the loop ends i
   finished; an asynchronous stop is an operation of its own (and sets the stop type to linear),
   a synchronous one runs stopj until an asynchronous stop has set the type once;
 * setWatchdog (35) is ``rtde_set_watchdog("input_int_register_<offset>", f, "stop")``: when that
-  input is not updated for 1/f s the program stops and the arm brakes. The controller judges it
-  on its own clock, its cycles (a real one never pauses); a pause of the emulator's process (a
-  loaded machine, a garbage collection) runs no cycles, so it is not counted against the client,
-  whose kicks wait in the socket meanwhile;
+  input is not updated for 1/f s of the controller's cycles the program stops and the arm brakes
+  (a pause of the emulator's process runs no cycle, so the kicks waiting in its socket are on time);
 * teach mode (18 / 19) and stop script (255).
 
 A program that ends (stop script, a safety stop, the watchdog, the dashboard's stop, a killed
 script) leaves every output register as it was: a move that was running still reads running.
 The clock is injectable; ``cycle()`` is called once every ``period`` s by whoever drives it.
-The plant is ``UR5Plant``'s interface (``move_linear``, ``stop``, ``halt``, ``advance``,
-``moving``, ``pose``, ``q``, ``speed``, ``fault``, ``clear_fault``, ``stalled``); the twin's arm
-provides it too (``sim_twin.lab_peers.TwinArmPlant``).
+The plant is ``UR5Plant``'s interface (``move_linear``, ``stop``, ``halt``, ``advance``, ``moving``,
+``pose``, ``q``, ``speed``, ``fault``, ``clear_fault``, ``stalled``), or the twin's arm (``TwinArmPlant``).
 
 Where the vendor's behaviour is not known from a source, the emulation chooses and says so:
 a moveL in teach mode is acknowledged and ignored (the arm follows the hand).
@@ -120,8 +117,7 @@ class URController:
         self.inputs = {name: _zero(t) for name, t in INPUTS.items()}
         self.input_updated = {name: 0.0 for name in INPUTS}  # on the controller's clock (``cycle_time``)
         self.input_arrived = {name: self.started for name in INPUTS}  # on ``clock``, for the event log
-        self.int_out = [0] * 48
-        self.double_out = [0.0] * 48
+        self.int_out, self.double_out = [0] * 48, [0.0] * 48
         self.runtime_state = STOPPED
         self.safety_mode = NORMAL
         self.teach = False
@@ -147,8 +143,7 @@ class URController:
         ct = self.cycle_time()
         for name, v in values.items():
             self.inputs[name] = v
-            self.input_updated[name] = ct
-            self.input_arrived[name] = now
+            self.input_updated[name], self.input_arrived[name] = ct, now
 
     def cycle_time(self) -> float:
         """The controller's clock: its cycles run, a period each (the RTDE timestamp)."""
