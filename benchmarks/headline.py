@@ -55,7 +55,7 @@ def tables(records: list[dict]) -> str:
     abl = [m for m in ABLATION if m in overall]
     if len(abl) > 1:
         what = {f"da-grd-pi-{k}": w for k, (w, _) in ADDITIONS.items()}
-        what.update({"da-grd-pi": "as built", "da-grd-pi-paper": "all four off (the paper's algorithm)"})
+        what.update({"da-grd-pi": "as built", "da-grd-pi-paper": "every addition above off (the paper's algorithm)"})
         pair = {(c["b"], c["metric"]): c for c in s["paired"] if c["a"] == "da-grd-pi"}
         out += ["", "Ablation (DA-GRD-PI, the same episodes; paired difference PI minus the variant, in points):", "",
                 "| variant | what | lift % | TCS % strict | probes | PI − variant, TCS | PI − variant, lift |",

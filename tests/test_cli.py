@@ -271,3 +271,16 @@ def test_a_lab_like_object_not_yet_written_says_which_command_writes_it(tmp_path
     assert f"`dagrd objects --out {missing.parent}` writes them" in err and err.count("\n") == 1
     assert main(["trial", "--object", "mug", "--episodes", "1", "--out", str(tmp_path / "run")]) == 2
     assert "`dagrd objects --out objects` writes them, then --object-mesh objects/mug.stl" in capsys.readouterr().err
+
+
+def test_method_groups_combine_with_each_other_and_with_names():
+    """``--methods all,ablation`` (the headline's run) was refused as 'unknown all, ablation'."""
+    from dagrd.policies import ABLATION, MAIN_METHODS
+    from drivers.errors import InputError
+    from trials.episodes.bench import KNOWN_METHODS, METHOD_GROUPS, parse_list
+
+    both = parse_list("all,ablation", KNOWN_METHODS, "--methods", METHOD_GROUPS)
+    assert both == list(dict.fromkeys((*MAIN_METHODS, *ABLATION)))  # in order, each once
+    assert parse_list("lgws-a, ablation", KNOWN_METHODS, "--methods", METHOD_GROUPS)[:2] == ["lgws-a", "da-grd-pi"]
+    with pytest.raises(InputError, match="--methods: unknown abaltion; choose from all, ablation"):
+        parse_list("all,abaltion", KNOWN_METHODS, "--methods", METHOD_GROUPS)

@@ -32,17 +32,15 @@ ENGINES = ("local", "ray")
 
 
 def parse_list(value: str, known, option: str, groups: dict[str, tuple[str, ...]] | None = None) -> list[str]:
-    """A comma-separated list of known names; ``groups`` name lists of them ("all" is every
-    known name unless a group says otherwise)."""
+    """A comma-separated list of known names and of ``groups``, each a list of them ("all" is
+    every known name unless a group says otherwise), in order, each name once."""
     groups = {"all": tuple(known), **(groups or {})}
-    if value in groups:
-        return list(groups[value])
     items = [v.strip() for v in value.split(",") if v.strip()]
-    bad = [v for v in items if v not in known]
+    bad = [v for v in items if v not in known and v not in groups]
     if bad or not items:
         raise InputError(f"{option}: unknown {', '.join(bad) or 'empty list'}; choose from "
                          f"{', '.join(groups)}, {', '.join(known)}")
-    return items
+    return list(dict.fromkeys(n for v in items for n in groups.get(v, (v,))))
 
 
 def error_record(spec: TrialSpec, episode: int, reason: str, trace: str | None = None) -> dict:
