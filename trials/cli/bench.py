@@ -40,7 +40,8 @@ def add_parser(sub) -> None:
     bench.add_argument("--methods", default="all",
                        help="comma-separated methods; all: the five methods and the paper's two DA-GRD variants "
                             "(da-grd-pi-paper, da-grd-ps-paper); ablation: DA-GRD-PI with each of its additions "
-                            "off in turn, and the paper variant (default: all)")
+                            "off in turn, and the paper variant; groups and names combine, each method "
+                            "once (all,ablation) (default: all)")
     bench.add_argument("--episodes", type=positive_int, default=100, help="episodes per object and method")
     bench.add_argument("--workers", type=int, default=2,
                        help="local: worker processes; ray without --address: the CPUs of the local instance")
