@@ -62,6 +62,7 @@ class Belief:
         self.occupied: list[tuple[Probe, ...]] = []
         self.unexplained = 0  # contacts no hypothesis in the support could explain
         self.relaxed = 0.0  # how much every evidence margin was widened (``relax_step``)
+        self.closing_pushed = False  # the nominal closing's free space was doubted (``closing_free_min``)
         self.poses = np.empty((0, 3))
         self.weights = np.empty(0)
         self.loglik = np.empty(0)  # each particle's contact log-likelihood (its unnormalised weight)
@@ -123,10 +124,10 @@ class Belief:
         return ok, loglik
 
     # ----- proposals -----------------------------------------------------------------------
-    def _uniform(self, n: int) -> np.ndarray:
+    def _uniform(self, n: int, rng=None) -> np.ndarray:
         m = max(int(np.ceil(np.log2(max(n, 2)))), 1)
         from scipy.stats import qmc  # here, not at the top: scipy.stats takes 0.4 s to import in every process
-        u = qmc.Sobol(3, scramble=True, seed=self.rng).random_base2(m)[:n] * 2.0 - 1.0
+        u = qmc.Sobol(3, scramble=True, seed=self.rng if rng is None else rng).random_base2(m)[:n] * 2.0 - 1.0
         scale = np.array([self.cfg.support_xy, self.cfg.support_xy, self.yaw_support])
         return self.nominal + u * scale
 
@@ -348,8 +349,18 @@ class Belief:
         sweeps = closing_sweeps(grasp, finger)
         if outcome.caught:
             self.initialise(free=[descent], occupied=[sweeps])
+        elif self._share_left_free([descent, *sweeps]) < self.cfg.closing_free_min:
+            self.closing_pushed = True
+            self.initialise(free=[descent])
         else:
             self.initialise(free=[descent, *sweeps])
+
+    def _share_left_free(self, probes: list) -> float:
+        """The share of the support's poses (a fixed low-discrepancy draw, not the belief's own
+        random stream) under which every probe's path is free."""
+        poses = self._uniform(4 * self.cfg.n_particles, np.random.default_rng(0))
+        hit, _ = self.model.hits(poses, probes, shrink=self.free_shrink)
+        return float(np.mean(~hit.any(axis=1)))
 
     # ----- reading it -------------------------------------------------------------------------
     @property

@@ -33,6 +33,11 @@ class BeliefConfig:
     # relax_step, up to relax_max, until one pose explains it all; 0 keeps the contact set aside.
     relax_step: float = 0.003
     relax_max: float = 0.009
+    # Not in the paper: a nominal grasp that closed on nothing says its fingers' paths were free,
+    # unless under this share of the support's poses leaves them free: then the closing likely
+    # touched the object and pushed it aside, and only the descent's free space is kept
+    # (0: the paper's reading, always free).
+    closing_free_min: float = 0.01
 
     def __post_init__(self):
         if self.contact_model not in CONTACT_MODELS:

@@ -107,7 +107,7 @@ class _SE2Policy(Policy):
 
     def belief_summary(self) -> dict | None:
         return {**self.belief.summary().to_dict(), "unexplained_contacts": self.belief.unexplained,
-                "relaxed_m": self.belief.relaxed}
+                "relaxed_m": self.belief.relaxed, "closing_pushed": self.belief.closing_pushed}
 
     def particles(self):
         return self.belief.poses, self.belief.weights
@@ -351,6 +351,8 @@ ADDITIONS: dict[str, tuple[str, dict]] = {
                          {"landed_margin": False}),
     "no-relax": ("a contact nothing explains set aside, the evidence's margins never widened",
                  {"belief": {"relax_step": 0.0}}),
+    "no-doubt-closing": ("a nominal grasp that closed on nothing always read as free fingers' paths",
+                         {"belief": {"closing_free_min": 0.0}}),
 }
 
 

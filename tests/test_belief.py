@@ -224,3 +224,41 @@ def test_xyz_model_uses_contact_height():
     r = lambda b, o: m.model.match_contact(pose, o.points, b._contact_radius(o), b._z_range(o))[0]
     assert np.isfinite(r(xyz, obs_head)) and np.isfinite(r(xy, obs_head))
     assert np.isinf(r(xyz, obs_handle)) and np.isfinite(r(xy, obs_handle))
+
+
+def test_a_closing_no_pose_leaves_free_is_doubted_and_only_the_descent_kept():
+    """A nominal grasp that closed on nothing says its fingers' paths were free; when under 1 %
+    of the support leaves them free, the closing most likely touched the object and pushed it
+    aside (two seed-0 lab episodes of the mouse emptied or misled the belief so, and failed).
+    Fingers closing from 150 mm out sweep every box pose of the support: the paper's reading
+    leaves no pose; ours keeps the descent's free space, and the truth with it. A closing that
+    truly missed the moved box is read as before."""
+    from dataclasses import replace
+
+    from dagrd.types import Grasp, GraspOutcome
+
+    m = memory_for("box")
+    g = m.stale_grasp
+    wide = Grasp(g.x, g.y, g.z, g.yaw, 0.30)
+    missed = GraspOutcome(ProbeOutcome(False, m.finger.approach_height), caught=False, lifted=False)
+    truth = m.nominal_pose + np.array([0.03, -0.02, 0.2])
+
+    def after(grasp, outcome, cfg=CFG.belief):
+        b = Belief(m.model, m.nominal_pose, cfg, np.random.default_rng(6))
+        b.apply_grasp_outcome(grasp, outcome, m.finger, m.approach_z)
+        return b
+
+    paper = after(wide, missed, replace(CFG.belief, closing_free_min=0.0))
+    assert paper.empty and not paper.closing_pushed
+    b = after(wide, missed)
+    assert b.closing_pushed and len(b.free) == 1 and not b.empty
+    assert_all_particles_agree(b)
+    assert b.check(truth[None])[0][0]
+
+    h = memory_for("hammer-t")  # moved clear of the stale grasp: its closing truly missed
+    moved = h.nominal_pose + np.array([0.045, 0.01, 0.7])
+    outcome = oracle_for("hammer-t", moved).execute_grasp(h.stale_grasp)
+    assert not outcome.caught and not outcome.descent.hit
+    b = Belief(h.model, h.nominal_pose, CFG.belief, np.random.default_rng(6))
+    b.apply_grasp_outcome(h.stale_grasp, outcome, h.finger, h.approach_z)
+    assert not b.closing_pushed and len(b.free) == 3 and b.check(moved[None])[0][0]

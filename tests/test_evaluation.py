@@ -179,9 +179,12 @@ def test_the_paper_variants_take_out_exactly_the_additions():
     ours, paper = make_policy("da-grd-pi").cfg, make_policy("da-grd-pi-paper").cfg
     assert (ours.stall_probes, ours.score.lam_E, ours.candidates.max_vertical_hit, ours.probe_budget) == (3, 4.0, 0.7, 12)
     assert (paper.stall_probes, paper.score.lam_E, paper.candidates.max_vertical_hit, paper.probe_budget) == (0, 0.0, 1.0, 15)
-    assert (ours.retry_landed_grasp, ours.landed_margin, ours.belief.relax_step) == (True, True, 0.003)
-    assert (paper.retry_landed_grasp, paper.landed_margin, paper.belief.relax_step) == (False, False, 0.0)
+    assert (ours.retry_landed_grasp, ours.landed_margin, ours.belief.relax_step, ours.belief.closing_free_min) == \
+        (True, True, 0.003, 0.01)
+    assert (paper.retry_landed_grasp, paper.landed_margin, paper.belief.relax_step, paper.belief.closing_free_min) == \
+        (False, False, 0.0, 0.0)
     # otherwise the same belief and stopping threshold
-    assert paper.coverage == ours.coverage and replace(paper.belief, relax_step=ours.belief.relax_step) == ours.belief
+    same = replace(paper.belief, relax_step=ours.belief.relax_step, closing_free_min=ours.belief.closing_free_min)
+    assert paper.coverage == ours.coverage and same == ours.belief
     assert make_policy("da-grd-ps-paper").cfg.stall_probes == 0
     assert make_policy("da-grd-pi-no-gain").cfg.stall_probes == 3 and make_policy("da-grd-pi-no-gain").cfg.score.lam_E == 0

@@ -97,7 +97,7 @@ def test_unknown_method_is_a_clear_error():
     assert {"ag", "lgws", "lgws-a", "da-grd-pi", "da-grd-ps", "da-grd-pi-paper", "da-grd-ps-paper"} <= set(POLICIES)
     assert {m for m in POLICIES if m.startswith("da-grd-pi-") and m != "da-grd-pi-paper"} == \
         {"da-grd-pi-no-stall", "da-grd-pi-no-gain", "da-grd-pi-no-surehit", "da-grd-pi-budget15", "da-grd-pi-no-retry",
-         "da-grd-pi-no-landed-margin", "da-grd-pi-no-relax"}
+         "da-grd-pi-no-landed-margin", "da-grd-pi-no-relax", "da-grd-pi-no-doubt-closing"}
 
 
 def test_pad_centre_contacts_still_recover_the_task_grasp():
