@@ -44,6 +44,11 @@ class BeliefConfig:
             raise ValueError(f"contact_model: {self.contact_model!r} is not one of {CONTACT_MODELS}")
         if self.n_particles < 8:
             raise ValueError(f"n_particles: need at least 8, got {self.n_particles}")
+        for name in ("relax_step", "relax_max"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name}: a margin's widening cannot be negative, got {getattr(self, name)}")
+        if not 0.0 <= self.closing_free_min <= 1.0:
+            raise ValueError(f"closing_free_min: a share of the support, 0 to 1, got {self.closing_free_min}")
 
 
 @dataclass(frozen=True)

@@ -262,3 +262,10 @@ def test_a_closing_no_pose_leaves_free_is_doubted_and_only_the_descent_kept():
     b = Belief(h.model, h.nominal_pose, CFG.belief, np.random.default_rng(6))
     b.apply_grasp_outcome(h.stale_grasp, outcome, h.finger, h.approach_z)
     assert not b.closing_pushed and len(b.free) == 3 and b.check(moved[None])[0][0]
+
+
+@pytest.mark.parametrize("field, value", [("relax_step", -0.001), ("relax_max", -0.01), ("closing_free_min", 1.5),
+                                          ("n_particles", 4)])
+def test_a_belief_setting_out_of_range_is_an_error_naming_it(field, value):
+    with pytest.raises(ValueError, match=f"^{field}: "):
+        BeliefConfig(**{field: value})
