@@ -172,6 +172,7 @@ def test_dagrd_capture_writes_what_a_person_reads_part_boxes_from(tmp_path, caps
     printed = capsys.readouterr().out
     info = json.loads((out / "capture.json").read_text())
     assert info["points"] > 500 and len(info["cameras"]) == 2
+    assert abs(info["table_height_m"]) < 0.001 and info["table_tilt_deg"] < 0.1  # the nominal twin's cameras: registered
     for c in info["cameras"]:
         k = c["camera"]
         color = cv2.imread(str(out / f"camera{k}-color.png"))

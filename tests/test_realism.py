@@ -15,6 +15,7 @@ from sim_twin.realism import FACTORS, RealismError, draw, load_profile
 from sim_twin.scene import SceneConfig
 from sim_twin.world import TwinConfig, TwinWorld
 from trials.episodes import runner, spec as trial_spec
+from trials.episodes.capture import on_known_table
 from trials.episodes.executor import tcp_pose_for
 from trials.limits import MotionLimits
 from trials.episodes.spec import NOMINAL, TrialSpec
@@ -193,6 +194,19 @@ def test_lab_camera_errors_leave_the_segmented_object_clean():
         seg = segment_object([c.capture() for c in w.cameras], ws, np.random.default_rng(0))
         h = seg.table.height(seg.points)
         assert 2500 < len(seg.points) < 5000 and np.percentile(h, 1) > 0.003, ep
+
+
+def test_lab_camera_errors_leave_the_remembered_heights_true_under_the_object():
+    """Each point is put at the known table height plus its height above the cameras' plane:
+    shifted by the plane's height at the world origin instead, a plane tilted by the
+    registration error put the phone (9 mm) 6.9-10.3 mm tall over these 8 draws."""
+    ws = MotionLimits().workspace[:4]
+    for ep in range(8):
+        w = world(draw(LAB.only(["camera"]), 0, ep), obj="phone")
+        seg = segment_object([c.capture() for c in w.cameras], ws, np.random.default_rng(0))
+        level = on_known_table(seg, w.sim.cfg.table_z)
+        assert abs(np.median(level.points[:, 2] - w.sim.cfg.table_z) - 0.009) < 0.0008, ep
+        assert abs(level.table.height(level.points) - seg.table.height(seg.points)).max() < 1e-9
 
 
 def test_flying_pixels_are_dropped_from_the_segmented_object():

@@ -58,16 +58,18 @@ def twin_part_regions(obj, pose, table_z: float) -> list[BoxPart]:
 
 
 def on_known_table(seg: Segmentation, table_z: float) -> Segmentation:
-    """The segmented cloud moved up or down so that its table plane lies at the table height the
-    robot knows (``limits.table_z_m``, found by touch). The cameras' own plane is off by their
-    registration error (up to 8 mm under the lab realism profile), and a grasp 3 mm above the
-    table (the phone's) then went into the table: the final grasp's descent hit it in 5 of 9
-    lab failures."""
-    n = seg.table.normal
-    dz = table_z - seg.table.offset / n[2]
+    """The segmented cloud levelled onto the table height the robot knows (``limits.table_z_m``,
+    found by touch): each point put at that height plus its own height above the cameras' table
+    plane. The cameras' plane is off by their registration error (up to 8 mm under the lab
+    realism profile), and a grasp 3 mm above the table (the phone's) then went into the table.
+    Shifting the cloud by the plane's height at the world origin, as before, left a plane tilted
+    0.4-0.6 deg 3-5 mm off under the object, 0.5 m away: seed 0's lab phone (9 mm) was
+    remembered 3.4 mm tall in episode 19, and sweeps at 5 mm met only a fragment of it. The
+    level cloud keeps each point's place along the table (a 0.6 deg tilt moves a 10 mm high
+    point 0.1 mm)."""
     pts = seg.points.copy()
-    pts[:, 2] += dz
-    return replace(seg, points=pts, table=Plane(n, seg.table.offset + dz * n[2]))
+    pts[:, 2] = table_z + seg.table.height(seg.points)
+    return replace(seg, points=pts, table=Plane(np.array([0.0, 0.0, 1.0]), float(table_z)))
 
 
 def capture(cameras, instruction: str, grounder: Grounder, *, workspace, finger: FingerGeometry | None = None,

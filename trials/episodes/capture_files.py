@@ -82,8 +82,10 @@ def write_capture(frames, workspace, out: Path, *, seed: int = 0) -> dict:
                      "T_world_camera": np.asarray(f.T_world_camera).round(5).tolist(), "object_box": box,
                      "object_pixels": int((seg.frame_index == k).sum())})
     trimesh.PointCloud(seg.points).export(out / "cloud.ply")
-    info = {"points": int(len(seg.points)), "table_height_m": float(seg.table.offset / seg.table.normal[2]),
-            "cameras": cams}
+    n, (x, y) = seg.table.normal, seg.points[:, :2].mean(axis=0)
+    # The cameras' table plane where the object stands, and its tilt: a registration error shows there.
+    info = {"points": int(len(seg.points)), "table_height_m": float((seg.table.offset - n[0] * x - n[1] * y) / n[2]),
+            "table_tilt_deg": float(np.degrees(np.arccos(min(1.0, abs(n[2]))))), "cameras": cams}
     (out / "capture.json").write_text(json.dumps(info, indent=2) + "\n")
     return info
 
