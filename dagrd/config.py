@@ -124,6 +124,9 @@ class PlannerConfig:
     # Not in the paper: once a descent has landed, a grasp is clear at a pose only if its fingers
     # miss the remembered shape by the occupied evidence's margin (the belief's free_shrink).
     landed_margin: bool = True
+    # Not in the paper: after a committed grasp lands, the next decision touches before it
+    # commits again (unless the budget is spent): a landing says the belief is off, not by how much.
+    probe_after_landing: bool = True
     ps_std_xy: float = 0.004  # PS stops when the belief's std is below these
     ps_std_yaw: float = math.radians(5.0)
 

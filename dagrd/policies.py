@@ -22,7 +22,7 @@ from .memory import VisualMemory
 from .probe_model import closing_sweeps, swept_volume
 from .scoring import explored_update, score_candidates
 from .se2 import weighted_pose_stats
-from .types import Grasp, GraspOutcome, HorizontalProbe, Probe, ProbeOutcome, VerticalProbe
+from .types import LANDED_GRASP, Grasp, GraspOutcome, HorizontalProbe, Probe, ProbeOutcome, VerticalProbe
 
 
 @dataclass
@@ -142,6 +142,7 @@ class DAGRD(_SE2Policy):
         self.history: list[Probe] = []
         self.at_xy = np.array([memory.stale_grasp.x, memory.stale_grasp.y])
         self.coverages: list[float] = []  # the best grasp's coverage at each decision
+        self.landed_untouched = False  # a grasp landed and no touch has followed it yet
 
     @property
     def retries_landed_grasp(self) -> bool:
@@ -162,9 +163,12 @@ class DAGRD(_SE2Policy):
         choice = self._choice()
         self.coverages.append(choice.coverage)
         info = {"choice": choice.to_dict()}
-        if self.should_stop(choice):
+        touch_first = self.landed_untouched and self.cfg.probe_after_landing
+        if touch_first:
+            info["touch_after_landing"] = True
+        elif self.should_stop(choice):
             return Decision(grasp=choice.grasp, coverage=choice.coverage, reason="stopping rule", info=info)
-        if self.stalled():
+        elif self.stalled():
             return Decision(grasp=choice.grasp, coverage=choice.coverage, reason="stalled", info=info)
         if force_commit or self.probes_done >= self.budget:
             return Decision(grasp=choice.grasp, coverage=choice.coverage, reason="probe budget", info=info)
@@ -189,6 +193,7 @@ class DAGRD(_SE2Policy):
         super().observe(probe, outcome)
         if isinstance(probe, VerticalProbe) and outcome.hit and self.cfg.landed_margin:
             self.descent_margin = self.belief.free_shrink
+        self.landed_untouched = isinstance(probe, VerticalProbe) and probe.label == LANDED_GRASP
         self.history.append(probe)
         if outcome.hit and not self.belief.empty:
             self.explored = explored_update(self.belief.poses, self.belief.weights, self.memory, probe,
@@ -353,6 +358,8 @@ ADDITIONS: dict[str, tuple[str, dict]] = {
                  {"belief": {"relax_step": 0.0}}),
     "no-doubt-closing": ("a nominal grasp that closed on nothing always read as free fingers' paths",
                          {"belief": {"closing_free_min": 0.0}}),
+    "no-touch-after-landing": ("after a landing, the next grasp committed without a touch first",
+                               {"probe_after_landing": False}),
 }
 
 

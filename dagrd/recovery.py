@@ -12,7 +12,7 @@ from typing import Callable, Protocol
 
 from .memory import VisualMemory
 from .policies import Policy
-from .types import Grasp, GraspOutcome, Probe, ProbeOutcome, VerticalProbe
+from .types import LANDED_GRASP, Grasp, GraspOutcome, Probe, ProbeOutcome, VerticalProbe
 
 
 class Executor(Protocol):
@@ -93,7 +93,7 @@ def run_recovery(policy: Policy, executor: Executor, memory: VisualMemory,
             if landed:  # the fingers came down on the object: that descent was a vertical probe
                 tp = time.perf_counter()
                 policy.observe(VerticalProbe(decision.grasp, decision.grasp.z + memory.finger.approach_height,
-                                             "landed grasp"), outcome.descent)
+                                             LANDED_GRASP), outcome.descent)
                 plan_s += time.perf_counter() - tp
                 probes += 1
             steps.append(StepRecord(len(steps), "grasp", decision.grasp.to_dict(), outcome.to_dict(),

@@ -132,6 +132,7 @@ class VerticalProbe:
 
 
 Probe = Union[HorizontalProbe, VerticalProbe]
+LANDED_GRASP = "landed grasp"  # the label of a committed grasp's descent that landed, observed as a vertical probe
 
 
 @dataclass(frozen=True)

@@ -97,7 +97,8 @@ def test_unknown_method_is_a_clear_error():
     assert {"ag", "lgws", "lgws-a", "da-grd-pi", "da-grd-ps", "da-grd-pi-paper", "da-grd-ps-paper"} <= set(POLICIES)
     assert {m for m in POLICIES if m.startswith("da-grd-pi-") and m != "da-grd-pi-paper"} == \
         {"da-grd-pi-no-stall", "da-grd-pi-no-gain", "da-grd-pi-no-surehit", "da-grd-pi-budget15", "da-grd-pi-no-retry",
-         "da-grd-pi-no-landed-margin", "da-grd-pi-no-relax", "da-grd-pi-no-doubt-closing"}
+         "da-grd-pi-no-landed-margin", "da-grd-pi-no-relax", "da-grd-pi-no-doubt-closing",
+         "da-grd-pi-no-touch-after-landing"}
 
 
 def test_pad_centre_contacts_still_recover_the_task_grasp():
@@ -231,3 +232,34 @@ def test_after_a_landing_a_descent_must_miss_the_remembered_shape_by_the_evidenc
         landing = ProbeOutcome(True, 0.05, wrist_contact((g.x, g.y), g.yaw, g.width, z + 0.02, memory.finger), source="ft")
         policy.observe(VerticalProbe(g, z + memory.finger.approach_height, "landed grasp"), landing)
         assert policy._clear(grasp(x), pose)[0, 0] == clear_after, method
+
+
+def test_after_a_landing_the_next_decision_touches_before_it_commits_again(monkeypatch):
+    """A landing says the belief is off, not by how much: with the stopping rule satisfied, the
+    decision after a landed grasp is a probe, and once that touch is observed it commits; the
+    ablation commits at once, and a spent budget commits whatever came before."""
+    from dagrd.policies import DAGRD
+    from dagrd.probe_model import wrist_contact
+    from dagrd.types import LANDED_GRASP, ProbeOutcome, VerticalProbe
+
+    memory = memory_for("box")
+    nominal = oracle_for("box", memory.nominal_pose).execute_grasp(memory.stale_grasp)
+    monkeypatch.setattr(DAGRD, "should_stop", lambda self, choice: True)
+
+    def landed(method, budget=12):
+        policy = make_policy(method, CFG.with_overrides(probe_budget=budget), np.random.default_rng(0))
+        policy.begin(memory, nominal)
+        assert policy.decide().reason == "stopping rule"
+        g = memory.stale_grasp
+        policy.observe(VerticalProbe(g, g.z + memory.finger.approach_height, LANDED_GRASP),
+                       ProbeOutcome(True, 0.08, wrist_contact((g.x, g.y), g.yaw, g.width, g.z + 0.02, memory.finger),
+                                    source="ft"))
+        return policy
+
+    policy = landed("da-grd-pi")
+    d = policy.decide()
+    assert not d.commits and d.probe is not None and d.info["touch_after_landing"]
+    policy.observe(d.probe, ProbeOutcome(False, d.probe.length))
+    assert policy.decide().reason == "stopping rule"
+    assert landed("da-grd-pi-no-touch-after-landing").decide().reason == "stopping rule"
+    assert landed("da-grd-pi", budget=1).decide().reason == "probe budget"
