@@ -1,6 +1,9 @@
-"""Probe candidates regenerated from the belief after every update (paper, Sec. III-C)."""
+"""Probe candidates: DA-GRD's, regenerated from the belief after every update (paper,
+Sec. III-C), and LGWS's fixed scans."""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -82,6 +85,34 @@ def scan_height(memory: VisualMemory) -> float:
     FSR-less box leads the sensing finger, so only the finger may touch."""
     top = float(memory.geometry.points[:, 2].max())
     return memory.table_z + max(memory.task_grasp.z, 0.005, top - memory.finger.finger_length + PALM_CLEARANCE)
+
+
+def lgws_scans(memory: VisualMemory, count: int, support_xy: float, reach: float | None = None,
+               workspace: tuple[float, float, float, float] | None = None) -> list[HorizontalProbe]:
+    """15 parallel scans over the visual workspace, each moving from high to low Y (the part
+    of each within the arm's ``reach`` of its base and inside the ``workspace`` box: a large
+    remembered object, or stray points in a noisy capture, put scans beyond the table's
+    limits, and the executor refused them)."""
+    r = memory.geometry.radius + support_xy
+    ox, oy = memory.origin_xy
+    half_pad = memory.finger.pad_width / 2.0
+    xs = np.linspace(ox - r + half_pad, ox + r - half_pad, count)
+    y0 = oy + r + memory.finger.thickness + 0.02
+    length = 2 * (r + memory.finger.thickness + 0.02)
+    z = scan_height(memory)
+    out = []
+    top, bottom = y0, y0 - length
+    if workspace is not None:
+        wx0, wx1, wy0, wy1 = workspace
+        top, bottom = min(top, wy1), max(bottom, wy0)
+    for i, x in enumerate(xs):
+        if workspace is not None and not wx0 <= x <= wx1:
+            continue
+        seg = clip_to_disc(np.array([x, top]), np.array([x, bottom]), reach) if top > bottom else None
+        if seg is not None:
+            (sx, sy), (_, ey) = seg
+            out.append(HorizontalProbe((float(sx), float(sy)), -math.pi / 2, float(sy - ey), z, f"lgws scan {i + 1}"))
+    return out
 
 
 def horizontal_candidates(poses: np.ndarray, w: np.ndarray, memory: VisualMemory, explored: np.ndarray,

@@ -15,7 +15,7 @@ from types import MappingProxyType
 import numpy as np
 
 from .belief import Belief
-from .candidates import clip_to_disc, horizontal_candidates, scan_height, vertical_candidates
+from .candidates import horizontal_candidates, lgws_scans, vertical_candidates
 from .config import PlannerConfig
 from .coverage import GraspChoice, best_grasp
 from .memory import VisualMemory
@@ -215,34 +215,6 @@ class DAGRDPoseSensitive(DAGRD):
             return False
         _, s = weighted_pose_stats(self.memory.grasp_poses(self.belief.poses), self.belief.weights)
         return max(s[0], s[1]) < self.cfg.ps_std_xy and s[2] < self.cfg.ps_std_yaw
-
-
-def lgws_scans(memory: VisualMemory, count: int, support_xy: float, reach: float | None = None,
-               workspace: tuple[float, float, float, float] | None = None) -> list[HorizontalProbe]:
-    """15 parallel scans over the visual workspace, each moving from high to low Y (the part
-    of each within the arm's ``reach`` of its base and inside the ``workspace`` box: a large
-    remembered object, or stray points in a noisy capture, put scans beyond the table's
-    limits, and the executor refused them)."""
-    r = memory.geometry.radius + support_xy
-    ox, oy = memory.origin_xy
-    half_pad = memory.finger.pad_width / 2.0
-    xs = np.linspace(ox - r + half_pad, ox + r - half_pad, count)
-    y0 = oy + r + memory.finger.thickness + 0.02
-    length = 2 * (r + memory.finger.thickness + 0.02)
-    z = scan_height(memory)
-    out = []
-    top, bottom = y0, y0 - length
-    if workspace is not None:
-        wx0, wx1, wy0, wy1 = workspace
-        top, bottom = min(top, wy1), max(bottom, wy0)
-    for i, x in enumerate(xs):
-        if workspace is not None and not wx0 <= x <= wx1:
-            continue
-        seg = clip_to_disc(np.array([x, top]), np.array([x, bottom]), reach) if top > bottom else None
-        if seg is not None:
-            (sx, sy), (_, ey) = seg
-            out.append(HorizontalProbe((float(sx), float(sy)), -math.pi / 2, float(sy - ey), z, f"lgws scan {i + 1}"))
-    return out
 
 
 class _FixedScans(Policy):

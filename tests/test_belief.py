@@ -8,7 +8,7 @@ import pytest
 from dagrd.belief import Belief
 from dagrd.candidates import horizontal_candidates, vertical_candidates
 from dagrd.config import BeliefConfig, PlannerConfig
-from dagrd.policies import lgws_scans
+from dagrd.candidates import lgws_scans
 from dagrd.se2 import wrap_angle
 from dagrd.types import ContactObservation, HorizontalProbe, ProbeOutcome
 

@@ -127,7 +127,7 @@ def test_the_stall_rule_commits_only_when_coverage_stopped_rising_at_a_useful_le
 def test_lgws_scans_stay_inside_the_workspace_box():
     """A large remembered object (or stray points in a noisy capture) put scans beyond the table's
     limits: the executor refused them and the episode aborted (12 of 44 LGWS-A episodes once)."""
-    from dagrd.policies import lgws_scans
+    from dagrd.candidates import lgws_scans
 
     m = memory_for("hammer-t")
     ox, oy = m.origin_xy

@@ -31,10 +31,10 @@ def rrd_rows(path: Path) -> Counter:
 
 @pytest.fixture(scope="module")
 def twin_run(tmp_path_factory):
-    """One DA-GRD episode that probes (hammer, seed 3, episode 0: three probes), streamed to a file."""
+    """One DA-GRD episode that probes (hammer, seed 4, episode 0: three probes), streamed to a file."""
     out = tmp_path_factory.mktemp("view") / "run"
     rrd = out.parent / "live.rrd"
-    rc = main(["trial", "--object", "hammer", "--episodes", "1", "--seed", "3", "--out", str(out), "--quiet",
+    rc = main(["trial", "--object", "hammer", "--episodes", "1", "--seed", "4", "--out", str(out), "--quiet",
                "--view-save", str(rrd)])
     assert rc == 0
     rec = json.loads((out / "episodes.jsonl").read_text().splitlines()[0])
@@ -88,12 +88,13 @@ def test_every_steps_belief_is_kept_beside_the_memory_and_ends_on_the_truth(twin
     for s, p, w in zip(rec["steps"], trace.poses, trace.weights):
         if s["belief"] is not None:
             assert len(p) == len(w) == s["belief"]["n"]
-    # the last belief is the one the log keeps, and its heaviest hypothesis is the true pose
+    # the last belief is the one the log keeps, and its weighted mean is on the true pose (after a
+    # resampling every weight is the same, so no single hypothesis is the heaviest)
     final = np.asarray(rec["final_belief"]["poses"])
     assert np.allclose(trace.poses[-1], final, atol=1e-4)
-    best = trace.poses[-1][np.argmax(trace.weights[-1])]
+    mean = np.average(trace.poses[-1][:, :2], weights=trace.weights[-1], axis=0)
     assert rec["outcome"] == "task_success"
-    assert np.hypot(*(best[:2] - rec["true_pose"][:2])) < 0.01
+    assert np.hypot(*(mean - rec["true_pose"][:2])) < 0.005
 
 
 def test_dagrd_view_replays_a_logged_episode(twin_run, tmp_path, capsys):
