@@ -31,7 +31,9 @@ def test_the_real_code_path_runs_episodes_against_emulated_devices(tmp_path):
     assert [r["episode"] for r in records] == [0, 1], \
         ([(r["episode"], r["outcome"], r["abort_reason"]) for r in records], controller_said(tmp_path / "virtual-lab"))
     assert all(r["outcome"] in ("task_success", "lift_only", "failure") for r in records), records[-1].get("abort_reason")
-    assert records[0]["lift_success"]  # the hammer at seed 0, episode 0: recovered and lifted
+    assert records[0]["lift_success"], (  # the hammer at seed 0, episode 0: recovered and lifted
+        [(s["kind"], s["reason"], s["outcome"]) for s in records[0]["steps"] if s["kind"] != "probe"],
+        records[0]["outcome"], records[0].get("grasp_error"), controller_said(tmp_path / "virtual-lab"))
     assert records[1]["probes"] >= 1 and any(s["kind"] == "probe" for s in records[1]["steps"])
     # The cameras measured each perturbation (the twin moved the object as the operator was told)
     # and the task was judged against that measurement, the operator's placement beside it.
