@@ -30,6 +30,7 @@ def run_once(pytest_args: list[str], mode: str, log=None) -> tuple[int, float, s
     last = [line for line in p.stdout.splitlines() if re.search(r"\d+ (passed|failed)", line)]
     bad = [line for line in p.stdout.splitlines() if line.startswith(("FAILED tests/", "ERROR tests/"))]
     if p.returncode != 0 and log is not None:  # the whole output of a red run, to read its failures
+        log.parent.mkdir(parents=True, exist_ok=True)  # a --logs folder not made yet lost a red run's output
         log.write_text(p.stdout + p.stderr)
         bad.append(f"(output in {log})")
     summary = (last[-1] if last else p.stdout[-300:]).strip()
