@@ -163,9 +163,8 @@ class DAGRD(_SE2Policy):
         choice = self._choice()
         self.coverages.append(choice.coverage)
         info = {"choice": choice.to_dict()}
-        touch_first = self.landed_untouched and self.cfg.probe_after_landing
-        if touch_first:
-            info["touch_after_landing"] = True
+        if self.landed_untouched and self.cfg.probe_after_landing:
+            info["touch_after_landing"] = True  # no commit before a touch
         elif self.should_stop(choice):
             return Decision(grasp=choice.grasp, coverage=choice.coverage, reason="stopping rule", info=info)
         elif self.stalled():
