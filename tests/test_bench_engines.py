@@ -67,8 +67,10 @@ def _kill_one_ray_task(stop: threading.Event, killed: list) -> None:
                 continue
             if cmd.startswith(b"ray::_ray_job"):
                 time.sleep(1.0)  # mid-episode
+                stat = Path(f"/proc/{pid}/stat").read_text()
+                nice = int(stat[stat.rindex(")") + 2:].split()[16])  # field 19 of proc(5)
                 os.kill(int(pid), signal.SIGKILL)
-                killed.append(int(pid))
+                killed.append((int(pid), nice))
                 return
         time.sleep(0.05)
 
@@ -86,6 +88,7 @@ def test_ray_gives_the_local_engines_records_and_retries_a_task_whose_worker_die
         stop.set()
         killer.join(2)
     assert killed, "no Ray worker was running a job"
+    assert killed[0][1] == os.nice(0), "the bench's Ray workers run below its own priority (they starve when busy)"
     assert not ray.is_initialized()  # the bench shut down the instance it started
     local, on_ray = logged(tmp_path / "local"), logged(tmp_path / "ray")
     assert local == on_ray  # every episode once, each as the local engine ran it (the killed one retried)

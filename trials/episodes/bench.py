@@ -137,7 +137,11 @@ def _run_ray(jobs, workers: int, address: str | None, out: Path, finished, echo)
         if address:
             ray.init(address=address, log_to_driver=False)
         else:
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+            # Ray runs its workers at nice 15 by default: behind any other busy process they starve
+            # (the Ray test beside three busy loops: 216 s, and 33 s at nice 0); the local engine's
+            # workers run at the bench's own priority, and so do these.
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
+                     _system_config={"worker_niceness": 0})
     try:
         cpus = int(ray.cluster_resources().get("CPU", 0))
         echo(f"ray: {cpus} CPUs in the cluster{f' at {address}' if address else ' (a local instance)'}")
