@@ -12,6 +12,11 @@ each baseline. It prints the worker's time, the time inside MuJoCo's own calls, 
 Python around the physics; 1.0 would be none) and the median capture time per job (both
 cameras, segmentation, grounding and proposals: the record's ``capture.seconds``). The timing
 wrappers cost about 0.3 us a call, about 1 % of the worker's time, counted on the worker's side.
+It also splits out two costs that are not Python around the physics: the method's own
+computation (the records' ``plan_s``: the policies' begin, decide and observe, pure numpy, the
+code that runs on the robot) and the cameras' Python (captures and the perturbation's
+measurement, less the ray casts inside them), and prints the ratio that would remain if every
+other line of Python cost nothing: (MuJoCo + method + cameras) / MuJoCo.
 
     python benchmarks/bench_speed.py [--episodes 2] [--workers 2] [--repeats 1] [--baseline REV ...]
                                      [--engines local,ray] [--keep DIR] [--no-floor]
@@ -67,6 +72,22 @@ for name in dir(mujoco):
         setattr(mujoco, name, timed(getattr(mujoco, name)))
 for name in ("update_scene", "render"):
     setattr(mujoco.Renderer, name, timed(getattr(mujoco.Renderer, name)))
+vision = [0.0, 0.0]  # seconds in the captures and the cameras' measurements, and MuJoCo's inside them
+def seen(f):
+    def call(*a, **k):
+        t, m = time.perf_counter(), inside[0]
+        try:
+            return f(*a, **k)
+        finally:
+            vision[0] += time.perf_counter() - t
+            vision[1] += inside[0] - m
+    return call
+try:  # a baseline older than the one runner has no breakdown
+    import trials.episodes.runner as runner, trials.episodes.twin_world as twin_world
+    runner.capture_memory = seen(runner.capture_memory)
+    twin_world.measure_perturbation = seen(twin_world.measure_perturbation)
+except (ImportError, AttributeError):
+    vision = None
 from sim_twin.objects import OBJECT_NAMES
 from trials.episodes.bench import run_bench
 out, episodes = Path(sys.argv[1]), int(sys.argv[2])
@@ -75,7 +96,9 @@ run_bench(list(OBJECT_NAMES), {methods}, episodes, 0, 1, out, progress=False)
 worker = time.perf_counter() - t0
 recs = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
 captures = {{(r["object"], r["episode"]): r["capture"]["seconds"] for r in recs if r.get("capture")}}
-print(json.dumps({{"worker_s": worker, "mujoco_s": inside[0], "captures_s": sorted(captures.values())}}))
+method = sum(s.get("plan_s", 0.0) for r in recs for s in r.get("steps", []))
+print(json.dumps({{"worker_s": worker, "mujoco_s": inside[0], "captures_s": sorted(captures.values()),
+                  **({{"method_s": method, "vision_s": vision[0] - vision[1]}} if vision else {{}})}}))
 """
 
 
@@ -91,8 +114,13 @@ def run_floor(tree: Path, episodes: int) -> dict:
 
 
 def floor_text(f: dict) -> str:
-    return (f"worker {f['worker_s']:.1f} s / inside MuJoCo {f['mujoco_s']:.1f} s = overhead ratio "
+    text = (f"worker {f['worker_s']:.1f} s / inside MuJoCo {f['mujoco_s']:.1f} s = overhead ratio "
             f"{f['worker_s'] / f['mujoco_s']:.2f}, capture {statistics.median(f['captures_s']):.3f} s per job (median)")
+    if "method_s" not in f:  # a baseline older than the one runner
+        return text
+    bound = (f["mujoco_s"] + f["method_s"] + f["vision_s"]) / f["mujoco_s"]
+    return (text + f"; of the worker's time the method's own computation {f['method_s']:.1f} s and the "
+            f"cameras' Python {f['vision_s']:.1f} s: with no Python around the physics the ratio would be {bound:.2f}")
 
 
 def run_set(tree: Path, episodes: int, workers: int, engine: str = "local") -> tuple[float, list[dict]]:
